@@ -1,0 +1,193 @@
+"""The `fuelsim` command line: thin typer wrappers around `fuelsim.api`.
+
+Each command parses its options, calls one API function and prints the result. Only here do typed
+errors become a one-line message and exit code 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from fuelsim.errors import FuelsimError, ParameterError
+
+app = typer.Typer(
+    name="fuelsim",
+    help="Physics-based simulator and fault-diagnosis benchmark of an aircraft main fuel pump circuit.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+out = Console()
+err = Console(stderr=True)
+
+
+def _fail(message: str, code: int = 2) -> typer.Exit:
+    err.print(f"error: {message}", markup=False, highlight=False)
+    return typer.Exit(code)
+
+
+def cli_errors(command):
+    """Turn fuelsim's typed errors into a message and exit 2, and Ctrl-C into exit 130."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except FuelsimError as exc:
+            raise _fail(str(exc)) from None
+        except KeyboardInterrupt:
+            raise _fail("interrupted; no dataset was written", 130) from None
+
+    return wrapper
+
+
+def parse_assignments(items: list[str]) -> dict[str, float]:
+    """`NAME=VALUE` strings to a dict of floats; ParameterError for anything else (never eval)."""
+    values: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if not sep or not name or not text:
+            raise ParameterError(f"--set expects NAME=VALUE, got {item!r}")
+        try:
+            values[name] = float(text)
+        except ValueError:
+            raise ParameterError(f"--set {name}: {text!r} is not a number") from None
+    return values
+
+
+@app.command()
+@cli_errors
+def run(
+    fault: Annotated[str, typer.Option(help="Fault name or id (see `fuelsim faults`).")] = "healthy",
+    runs: Annotated[int, typer.Option(help="Number of runs.")] = 1000,
+    seed: Annotated[int, typer.Option(help="Dataset seed: the same seed gives the same data.")] = 0,
+    out_path: Annotated[Path | None, typer.Option("--out", help="Output HDF5 file [default: data/FAULT.h5].")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Fix a parameter for every run, NAME=VALUE in SI units (repeatable)."),
+    ] = None,
+    noise: Annotated[str, typer.Option(help="Motor noise: independent, legacy or off.")] = "independent",
+    no_noise: Annotated[bool, typer.Option("--no-noise", help="Alias of --noise off.")] = False,
+    healthy_runs: Annotated[
+        int | None, typer.Option(help="Healthy runs before the fault starts [default: 50; all for healthy].")
+    ] = None,
+    rtol: Annotated[float, typer.Option(help="IDAS relative tolerance.")] = 1e-4,
+    atol: Annotated[float, typer.Option(help="IDAS absolute tolerance (m^3 and bar).")] = 1e-6,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
+) -> None:
+    """Simulate a dataset of runs and write it as one HDF5 file."""
+    from fuelsim import api
+    from fuelsim.faults.catalogue import get_fault
+    from fuelsim.model.inputs import NoiseMode
+    from fuelsim.solver.idas import SolverOptions
+
+    modes = [m.value for m in NoiseMode]
+    if noise not in modes:
+        raise ParameterError(f"--noise {noise!r} is not one of: {', '.join(modes)}")
+    if no_noise and noise not in ("independent", "off"):
+        raise ParameterError(f"--no-noise conflicts with --noise {noise}")
+    request = api.DatasetRequest(
+        fault=get_fault(fault),
+        runs=runs,
+        seed=seed,
+        fixed=parse_assignments(set_ or []),
+        noise=NoiseMode.off if no_noise else NoiseMode(noise),
+        healthy_runs=healthy_runs,
+        solver=SolverOptions(rtol=rtol, atol=atol),
+    )
+    path = out_path or api.default_output_path(request.fault)
+    if request.fault.id != 0 and request.n_healthy == request.runs:
+        err.print(
+            f"warning: all {runs} runs are healthy (the fault starts after run {request.n_healthy}); "
+            "see --healthy-runs",
+            markup=False,
+        )
+    command_line = shlex.join([os.path.basename(sys.argv[0])] + sys.argv[1:])
+    with Progress(
+        TextColumn(f"{request.fault.name}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("runs", total=request.runs)
+        written = api.generate_dataset(
+            request, path, overwrite=overwrite, command_line=command_line, progress=lambda n: bar.advance(task, n)
+        )
+    out.print(f"wrote {written} ({request.runs} runs, fault {request.fault.name})", markup=False, highlight=False)
+
+
+@app.command()
+@cli_errors
+def faults() -> None:
+    """The fault catalogue: id, name, faulty component and what changes."""
+    from fuelsim import api
+
+    table = Table("id", "name", "component", "change")
+    for row in api.fault_table():
+        table.add_row(*(str(row[k]) for k in ("id", "name", "component", "change")))
+    out.print(table)
+
+
+@app.command()
+@cli_errors
+def params() -> None:
+    """Every parameter with unit, default, range and whether it is drawn per run."""
+    from fuelsim import api
+
+    table = Table("name", "unit", "default", "range", "drawn", "description")
+    for row in api.parameter_table():
+        table.add_row(
+            str(row["name"]),
+            str(row["unit"]),
+            f"{row['default']:g}",
+            f"[{row['lower']:g}, {row['upper']:g}]",
+            "yes" if row["drawn"] else "",
+            f"{row['description']} (model.md {row['section']})",
+        )
+    out.print(table)
+
+
+@app.command()
+@cli_errors
+def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) -> None:
+    """A summary of a dataset: fault, runs, seed, signals, labels and sizes."""
+    from fuelsim import api
+
+    summary = api.dataset_info(path)
+    attrs = summary["attrs"]
+    n_runs, n_samples, n_signals = summary["shape"]
+    lines = [
+        f"file        {summary['path']} ({summary['file_size_bytes'] / 1e6:.1f} MB)",
+        f"schema      {attrs['schema']} v{attrs['schema_version']}, fuelsim {attrs['fuelsim_version']}, "
+        f"casadi {attrs['casadi_version']}",
+        f"fault       {attrs['fault']} (id {attrs['fault_id']}), healthy runs first: {attrs['healthy_runs']}",
+        f"runs        {n_runs} x {n_samples} samples at {attrs['sample_rate_hz']:g} Hz, seed {attrs['seed']}, "
+        f"noise {attrs['noise']}",
+        f"solver      {attrs['solver']} rtol {attrs['rtol']:g} atol {attrs['atol']:g}",
+        "labels      " + ", ".join(f"{k}: {v}" for k, v in summary["runs_per_label"].items()),
+        "signals     " + ", ".join(f"{n} [{u}]" for n, u in summary["signals"]),
+        "parameters  " + ", ".join(f"{n} [{u}]" for n, u in summary["parameters"]),
+        f"created     {attrs['created_utc']} by: {attrs['command_line']}",
+    ]
+    out.print("\n".join(lines), markup=False, highlight=False)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

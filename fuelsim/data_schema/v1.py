@@ -1,0 +1,257 @@
+"""HDF5 dataset layout, version 1 (docs/data_schema.md).
+
+The writer streams runs into a file under a temporary name beside the target and renames it only when
+every run is written and the root attribute `complete` is set, so an interrupted run never leaves a
+file that looks complete. The reader validates the schema name, version, shapes and dtypes before it
+hands anything out.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from fuelsim.errors import OutputError, SchemaError
+
+SCHEMA_NAME = "fuelsim-dataset"
+SCHEMA_VERSION = 1
+N_HEALTH = 7
+_STR = h5py.string_dtype("utf-8")
+_COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The fixed part of a dataset: time grid, signals, phase labels and per-run parameters."""
+
+    time_s: np.ndarray
+    signal_names: Sequence[str]
+    signal_units: Sequence[str]
+    uid1: np.ndarray
+    uid2: np.ndarray
+    parameter_names: Sequence[str]
+    parameter_units: Sequence[str]
+    health_names: Sequence[str]
+
+
+def temporary_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.partial")
+
+
+def check_output_path(path: Path, overwrite: bool) -> None:
+    """Raise OutputError if `path` exists (without overwrite) or its folder cannot hold a new file."""
+    if path.exists() and not overwrite:
+        raise OutputError(f"{path} exists; pass --overwrite to replace it")
+    if path.is_dir():
+        raise OutputError(f"{path} is a directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create folder {path.parent}: {exc.strerror or exc}") from None
+    if not os.access(path.parent, os.W_OK):
+        raise OutputError(f"folder {path.parent} is not writable")
+
+
+class DatasetWriter:
+    """Write one dataset run by run; `commit()` makes it visible, leaving the context without it deletes it."""
+
+    def __init__(self, path: str | os.PathLike, n_runs: int, layout: Layout, attrs: Mapping, overwrite: bool = False):
+        self.path = Path(path)
+        check_output_path(self.path, overwrite)
+        self._tmp = temporary_path(self.path)
+        self.n_runs = n_runs
+        try:
+            self._file = h5py.File(self._tmp, "w", track_order=True)
+        except OSError as exc:
+            raise OutputError(f"cannot write {self.path}: {exc}") from None
+        f = self._file
+        f.attrs.update({"schema": SCHEMA_NAME, "schema_version": SCHEMA_VERSION, "complete": False})
+        f.attrs.update(dict(attrs))
+        n_samples, n_signals = len(layout.time_s), len(layout.signal_names)
+        t = f.create_dataset("time", data=np.asarray(layout.time_s, np.float64), track_times=False)
+        t.attrs["units"] = "s"
+        s = f.create_dataset(
+            "signals",
+            shape=(n_runs, n_samples, n_signals),
+            dtype=np.float64,
+            chunks=(1, n_samples, n_signals),
+            track_times=False,
+            **_COMPRESSION,
+        )
+        s.attrs["names"] = np.array(layout.signal_names, dtype=object).astype(_STR)
+        s.attrs["units"] = np.array(layout.signal_units, dtype=object).astype(_STR)
+        labels = f.create_group("labels", track_order=True)
+        labels.create_dataset("fault_id", shape=(n_runs,), dtype=np.int16, track_times=False)
+        labels.create_dataset("fault_name", shape=(n_runs,), dtype=_STR, track_times=False)
+        h = labels.create_dataset("health", shape=(n_runs, N_HEALTH), dtype=bool, track_times=False)
+        h.attrs["components"] = np.array(layout.health_names, dtype=object).astype(_STR)
+        h.attrs["meaning"] = "True = nominal component"
+        labels.create_dataset("UID1", data=np.asarray(layout.uid1, dtype=object), dtype=_STR, track_times=False)
+        labels.create_dataset("UID2", data=np.asarray(layout.uid2, dtype=object), dtype=_STR, track_times=False)
+        n_params = len(layout.parameter_names)
+        prm = f.create_dataset("params", shape=(n_runs, n_params), dtype=np.float64, track_times=False)
+        prm.attrs["names"] = np.array(layout.parameter_names, dtype=object).astype(_STR)
+        prm.attrs["units"] = np.array(layout.parameter_units, dtype=object).astype(_STR)
+        runs = f.create_group("runs")
+        runs.create_dataset("seed", shape=(n_runs,), dtype=np.uint64, track_times=False)
+        runs.create_dataset("written", shape=(n_runs,), dtype=bool, track_times=False)
+
+    def write_run(self, index: int, signals, fault_id: int, fault_name: str, health, params, seed) -> None:
+        f = self._file
+        f["signals"][index] = signals
+        f["labels/fault_id"][index] = fault_id
+        f["labels/fault_name"][index] = fault_name
+        f["labels/health"][index] = health
+        f["params"][index] = params
+        f["runs/seed"][index] = seed
+        f["runs/written"][index] = True
+
+    def commit(self) -> Path:
+        """Mark the file complete and move it to its final name; fails if a run is missing."""
+        written = self._file["runs/written"][()]
+        if not written.all():
+            raise SchemaError(f"{int((~written).sum())} of {self.n_runs} runs were not written")
+        self._file.attrs["complete"] = True
+        self._file.close()
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        if self._file.id.valid:
+            self._file.close()
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self._file.id.valid:
+            self.abort()
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise SchemaError(message)
+
+
+def decode_strings(values) -> list[str]:
+    return [v.decode() if isinstance(v, bytes) else str(v) for v in np.asarray(values).ravel()]
+
+
+def names_and_units(dataset: h5py.Dataset) -> list[tuple[str, str]]:
+    """The (name, unit) pairs of a dataset's columns, from its `names` and `units` attributes."""
+    return list(zip(decode_strings(dataset.attrs["names"]), decode_strings(dataset.attrs["units"]), strict=True))
+
+
+def validate(f: h5py.File) -> None:
+    """Raise SchemaError unless `f` is a complete fuelsim dataset of this schema version."""
+    name = f.filename
+    schema = f.attrs.get("schema")
+    _require(schema == SCHEMA_NAME, f"{name}: not a fuelsim dataset (schema attribute {schema!r})")
+    version = f.attrs.get("schema_version")
+    _require(version == SCHEMA_VERSION, f"{name}: schema version {version!r}, this fuelsim reads {SCHEMA_VERSION}")
+    _require(bool(f.attrs.get("complete")), f"{name}: incomplete dataset (the run that wrote it did not finish)")
+    for key in (
+        "time",
+        "signals",
+        "labels/fault_id",
+        "labels/fault_name",
+        "labels/health",
+        "labels/UID1",
+        "labels/UID2",
+        "params",
+        "runs/seed",
+    ):
+        _require(isinstance(f.get(key), h5py.Dataset), f"{name}: missing dataset /{key}")
+    n_samples = f["time"].shape[0]
+    _require(f["time"].shape == (n_samples,) and f["time"].dtype == np.float64, f"{name}: /time must be float64 (n,)")
+    sig = f["signals"]
+    _require(sig.ndim == 3 and sig.dtype == np.float64, f"{name}: /signals must be float64 (runs, samples, signals)")
+    n_runs, n_sig = sig.shape[0], sig.shape[2]
+    _require(sig.shape[1] == n_samples, f"{name}: /signals has {sig.shape[1]} samples, /time {n_samples}")
+    _require(len(sig.attrs.get("names", ())) == n_sig, f"{name}: /signals attribute names does not match")
+    _require(len(sig.attrs.get("units", ())) == n_sig, f"{name}: /signals attribute units does not match")
+    _require(f.attrs.get("n_runs") == n_runs, f"{name}: attribute n_runs does not match /signals")
+    for key, shape in (
+        ("labels/fault_id", (n_runs,)),
+        ("labels/fault_name", (n_runs,)),
+        ("labels/health", (n_runs, N_HEALTH)),
+        ("labels/UID1", (n_samples,)),
+        ("labels/UID2", (n_samples,)),
+        ("runs/seed", (n_runs,)),
+    ):
+        _require(f[key].shape == shape, f"{name}: /{key} has shape {f[key].shape}, expected {shape}")
+    _require(f["labels/health"].dtype == bool, f"{name}: /labels/health must be bool")
+    _require(f["runs/seed"].dtype == np.uint64, f"{name}: /runs/seed must be uint64")
+    prm = f["params"]
+    _require(prm.ndim == 2 and prm.shape[0] == n_runs, f"{name}: /params must be (runs, parameters)")
+    _require(len(prm.attrs.get("names", ())) == prm.shape[1], f"{name}: /params attribute names does not match")
+
+
+@dataclass(frozen=True)
+class DatasetContents:
+    """A whole dataset in memory (small datasets, tests and round trips)."""
+
+    attrs: dict
+    time_s: np.ndarray
+    signals: np.ndarray
+    signal_names: list[str]
+    signal_units: list[str]
+    fault_id: np.ndarray
+    fault_name: list[str]
+    health: np.ndarray
+    uid1: list[str]
+    uid2: list[str]
+    params: np.ndarray
+    param_names: list[str]
+    param_units: list[str]
+    seeds: np.ndarray
+
+
+def open_dataset(path: str | os.PathLike) -> h5py.File:
+    """Open and validate a dataset for reading; SchemaError for anything that is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise SchemaError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise SchemaError(f"{path}: not a readable HDF5 file ({exc})") from None
+    try:
+        validate(f)
+    except SchemaError:
+        f.close()
+        raise
+    except Exception as exc:  # a damaged file can fail anywhere inside h5py
+        f.close()
+        raise SchemaError(f"{path}: damaged dataset ({exc})") from None
+    return f
+
+
+def read_dataset(path: str | os.PathLike) -> DatasetContents:
+    """Read a whole validated dataset into memory."""
+    with open_dataset(path) as f:
+        try:
+            return DatasetContents(
+                attrs=dict(f.attrs),
+                time_s=f["time"][()],
+                signals=f["signals"][()],
+                signal_names=decode_strings(f["signals"].attrs["names"]),
+                signal_units=decode_strings(f["signals"].attrs["units"]),
+                fault_id=f["labels/fault_id"][()],
+                fault_name=decode_strings(f["labels/fault_name"][()]),
+                health=f["labels/health"][()],
+                uid1=decode_strings(f["labels/UID1"][()]),
+                uid2=decode_strings(f["labels/UID2"][()]),
+                params=f["params"][()],
+                param_names=decode_strings(f["params"].attrs["names"]),
+                param_units=decode_strings(f["params"].attrs["units"]),
+                seeds=f["runs/seed"][()],
+            )
+        except (OSError, KeyError) as exc:
+            raise SchemaError(f"{path}: damaged dataset ({exc})") from None

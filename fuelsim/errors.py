@@ -1,0 +1,25 @@
+"""Typed errors of the fuelsim API. Only the CLI turns them into exit codes and messages."""
+
+
+class FuelsimError(Exception):
+    """Base of every error fuelsim raises on purpose."""
+
+
+class ParameterError(FuelsimError, ValueError):
+    """A parameter name or value that the registry does not accept."""
+
+
+class FaultError(FuelsimError, ValueError):
+    """An unknown fault name or id."""
+
+
+class SolverError(FuelsimError, RuntimeError):
+    """The integrator failed; the message names the run, its parameters and the time reached."""
+
+
+class SchemaError(FuelsimError, ValueError):
+    """A dataset file that is not a valid fuelsim dataset of a supported version."""
+
+
+class OutputError(FuelsimError, OSError):
+    """An output path that cannot be written (exists without overwrite, unwritable folder)."""

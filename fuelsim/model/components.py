@@ -1,0 +1,87 @@
+"""Component laws as pure functions of CasADi expressions (docs/model.md section 4).
+
+Each function takes symbols (or numbers) and returns a flow, an area or a pressure. None holds a
+physical constant: every number arrives as an argument from the parameter registry. One orifice law
+serves the FMU, shut-off valve, injector and all three valves; one opening law serves every valve.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+
+# Smallest smoothing factor used in the quadratic pieces: f -> 0 must give a plain clamp, not 0/0.
+_SMOOTHING_FLOOR = 1e-12
+
+
+def smooth_opening(opening, smoothing):
+    """Simscape Fluids piecewise-quadratic smoothing of a normalised opening (section 4.2).
+
+    C1, exactly 0 below 0 and 1 above 1, linear of slope 1/(1 - f/2) in the middle.
+    """
+    f = ca.fmax(smoothing, _SMOOTHING_FLOOR)
+    a = 2 / (2 * f - f**2)
+    x = opening
+    middle = x * 2 / (2 - f) + f / (2 * f - 4)
+    upper = 1 - a * (1 - x) ** 2
+    lower = a * x**2
+    return ca.if_else(
+        x <= 0,
+        0,
+        ca.if_else(x < f / 2, lower, ca.if_else(x < 1 - f / 2, middle, ca.if_else(x < 1, upper, 1))),
+    )
+
+
+def opening_area(opening, area_max, area_leak, smoothing):
+    """Flow area [m^2] of a valve or variable orifice at normalised `opening` (sections 4.2, 4.5-4.7)."""
+    return area_leak + (area_max - area_leak) * smooth_opening(opening, smoothing)
+
+
+def position_opening(position_m, position_min_m, stroke_m):
+    """Normalised opening of a linear, position-controlled orifice (section 4.5)."""
+    return (position_m - position_min_m) / stroke_m
+
+
+def pressure_opening(control_pressure_pa, set_pressure_pa, pressure_range_pa):
+    """Normalised opening of a pressure-controlled valve: relief, bypass or check (sections 4.6, 4.7)."""
+    return (control_pressure_pa - set_pressure_pa) / pressure_range_pa
+
+
+def orifice_mass_flow(p_a_pa, p_b_pa, area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit):
+    """Mass flow [kg/s] A -> B through a sharp orifice with a laminar/turbulent transition (section 4.1).
+
+    m = Cd A sqrt(2 rho) dp / (dp^2 + dp_crit^2)^(1/4), dp_crit = pi rho / (8 A) (nu Re_c / Cd)^2.
+    Odd and smooth in dp, with a finite positive slope at dp = 0, so closed valves keep the node
+    Jacobian nonsingular.
+    """
+    dp = p_a_pa - p_b_pa
+    dp_crit = math.pi * density_kg_m3 / (8 * area_m2) * (viscosity_m2_s * re_crit / discharge_coefficient) ** 2
+    return discharge_coefficient * area_m2 * ca.sqrt(2 * density_kg_m3) * dp * (dp**2 + dp_crit**2) ** (-0.25)
+
+
+def pump_mass_flow(
+    p_in_pa,
+    p_out_pa,
+    speed_rad_s,
+    displacement_m3_rev,
+    eta_vol,
+    speed_nominal_rad_s,
+    pressure_nominal_pa,
+    density_kg_m3,
+):
+    """Mass flow [kg/s] inlet -> outlet of a fixed-displacement pump with analytical leakage (section 4.3).
+
+    m = rho (D w - K_leak dp), K_leak = (1 - eta_v) D w_nom / dp_nom: laminar leakage, linear in the
+    pressure gain dp = p_out - p_in and independent of speed.
+    """
+    displacement_m3_rad = displacement_m3_rev / (2 * math.pi)
+    leak_coefficient = (1 - eta_vol) * displacement_m3_rad * speed_nominal_rad_s / pressure_nominal_pa
+    gain_pa = p_out_pa - p_in_pa
+    return density_kg_m3 * (displacement_m3_rad * speed_rad_s - leak_coefficient * gain_pa)
+
+
+def tank_inlet_pressure(volume_m3, chamber_pressure_pa, density_kg_m3, gravity_m_s2, tank_area_m2, inlet_height_m):
+    """Absolute pressure [Pa] at the tank inlet: gas pressure plus the liquid head above it (section 4.9)."""
+    level_m = volume_m3 / tank_area_m2
+    return chamber_pressure_pa + density_kg_m3 * gravity_m_s2 * (level_m - inlet_height_m)

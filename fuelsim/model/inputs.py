@@ -1,0 +1,146 @@
+"""Input signals on the reference output grid: throttle, motor speed command and its noise (docs/model.md section 5).
+
+The solver integrates interval by interval over the 5 ms grid. Within interval k the deterministic
+parts (motor ramp, throttle) are the straight line between their grid values, and the band-limited
+noise is held, so each interval's input is (value at t_k+, slope). Outputs are sampled
+right-continuously, after each noise update, as the reference logs them.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from fuelsim.errors import ParameterError
+from fuelsim.model import simulink_random
+
+SAMPLE_TIME_S = 0.005
+DURATION_S = 30.0
+N_SAMPLES = 6001  # 0 ... 30 s every 5 ms
+
+# Band-limited white noise blocks of the reference: update period [s] and fixed seed (section 5.2).
+NOISE_FAST_PERIOD_S = 0.01
+NOISE_SLOW_PERIOD_S = 0.1
+LEGACY_SEED_FAST = 12345
+LEGACY_SEED_SLOW = 23456
+
+
+class NoiseMode(enum.StrEnum):
+    """How the motor speed noise is drawn."""
+
+    independent = "independent"  # numpy Generator, a fresh realisation per run
+    legacy = "legacy"  # the reference's generator and fixed seeds: the same sequence in every run
+    off = "off"
+
+
+def time_grid_s() -> np.ndarray:
+    """The reference output grid, 0 to 30 s every 5 ms, computed from integer indices."""
+    return np.arange(N_SAMPLES) * SAMPLE_TIME_S
+
+
+def _samples_per(period_s: float) -> int:
+    return int(round(period_s / SAMPLE_TIME_S))
+
+
+def _first_index_at_or_after(t_s: float) -> int:
+    # Integer index of the first grid point >= t_s, robust to 5.01/0.005 = 1001.9999...
+    return int(np.ceil(t_s / SAMPLE_TIME_S - 1e-9))
+
+
+@dataclass(frozen=True)
+class ThrottleProfile:
+    """A piecewise-linear throttle: breakpoints in s and values in [0, 1], held outside them."""
+
+    times_s: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def __post_init__(self):
+        t, v = np.asarray(self.times_s, float), np.asarray(self.values, float)
+        if t.ndim != 1 or t.size < 1 or t.shape != v.shape:
+            raise ParameterError("throttle profile needs equally many breakpoint times and values")
+        if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+            raise ParameterError("throttle breakpoint times must be finite and strictly increasing")
+        bad = v[(v < 0) | (v > 1) | ~np.isfinite(v)]
+        if bad.size:
+            raise ParameterError(f"throttle value {bad[0]:g} is out of range [0, 1]")
+
+    def sample(self, t_s: np.ndarray) -> np.ndarray:
+        return np.interp(t_s, self.times_s, self.values)
+
+
+# Signal Editor "Pilot Throttle" of the reference (section 5.1).
+REFERENCE_THROTTLE = ThrottleProfile((10.0, 12.0, 15.0, 17.0, 20.0, 30.0), (0.2, 0.2, 0.9, 0.9, 0.3, 0.3))
+
+
+def motor_ramp_rad_s(t_s: np.ndarray, prm: Mapping[str, float]) -> np.ndarray:
+    """Saturated motor ramp: 0 before the start, then rate x (t - start), clamped at the maximum."""
+    ramp = prm["motor_ramp_rate"] * (t_s - prm["motor_ramp_start"])
+    return np.clip(ramp, 0.0, prm["motor_speed_max"])
+
+
+def standard_noise(mode: NoiseMode, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-variance sequences (fast, slow) for the two noise blocks, one value per block sample."""
+    n_fast = (N_SAMPLES - 1) // _samples_per(NOISE_FAST_PERIOD_S) + 1
+    n_slow = (N_SAMPLES - 1) // _samples_per(NOISE_SLOW_PERIOD_S) + 1
+    if mode is NoiseMode.off:
+        return np.zeros(n_fast), np.zeros(n_slow)
+    if mode is NoiseMode.legacy:
+        return (
+            simulink_random.standard_normals(LEGACY_SEED_FAST, n_fast),
+            simulink_random.standard_normals(LEGACY_SEED_SLOW, n_slow),
+        )
+    if rng is None:
+        raise ValueError("independent noise needs a random generator")
+    return rng.standard_normal(n_fast), rng.standard_normal(n_slow)
+
+
+def motor_noise_rad_s(xi_fast: np.ndarray, xi_slow: np.ndarray, prm: Mapping[str, float]) -> np.ndarray:
+    """Noise on every grid point: sqrt(power/Ts) xi per block, zero-order held, switched on at noise_start."""
+    i = np.arange(N_SAMPLES)
+    fast = np.sqrt(prm["noise_power"] / NOISE_FAST_PERIOD_S) * xi_fast[i // _samples_per(NOISE_FAST_PERIOD_S)]
+    slow = np.sqrt(prm["noise_power"] / NOISE_SLOW_PERIOD_S) * xi_slow[i // _samples_per(NOISE_SLOW_PERIOD_S)]
+    on = i >= _first_index_at_or_after(prm["noise_start"])
+    return np.where(on, fast + slow, 0.0)
+
+
+@dataclass(frozen=True)
+class InputTrajectory:
+    """Per-interval inputs for the solver: value just after t_k and slope over [t_k, t_k+1].
+
+    Arrays have one entry per grid point; the last interval (beyond 30 s) only fixes the last sample.
+    """
+
+    speed_rad_s: np.ndarray
+    speed_slope_rad_s2: np.ndarray
+    throttle: np.ndarray
+    throttle_slope_1_s: np.ndarray
+
+    def as_matrix(self) -> np.ndarray:
+        """(4, n_samples) matrix: the rows the solver's interval map consumes."""
+        return np.vstack([self.speed_rad_s, self.speed_slope_rad_s2, self.throttle, self.throttle_slope_1_s])
+
+
+def _secant_slopes(values: np.ndarray) -> np.ndarray:
+    slopes = np.zeros_like(values)
+    slopes[:-1] = np.diff(values) / SAMPLE_TIME_S
+    return slopes
+
+
+def build_inputs(
+    prm: Mapping[str, float],
+    noise: tuple[np.ndarray, np.ndarray],
+    throttle: ThrottleProfile = REFERENCE_THROTTLE,
+) -> InputTrajectory:
+    """Inputs of one run from its parameters, its unit noise sequences and the throttle profile."""
+    t = time_grid_s()
+    ramp = motor_ramp_rad_s(t, prm)
+    theta = throttle.sample(t)
+    return InputTrajectory(
+        speed_rad_s=ramp + motor_noise_rad_s(*noise, prm),
+        speed_slope_rad_s2=_secant_slopes(ramp),
+        throttle=theta,
+        throttle_slope_1_s=_secant_slopes(theta),
+    )

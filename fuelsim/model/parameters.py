@@ -1,0 +1,166 @@
+"""The parameter registry: every number of the model, named, with unit, default, range and source.
+
+Values never live inside component code (docs/model.md section 2). A `ParameterSet` is an immutable
+mapping from names to values in the registry's units; faults, per-run draws and `--set` each return a
+new set, so nothing leaks from one run into the next.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+
+from fuelsim.errors import ParameterError
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One named constant of the model or of its inputs.
+
+    `role` is "model" for entries of the DAE parameter vector p and "input" for numbers that shape the
+    input signals (motor ramp, noise). `drawn` marks the values drawn afresh for every run.
+    """
+
+    name: str
+    unit: str
+    default: float
+    lower: float
+    upper: float
+    description: str
+    section: str
+    role: str = "model"
+    drawn: bool = False
+
+    def check(self, value: float) -> float:
+        """Return `value` as float, or raise ParameterError naming the value and the allowed range."""
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{self.name}: {value!r} is not a number") from None
+        if not math.isfinite(value) or not (self.lower <= value <= self.upper):
+            raise ParameterError(
+                f"{self.name}={value:g} {self.unit} is out of range [{self.lower:g}, {self.upper:g}] {self.unit}"
+            )
+        return value
+
+
+def _p(name, unit, default, lower, upper, description, section, role="model", drawn=False):
+    return Parameter(name, unit, default, lower, upper, description, section, role, drawn)
+
+
+# Order matters: it is the order of the DAE parameter vector p. Sections refer to docs/model.md.
+PARAMETERS: tuple[Parameter, ...] = (
+    # Fluid (Isothermal Liquid Properties block)
+    _p("liquid_density", "kg/m^3", 784.0, 500.0, 1200.0, "liquid density at p_atm, no air", "3"),
+    _p("bulk_modulus", "Pa", 1.5e9, 1e8, 1e10, "isothermal liquid bulk modulus", "3"),
+    _p("kinematic_viscosity", "m^2/s", 9.6e-7, 1e-8, 1e-4, "kinematic viscosity (constant)", "3"),
+    _p("atmospheric_pressure", "Pa", 101325.0, 5e4, 1.2e5, "atmospheric pressure (absolute)", "3"),
+    _p("air_fraction", "1", 0.005, 0.0, 0.5, "entrained air volume fraction at p_atm", "3"),
+    _p("air_polytropic_index", "1", 1.0, 1.0, 1.4, "polytropic index of the entrained air", "3"),
+    _p("air_density", "kg/m^3", 1.225, 0.1, 10.0, "air density at p_atm", "3"),
+    _p("min_pressure", "Pa", 1.0, 0.0, 1e4, "lower guard on pressure in the density law", "3"),
+    _p("gravity", "m/s^2", 9.81, 9.0, 10.0, "gravitational acceleration", "4.9"),
+    # Orifice law
+    _p("critical_reynolds", "1", 150.0, 1.0, 1e4, "laminar/turbulent transition Reynolds number", "4.1"),
+    _p("discharge_coefficient", "1", 0.64, 0.1, 1.0, "C_d of FMU, shut-off and valves", "4.1"),
+    # Pump (Fixed-Displacement Pump (IL), analytical)
+    _p("pump_displacement", "m^3/rev", 40.7e-6, 1e-6, 2e-4, "pump displacement per revolution", "4.3"),
+    _p("pump_speed_nominal", "rad/s", 628.32, 1.0, 5000.0, "nominal shaft speed", "4.3"),
+    _p("pump_pressure_nominal", "Pa", 1.55e6, 1e4, 1e8, "nominal pressure gain", "4.3"),
+    _p("pump_eta_vol", "1", 0.9093, 0.5, 1.0, "volumetric efficiency at nominal", "4.3", drawn=True),
+    # Bypass valve (pressure-differential relief valve, P -> T)
+    _p("bypass_set_pressure", "Pa", 6.7e6, 1e5, 5e7, "bypass set pressure differential", "4.6"),
+    _p("bypass_pressure_range", "Pa", 3.45e5, 1e3, 1e7, "bypass regulation range", "4.6"),
+    _p("bypass_area_max", "m^2", 157e-6, 1e-7, 1e-3, "bypass open area (healthy 157 mm^2)", "4.6"),
+    _p("bypass_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "bypass closed (leakage) area", "4.6"),
+    _p("bypass_smoothing", "1", 0.01, 0.0, 1.0, "bypass opening smoothing factor", "4.2"),
+    # Pressure-relief valve (P -> ATM)
+    _p("prv_set_pressure", "Pa", 2.0e7, 1e5, 1e8, "PRV set pressure differential", "4.6"),
+    _p("prv_pressure_range", "Pa", 1e5, 1e3, 1e7, "PRV regulation range", "4.6"),
+    _p("prv_area_max", "m^2", 1e-4, 1e-7, 1e-3, "PRV open area", "4.6"),
+    _p("prv_leak_area", "m^2", 1e-8, 1e-12, 1e-4, "PRV closed (leakage) area", "4.6"),
+    _p("prv_smoothing", "1", 0.01, 0.0, 1.0, "PRV opening smoothing factor", "4.2"),
+    # Fuel metering unit (variable orifice, linear)
+    _p("fmu_area_max", "m^2", 1e-4, 1e-7, 1e-3, "FMU open area", "4.5"),
+    _p("fmu_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "FMU closed (leakage) area", "4.5"),
+    _p("fmu_stroke", "m", 1e-3, 1e-6, 1.0, "FMU travel from closed to open", "4.5"),
+    _p("fmu_smoothing", "1", 0.1, 0.0, 1.0, "FMU opening smoothing factor", "4.2"),
+    _p("fmu_position_per_throttle", "m", 1e-3, 1e-6, 1.0, "FMU spool position at throttle 1", "4.5"),
+    # Shut-off valve (variable orifice, held open)
+    _p("sov_area_max", "m^2", 1e-4, 1e-7, 1e-3, "shut-off valve open area", "4.5"),
+    _p("sov_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "shut-off valve closed area", "4.5"),
+    _p("sov_stroke", "m", 1e-3, 1e-6, 1.0, "shut-off valve travel", "4.5"),
+    _p("sov_smoothing", "1", 0.05, 0.0, 1.0, "shut-off valve smoothing factor", "4.2"),
+    _p("sov_position", "m", 1.0, 0.0, 10.0, "shut-off valve position command", "4.5"),
+    # Injector nozzle (constant orifice)
+    _p("injector_area", "m^2", 24.8427e-6, 1e-6, 1e-4, "injector nozzle area", "4.4", drawn=True),
+    _p("injector_discharge_coefficient", "1", 0.7, 0.1, 1.0, "injector C_d", "4.4"),
+    # Check valve (pressure-differential, C -> TI)
+    _p("cv_crack_pressure", "Pa", 1e5, 0.0, 1e7, "check valve cracking pressure differential", "4.7"),
+    _p("cv_open_pressure", "Pa", 3e5, 1.0, 1e7, "check valve fully-open pressure differential", "4.7"),
+    _p("cv_area_max", "m^2", 1e-4, 1e-7, 1e-3, "check valve open area", "4.7"),
+    _p("cv_leak_area", "m^2", 1e-10, 1e-14, 1e-5, "check valve closed area", "4.7"),
+    _p("cv_smoothing", "1", 0.01, 0.0, 1.0, "check valve opening smoothing factor", "4.2"),
+    # Combustion chamber tank and boost reservoir
+    _p("chamber_pressure", "Pa", 1.27502e6, 2e5, 5e6, "combustion tank pressure (absolute)", "4.9", drawn=True),
+    _p("tank_area", "m^2", 1.0, 1e-3, 100.0, "tank cross-section", "4.9"),
+    _p("tank_inlet_height", "m", 0.1, 0.0, 10.0, "tank inlet height above the bottom", "4.9"),
+    _p("tank_level_initial", "m", 5.0, 0.2, 10.0, "initial liquid level (sets V(0))", "4.9"),
+    _p("boost_pressure", "Pa", 2e5, 1.1e5, 2e6, "boost reservoir pressure (absolute)", "4.8"),
+    # Inputs: motor speed command and its noise
+    _p("motor_ramp_start", "s", 5.0, 0.0, 30.0, "motor ramp start time", "5.2", role="input"),
+    _p("motor_ramp_rate", "rad/s^2", 500.0, 1.0, 1e5, "motor ramp rate", "5.2", role="input"),
+    _p("motor_speed_max", "rad/s", 628.32, 0.0, 2000.0, "motor speed saturation", "5.2", role="input"),
+    _p("noise_start", "s", 5.01, 0.0, 30.0, "noise switch-on time", "5.2", role="input"),
+    _p("noise_power", "(rad/s)^2*s", 0.05, 0.0, 10.0, "band-limited white noise power", "5.2", role="input"),
+)
+
+BY_NAME: Mapping[str, Parameter] = MappingProxyType({p.name: p for p in PARAMETERS})
+MODEL_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.role == "model")
+INPUT_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.role == "input")
+
+
+def lookup(name: str) -> Parameter:
+    """The registry entry `name`, or ParameterError listing the known names."""
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise ParameterError(f"unknown parameter {name!r}; known: {', '.join(BY_NAME)}") from None
+
+
+class ParameterSet(Mapping[str, float]):
+    """An immutable, validated assignment of a value to every registered parameter."""
+
+    __slots__ = ("_values",)
+
+    def __init__(self, overrides: Mapping[str, float] | None = None):
+        values = {p.name: p.default for p in PARAMETERS}
+        for name, value in (overrides or {}).items():
+            values[name] = lookup(name).check(value)
+        self._values = MappingProxyType(values)
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __repr__(self) -> str:
+        changed = {k: v for k, v in self._values.items() if v != BY_NAME[k].default}
+        return f"ParameterSet({changed})"
+
+    def with_values(self, **overrides: float) -> ParameterSet:
+        """A new set with `overrides` applied; this one is unchanged."""
+        return ParameterSet({**self._values, **overrides})
+
+    def model_vector(self) -> list[float]:
+        """The DAE parameter vector p, in registry order."""
+        return [self._values[p.name] for p in MODEL_PARAMETERS]
+
+
+DEFAULTS = ParameterSet()

@@ -1,0 +1,97 @@
+"""Planning and simulating the runs of a dataset (docs/model.md section 8).
+
+A run is fully determined by the dataset seed and its index: the run seed is derived from both, and
+the run's own generator draws first the four normals of the parameter draws, then the noise. So any
+run can be recomputed alone, in any order, on any worker, with the same bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from fuelsim.errors import ParameterError, SolverError
+from fuelsim.faults.catalogue import HEALTHY, Fault
+from fuelsim.model import inputs as inp
+from fuelsim.model.parameters import BY_NAME, PARAMETERS, ParameterSet, lookup
+from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS, draw_values
+from fuelsim.solver.idas import IdasSolver
+
+DEFAULT_HEALTHY_RUNS = 50  # the reference's fault files start with 50 healthy runs
+
+
+def run_seed(dataset_seed: int, run_index: int) -> np.uint64:
+    """The seed of run `run_index`, derived from the dataset seed (independent streams per run)."""
+    state = np.random.SeedSequence([int(dataset_seed), int(run_index)]).generate_state(1, dtype=np.uint64)
+    return state[0]
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything one run needs: its index, seed, fault, parameter values and noise mode."""
+
+    index: int
+    seed: np.uint64
+    fault: Fault
+    parameters: ParameterSet
+    noise: inp.NoiseMode
+
+
+def recorded_parameter_names(fault: Fault, fixed: Mapping[str, float]) -> tuple[str, ...]:
+    """Parameters stored per run: the drawn ones, the fault's and the user's fixed ones, in registry order."""
+    names = {d.parameter for d in REFERENCE_DRAWS + fault.draws} | set(fault.parameters) | set(fixed)
+    return tuple(p.name for p in PARAMETERS if p.name in names)
+
+
+def check_fixed(fixed: Mapping[str, float]) -> dict[str, float]:
+    """Validate `--set` values against the registry (names and ranges)."""
+    return {name: lookup(name).check(value) for name, value in fixed.items()}
+
+
+def plan_run(
+    index: int,
+    dataset_seed: int,
+    fault: Fault,
+    healthy_runs: int,
+    fixed: Mapping[str, float],
+    noise: inp.NoiseMode,
+) -> RunPlan:
+    """The plan of run `index`: healthy for the first `healthy_runs` runs, `fault` after them."""
+    seed = run_seed(dataset_seed, index)
+    active = fault if index >= healthy_runs else HEALTHY
+    normals = np.random.default_rng(int(seed)).standard_normal(NORMALS_PER_RUN)
+    values = draw_values(REFERENCE_DRAWS + active.draws, normals)
+    values.update(active.parameters)
+    values.update(fixed)
+    try:
+        parameters = ParameterSet(values)
+    except ParameterError as exc:
+        raise ParameterError(f"run {index} (seed {seed}): {exc}") from None
+    return RunPlan(index, seed, active, parameters, noise)
+
+
+def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile = inp.REFERENCE_THROTTLE) -> inp.InputTrajectory:
+    """The run's input signals; the noise continues the run's generator after the parameter draws."""
+    rng = np.random.default_rng(int(plan.seed))
+    rng.standard_normal(NORMALS_PER_RUN)
+    return inp.build_inputs(plan.parameters, inp.standard_noise(plan.noise, rng), throttle)
+
+
+def simulate_run(plan: RunPlan, solver: IdasSolver) -> np.ndarray:
+    """Logged signals (n_samples, 13) of one run, after its fault's sensor transform."""
+    try:
+        trajectory = solver.simulate(np.array(plan.parameters.model_vector()), run_inputs(plan))
+    except SolverError as exc:
+        changed = ", ".join(f"{k}={v:g}" for k, v in plan.parameters.items() if v != BY_NAME[k].default)
+        raise SolverError(f"run {plan.index} (seed {plan.seed}, fault {plan.fault.name}; {changed}): {exc}") from None
+    return plan.fault.apply_to_signals(trajectory.signals)
+
+
+def parameter_row(plan: RunPlan, names: tuple[str, ...]) -> np.ndarray:
+    return np.array([plan.parameters[n] for n in names], dtype=float)
+
+
+def parameter_units(names: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(BY_NAME[n].unit for n in names)

@@ -1,0 +1,142 @@
+"""SUNDIALS IDAS through CasADi: the integrator of record (docs/model.md section 6.4).
+
+The 30 s run is integrated interval by interval on the 5 ms output grid, restarting IDAS at every
+interval because the held motor noise jumps there and enters the algebraic equations. Each restart
+first solves the network for consistent pressures with a full Newton rootfinder warm-started from
+the previous interval's end (IDACalcIC's line search alone fails across the valve kinks), then lets
+IDAS integrate the tank volume. The value at each interval start, after the input jump, is the
+sample: right-continuous, as the reference logs it. One CasADi map (`mapaccum`) over all intervals
+is built once per option set and reused for every run.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fuelsim.errors import ParameterError, SolverError
+from fuelsim.model.circuit import Circuit, build_circuit
+from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
+
+# Newton tolerance on the node mass balances for the consistent pressures at each restart [g/s].
+CONSISTENCY_TOL_G_S = 1e-9
+CONSISTENCY_MAX_ITER = 50
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """IDAS tolerances. atol applies to the scaled unknowns: tank volume in m^3, pressure drops in bar."""
+
+    rtol: float = 1e-4
+    atol: float = 1e-6
+
+    def __post_init__(self):
+        for name, value, lower, upper in (("rtol", self.rtol, 1e-12, 1e-2), ("atol", self.atol, 1e-14, 1e-2)):
+            if not (lower <= value <= upper):
+                raise ParameterError(f"{name}={value:g} is out of range [{lower:g}, {upper:g}]")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One run on the output grid: state, algebraic unknowns and the 13 logged signals."""
+
+    state: np.ndarray  # (n_samples, 1), tank volume [m^3]
+    algebraic: np.ndarray  # (n_samples, 4), scaled pressure drops [bar]
+    signals: np.ndarray  # (n_samples, 13), section 7 units
+
+
+class IdasSolver:
+    """A reusable IDAS simulation of the circuit over the reference grid."""
+
+    name = "idas"
+
+    def __init__(self, circuit: Circuit, options: SolverOptions):
+        self.circuit = circuit
+        self.options = options
+        t = ca.SX.sym("t")
+        w = ca.SX.sym("w", 4)  # speed, speed slope, throttle, throttle slope of the interval
+        u_of_t = ca.vertcat(w[0] + w[1] * t, w[2] + w[3] * t)
+        ode, alg = circuit.dae(circuit.x, circuit.z, u_of_t, circuit.p)
+        dae = {"x": circuit.x, "z": circuit.z, "p": ca.vertcat(w, circuit.p), "t": t, "ode": ode, "alg": alg}
+        integrator = ca.integrator(
+            "interval",
+            "idas",
+            dae,
+            0.0,
+            [0.0, SAMPLE_TIME_S],
+            {
+                "calc_ic": True,
+                "reltol": options.rtol,
+                "abstol": options.atol,
+                # The pressures have no dynamics of their own: Newton sets them at every step. Keeping
+                # them out of the error test stops IDAS from driving the step to zero at valve kinks.
+                "suppress_algebraic": True,
+                "disable_internal_warnings": True,
+            },
+        )
+        residual = ca.Function("residual", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
+        consistent = ca.rootfinder(
+            "consistent",
+            "newton",
+            residual,
+            {"abstol": CONSISTENCY_TOL_G_S, "max_iter": CONSISTENCY_MAX_ITER, "error_on_fail": True},
+        )
+        xz = ca.MX.sym("xz", 1 + circuit.z.numel())
+        wk = ca.MX.sym("w", 4)
+        p = ca.MX.sym("p", circuit.p.numel())
+        x0, z_guess = xz[0], xz[1:]
+        u0 = wk[[0, 2]]
+        z_start = consistent(z_guess, ca.vertcat(x0, u0, p))
+        r = integrator(x0=x0, z0=z_start, p=ca.vertcat(wk, p))
+        z0 = r["zf"][:, 0]
+        self.step = ca.Function(
+            "step",
+            [xz, wk, p],
+            [ca.vertcat(r["xf"][:, 1], r["zf"][:, 1]), ca.vertcat(x0, z0), circuit.signals(x0, z0, u0, p)],
+            ["xz", "w", "p"],
+            ["xz_end", "xz_sample", "y"],
+        )
+        self.run = self.step.mapaccum("run", N_SAMPLES, [0], [0])
+
+    def initial_guess(self, p: np.ndarray) -> np.ndarray:
+        """x(0) from the parameters and pressures all at the boost node (pump at rest)."""
+        x0 = np.asarray(self.circuit.initial_state(p)).ravel()
+        return np.concatenate([x0, np.zeros(self.circuit.z.numel())])
+
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
+        """Integrate one run; SolverError names the time reached if IDAS or the Newton solve fails."""
+        p = np.asarray(p, dtype=float)
+        w = inputs.as_matrix()
+        try:
+            _, samples, signals = self.run(self.initial_guess(p), w, p)
+        except RuntimeError as exc:
+            raise SolverError(f"IDAS failed at t = {self._time_of_failure(p, w):.3f} s ({_reason(exc)})") from None
+        samples = np.asarray(samples).T
+        return Trajectory(state=samples[:, :1], algebraic=samples[:, 1:], signals=np.asarray(signals).T)
+
+    def _time_of_failure(self, p: np.ndarray, w: np.ndarray) -> float:
+        """Replay the run interval by interval to find where it fails (only after a failure)."""
+        xz = self.initial_guess(p)
+        for k in range(w.shape[1]):
+            try:
+                xz = np.asarray(self.step(xz, w[:, k], p)[0]).ravel()
+            except RuntimeError:
+                return k * SAMPLE_TIME_S
+        return float("nan")
+
+
+def _reason(exc: Exception) -> str:
+    for marker in ("IDA_", "rootfinder", "Newton"):
+        for line in str(exc).splitlines():
+            if marker in line:
+                return line.strip()[-160:]
+    return str(exc).splitlines()[-1][-160:]
+
+
+@functools.lru_cache(maxsize=8)
+def idas_solver(options: SolverOptions = SolverOptions()) -> IdasSolver:
+    """The IDAS solver for `options`, built once per process and reused for every run."""
+    return IdasSolver(build_circuit(), options)
