@@ -16,7 +16,6 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-from rich.table import Table
 
 from fuelsim.errors import FuelsimError, ParameterError
 
@@ -27,12 +26,11 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-out = Console()
 err = Console(stderr=True)
 
 
 def _fail(message: str, code: int = 2) -> typer.Exit:
-    err.print(f"error: {message}", markup=False, highlight=False)
+    typer.echo(f"error: {message}", err=True)
     return typer.Exit(code)
 
 
@@ -49,6 +47,13 @@ def cli_errors(command):
             raise _fail("interrupted; no dataset was written", 130) from None
 
     return wrapper
+
+
+def _print_table(headers, rows) -> None:
+    """Plain aligned columns: readable in a terminal, greppable in a pipe."""
+    widths = [max(len(str(c)) for c in column) for column in zip(headers, *rows, strict=True)]
+    for line in [headers, *rows]:
+        typer.echo("  ".join(str(c).ljust(w) for c, w in zip(line, widths, strict=True)).rstrip())
 
 
 def parse_assignments(items: list[str]) -> dict[str, float]:
@@ -126,7 +131,7 @@ def run(
         written = api.generate_dataset(
             request, path, overwrite=overwrite, command_line=command_line, progress=lambda n: bar.advance(task, n)
         )
-    out.print(f"wrote {written} ({request.runs} runs, fault {request.fault.name})", markup=False, highlight=False)
+    typer.echo(f"wrote {written} ({request.runs} runs, fault {request.fault.name})")
 
 
 @app.command()
@@ -135,10 +140,8 @@ def faults() -> None:
     """The fault catalogue: id, name, faulty component and what changes."""
     from fuelsim import api
 
-    table = Table("id", "name", "component", "change")
-    for row in api.fault_table():
-        table.add_row(*(str(row[k]) for k in ("id", "name", "component", "change")))
-    out.print(table)
+    keys = ("id", "name", "component", "change")
+    _print_table(keys, [[str(row[k]) for k in keys] for row in api.fault_table()])
 
 
 @app.command()
@@ -147,17 +150,18 @@ def params() -> None:
     """Every parameter with unit, default, range and whether it is drawn per run."""
     from fuelsim import api
 
-    table = Table("name", "unit", "default", "range", "drawn", "description")
-    for row in api.parameter_table():
-        table.add_row(
+    rows = [
+        [
             str(row["name"]),
             str(row["unit"]),
             f"{row['default']:g}",
             f"[{row['lower']:g}, {row['upper']:g}]",
             "yes" if row["drawn"] else "",
-            f"{row['description']} (model.md {row['section']})",
-        )
-    out.print(table)
+            f"{row['description']} (docs/model.md {row['section']})",
+        ]
+        for row in api.parameter_table()
+    ]
+    _print_table(("name", "unit", "default", "range", "drawn", "description"), rows)
 
 
 @app.command()
@@ -182,7 +186,7 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
         "parameters  " + ", ".join(f"{n} [{u}]" for n, u in summary["parameters"]),
         f"created     {attrs['created_utc']} by: {attrs['command_line']}",
     ]
-    out.print("\n".join(lines), markup=False, highlight=False)
+    typer.echo("\n".join(lines))
 
 
 def main() -> None:

@@ -134,6 +134,13 @@ class DatasetWriter:
             self.abort()
 
 
+def _plain(value):
+    """An attribute as a plain Python value (numpy scalars and bytes unwrapped) for messages."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    return value.decode() if isinstance(value, bytes) else value
+
+
 def _require(condition: bool, message: str) -> None:
     if not condition:
         raise SchemaError(message)
@@ -151,9 +158,9 @@ def names_and_units(dataset: h5py.Dataset) -> list[tuple[str, str]]:
 def validate(f: h5py.File) -> None:
     """Raise SchemaError unless `f` is a complete fuelsim dataset of this schema version."""
     name = f.filename
-    schema = f.attrs.get("schema")
+    schema = _plain(f.attrs.get("schema"))
     _require(schema == SCHEMA_NAME, f"{name}: not a fuelsim dataset (schema attribute {schema!r})")
-    version = f.attrs.get("schema_version")
+    version = _plain(f.attrs.get("schema_version"))
     _require(version == SCHEMA_VERSION, f"{name}: schema version {version!r}, this fuelsim reads {SCHEMA_VERSION}")
     _require(bool(f.attrs.get("complete")), f"{name}: incomplete dataset (the run that wrote it did not finish)")
     for key in (

@@ -1,0 +1,55 @@
+"""Shared fixtures: one IDAS solver per session and a cache of simulated reference cases."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from reference_values import SAVED_PARAMETERS  # noqa: E402
+
+from fuelsim.faults.catalogue import get_fault  # noqa: E402
+from fuelsim.model.circuit import SIGNAL_NAMES  # noqa: E402
+from fuelsim.model.inputs import NoiseMode  # noqa: E402
+from fuelsim.runs import plan_run, run_inputs  # noqa: E402
+from fuelsim.solver.idas import SolverOptions, idas_solver  # noqa: E402
+
+# The reference's parameter faults with the values their table uses (F4 at eta_vol = 0.80).
+PARAMETER_FAULTS = {
+    "pump_leakage": {"pump_eta_vol": 0.80},
+    "pump_displacement": {},
+    "prv_leakage": {},
+    "fmu_orifice": {},
+    "bypass_orifice": {},
+    "high_boost_pressure": {},
+}
+
+
+@functools.lru_cache(maxsize=64)
+def _simulate(fault: str, fixed: tuple, noise: str, seed: int, rtol: float, atol: float):
+    plan = plan_run(0, seed, get_fault(fault), 0, dict(fixed), NoiseMode(noise))
+    solver = idas_solver(SolverOptions(rtol=rtol, atol=atol))
+    inputs = run_inputs(plan)
+    p = np.array(plan.parameters.model_vector())
+    trajectory = solver.simulate(p, inputs)
+    return plan, inputs, p, trajectory
+
+
+def simulate_case(fault: str = "healthy", noise: str = "off", seed: int = 0, rtol=1e-4, atol=1e-6, **fixed):
+    """(plan, inputs, p, trajectory) of one faulty run with the spec's saved parameters unless overridden."""
+    values = {**SAVED_PARAMETERS, **PARAMETER_FAULTS.get(fault, {}), **fixed}
+    return _simulate(fault, tuple(sorted(values.items())), noise, seed, rtol, atol)
+
+
+def column(signals: np.ndarray, name: str) -> np.ndarray:
+    return signals[:, SIGNAL_NAMES.index(name)]
+
+
+@pytest.fixture(scope="session")
+def healthy_case():
+    return simulate_case("healthy")

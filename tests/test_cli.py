@@ -1,0 +1,133 @@
+"""The command line: datasets from `fuelsim run`, the tables, and one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+from reference_values import TABLE_A, TABLE_C
+from typer.testing import CliRunner
+
+from fuelsim.cli import app
+from fuelsim.data_schema import v1
+
+SAVED = ["--set", "pump_eta_vol=0.9093", "--set", "injector_area=2.48427e-5", "--set", "chamber_pressure=1.27502e6"]
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_acceptance_command_reproduces_table_a(tmp_path):
+    out = tmp_path / "h.h5"
+    result = invoke("run", "--fault", "healthy", "--runs", 1, "--no-noise", *SAVED, "--out", out)
+    assert result.exit_code == 0, result.output
+    d = v1.read_dataset(out)
+    for theta, t in ((0.2, 10), (0.9, 16), (0.3, 25)):
+        np.testing.assert_allclose(d.signals[0, t * 200, :11], TABLE_A[theta], rtol=1e-3)
+    assert d.attrs["noise"] == "off" and d.attrs["fault"] == "healthy"
+    assert d.param_names == ["pump_eta_vol", "injector_area", "chamber_pressure"]
+    np.testing.assert_array_equal(d.params[0], [0.9093, 2.48427e-5, 1.27502e6])
+
+
+def test_fault_dataset_composition_and_labels(tmp_path):
+    out = tmp_path / "f.h5"
+    result = invoke("run", "--fault", "fmu_orifice", "--runs", 3, "--healthy-runs", 1, "--seed", 4, "--out", out)
+    assert result.exit_code == 0, result.output
+    d = v1.read_dataset(out)
+    assert list(d.fault_id) == [0, 7, 7] and d.fault_name == ["healthy", "fmu_orifice", "fmu_orifice"]
+    assert d.health[0].all() and not d.health[1, 4] and d.health[1].sum() == 6
+    assert "fmu_area_max" in d.param_names
+    k = d.param_names.index("fmu_area_max")
+    np.testing.assert_array_equal(d.params[:, k], [1e-4, 50e-6, 50e-6])
+    # UID phases at the reference's 1-based rows 1002, 1240 and 2403, 3002, 3402, 4002.
+    assert d.uid1[1000] == "idle" and d.uid1[1001] == "ramp up" and d.uid1[1239] == "running"
+    assert [d.uid2[i] for i in (2401, 2402, 3001, 3401, 4001)] == [
+        "slow1", "accelerating", "fast", "decelerating", "slow2"]  # fmt: skip
+    assert d.signals.shape == (3, 6001, 13) and np.isfinite(d.signals).all()
+    info = invoke("info", out)
+    assert info.exit_code == 0 and "fmu_orifice (id 7)" in info.output and "healthy: 1" in info.output
+
+
+def test_set_overrides_the_fault_value(tmp_path):
+    out = tmp_path / "b.h5"
+    args = ("run", "--fault", "bypass_orifice", "--runs", 1, "--healthy-runs", 0, "--no-noise", *SAVED)
+    assert invoke(*args, "--out", out).exit_code == 0
+    y = v1.read_dataset(out).signals[0, 2000, :11]
+    np.testing.assert_allclose(y, TABLE_C["bypass_orifice"], rtol=1e-3)
+    out2 = tmp_path / "b2.h5"
+    assert invoke(*args, "--set", "bypass_area_max=157e-6", "--out", out2).exit_code == 0
+    np.testing.assert_allclose(v1.read_dataset(out2).signals[0, 2000, :11], TABLE_A[0.2], rtol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--fault", "pump_leak"), "unknown fault 'pump_leak'"),
+        (("--runs", "0"), r"runs=0 is out of range \[1, 1000000\]"),
+        (("--set", "no_such=1"), "unknown parameter 'no_such'"),
+        (("--set", "pump_eta_vol=2"), r"pump_eta_vol=2 1 is out of range \[0.5, 1\]"),
+        (("--set", "pump_eta_vol"), "--set expects NAME=VALUE"),
+        (("--set", "pump_eta_vol=__import__('os')"), "is not a number"),
+        (("--noise", "loud"), "--noise 'loud' is not one of"),
+        (("--noise", "legacy", "--no-noise"), "--no-noise conflicts"),
+        (("--healthy-runs", "5"), r"healthy-runs=5 is out of range \[0, 2\]"),
+        (("--rtol", "0.5"), r"rtol=0.5 is out of range"),
+        (("--seed", "-1"), "seed=-1 is out of range"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_leaves_no_file(tmp_path, args, message):
+    out = tmp_path / "x.h5"
+    result = invoke("run", "--runs", 2, *args, "--out", out)
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+    assert re.search(message, lines[0]), lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_and_unwritable_path(tmp_path):
+    out = tmp_path / "x.h5"
+    out.write_bytes(b"precious")
+    result = invoke("run", "--runs", 1, "--out", out)
+    assert result.exit_code == 2 and "exists; pass --overwrite" in result.output
+    assert out.read_bytes() == b"precious"
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    result = invoke("run", "--runs", 1, "--out", blocker / "x.h5")
+    assert result.exit_code == 2 and "cannot create folder" in result.output
+
+
+def test_info_rejects_a_non_dataset(tmp_path):
+    bad = tmp_path / "bad.h5"
+    with h5py.File(bad, "w") as f:
+        f.attrs["schema"] = "something-else"
+    result = invoke("info", bad)
+    assert result.exit_code == 2 and "not a fuelsim dataset" in result.output and "Traceback" not in result.output
+    assert invoke("info", tmp_path / "none.h5").exit_code == 2
+
+
+def test_tables():
+    faults = invoke("faults")
+    assert faults.exit_code == 0
+    for name in ("healthy", "white_noise", "pump_leakage", "high_boost_pressure", "bypass_valve"):
+        assert name in faults.output
+    params = CliRunner().invoke(app, ["params"], terminal_width=250)
+    assert params.exit_code == 0
+    for name in ("pump_eta_vol", "pump_displacement", "m^3/rev", "chamber_pressure", "noise_power", "yes"):
+        assert name in params.output
+
+
+def test_console_script_exit_code_and_message(tmp_path):
+    exe = os.path.join(os.path.dirname(sys.executable), "fuelsim")
+    result = subprocess.run([exe, "run", "--fault", "nope", "--out", str(tmp_path / "x.h5")],
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr.startswith("error: unknown fault 'nope'") and "Traceback" not in result.stderr
+    assert not any(tmp_path.iterdir())
