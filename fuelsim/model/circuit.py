@@ -2,8 +2,9 @@
 
     x' = f(x, z, u, p),   0 = g(x, z, u, p)
 
-x = tank liquid volume [m^3]; z = absolute pressures of nodes P, F, S, C in MPa (scaled so IDAS sees
-unknowns of order one); u = (motor speed [rad/s], throttle [1]); p = every model parameter of the
+x = tank liquid volume [m^3]; z = pressure drops across the pump and the three series orifices in bar,
+(p_P - p_T, p_P - p_F, p_F - p_S, p_S - p_C): near zero when no fuel flows, so the solver's absolute
+tolerance, not a fraction of the ~2 bar line pressure, governs them; u = (motor speed [rad/s], throttle [1]); p = every model parameter of the
 registry, in registry order. g is the mass balance of each node in g/s. `build_circuit()` returns a
 frozen `Circuit` whose CasADi functions have fixed signatures; fault modes and per-run draws are
 values of p, never another model.
@@ -25,8 +26,8 @@ MASS_FLOW_SCALE_KG_S = 1e-3  # g is the node mass balance in g/s
 
 STATE_NAMES = ("tank_volume",)
 STATE_UNITS = ("m^3",)
-ALGEBRAIC_NAMES = ("p_P", "p_F", "p_S", "p_C")
-ALGEBRAIC_UNITS = ("MPa",) * 4
+ALGEBRAIC_NAMES = ("dp_pump", "dp_fmu", "dp_sov", "dp_injector")
+ALGEBRAIC_UNITS = ("bar",) * 4
 INPUT_NAMES = ("motor_speed", "throttle")
 INPUT_UNITS = ("rad/s", "1")
 BRANCH_NAMES = ("pump", "bypass", "prv", "fmu", "sov", "injector", "check_valve")

@@ -1,6 +1,6 @@
 """The parameter registry: every number of the model, named, with unit, default, range and source.
 
-Values never live inside component code (docs/model.md section 2). A `ParameterSet` is an immutable
+Values never live inside component code (docs/model.md section 4, parameter table). A `ParameterSet` is an immutable
 mapping from names to values in the registry's units; faults, per-run draws and `--set` each return a
 new set, so nothing leaks from one run into the next.
 """
