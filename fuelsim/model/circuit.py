@@ -2,12 +2,12 @@
 
     x' = f(x, z, u, p),   0 = g(x, z, u, p)
 
-x = tank liquid volume [m^3]; z = pressure drops across the pump and the three series orifices in bar,
-(p_P - p_T, p_P - p_F, p_F - p_S, p_S - p_C): near zero when no fuel flows, so the solver's absolute
-tolerance, not a fraction of the ~2 bar line pressure, governs them; u = (motor speed [rad/s], throttle [1]); p = every model parameter of the
-registry, in registry order. g is the mass balance of each node in g/s. `build_circuit()` returns a
-frozen `Circuit` whose CasADi functions have fixed signatures; fault modes and per-run draws are
-values of p, never another model.
+x = tank liquid volume [m^3]; z = pressure drops across the pump and the three series orifices in
+bar, (p_P - p_T, p_P - p_F, p_F - p_S, p_S - p_C): near zero when no fuel flows, so the solver's
+absolute tolerance, not a fraction of the ~2 bar line pressure, governs them; u = (motor speed
+[rad/s], throttle [1]); p = every model parameter of the registry, in registry order. g is the mass
+balance of each node in g/s. `build_circuit()` returns a frozen `Circuit` whose CasADi functions
+have fixed signatures; fault modes and per-run draws are values of p, never another model.
 """
 
 from __future__ import annotations

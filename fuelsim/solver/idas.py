@@ -5,13 +5,16 @@ interval because the held motor noise jumps there and enters the algebraic equat
 first solves the network for consistent pressures with a full Newton rootfinder warm-started from
 the previous interval's end (IDACalcIC's line search alone fails across the valve kinks), then lets
 IDAS integrate the tank volume. The value at each interval start, after the input jump, is the
-sample: right-continuous, as the reference logs it. One CasADi map (`mapaccum`) over all intervals
-is built once per option set and reused for every run.
+sample: right-continuous, as the reference logs it. CasADi maps (`mapaccum`) over blocks of intervals
+are built once per option set and reused for every run.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+import sys
 from dataclasses import dataclass
 
 import casadi as ca
@@ -24,6 +27,10 @@ from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 # Newton tolerance on the node mass balances for the consistent pressures at each restart [g/s].
 CONSISTENCY_TOL_G_S = 1e-9
 CONSISTENCY_MAX_ITER = 50
+# First IDAS step of the fast path: a fifth of the interval. The restart is consistent, so IDAS need
+# not creep up from its tiny default estimate on each of the 6001 intervals (halves the run time).
+FIRST_STEP_S = SAMPLE_TIME_S / 5
+BLOCK_INTERVALS = 353  # 6001 = 17 x 353 intervals; a failed block is redone on the careful path
 
 
 @dataclass(frozen=True)
@@ -49,34 +56,45 @@ class Trajectory:
 
 
 class IdasSolver:
-    """A reusable IDAS simulation of the circuit over the reference grid."""
+    """A reusable IDAS simulation of the circuit over the reference grid.
+
+    The run is cut into blocks of intervals. Each block first runs with a bold first step; if IDAS's
+    modified Newton fails there (it can, when a step crosses a valve kink with a Jacobian from the
+    other side), the block is redone with IDAS's own cautious initial step, which has not failed in
+    any case tried. Both paths solve the same equations to the same tolerances.
+    """
 
     name = "idas"
 
     def __init__(self, circuit: Circuit, options: SolverOptions):
         self.circuit = circuit
         self.options = options
+        fast = self._interval_step(options, FIRST_STEP_S)
+        careful = self._interval_step(options, None)
+        self.step = careful
+        self.fast_block = fast.mapaccum("fast_block", BLOCK_INTERVALS, [0], [0])
+        self.careful_block = careful.mapaccum("careful_block", BLOCK_INTERVALS, [0], [0])
+
+    def _interval_step(self, options: SolverOptions, first_step_s: float | None) -> ca.Function:
+        """One interval: Newton-consistent restart, IDAS over 5 ms, the right-continuous sample."""
+        circuit = self.circuit
         t = ca.SX.sym("t")
         w = ca.SX.sym("w", 4)  # speed, speed slope, throttle, throttle slope of the interval
         u_of_t = ca.vertcat(w[0] + w[1] * t, w[2] + w[3] * t)
         ode, alg = circuit.dae(circuit.x, circuit.z, u_of_t, circuit.p)
         dae = {"x": circuit.x, "z": circuit.z, "p": ca.vertcat(w, circuit.p), "t": t, "ode": ode, "alg": alg}
-        integrator = ca.integrator(
-            "interval",
-            "idas",
-            dae,
-            0.0,
-            [0.0, SAMPLE_TIME_S],
-            {
-                "calc_ic": True,
-                "reltol": options.rtol,
-                "abstol": options.atol,
-                # The pressures have no dynamics of their own: Newton sets them at every step. Keeping
-                # them out of the error test stops IDAS from driving the step to zero at valve kinks.
-                "suppress_algebraic": True,
-                "disable_internal_warnings": True,
-            },
-        )
+        idas_options = {
+            "calc_ic": True,
+            "reltol": options.rtol,
+            "abstol": options.atol,
+            # The pressures have no dynamics of their own: Newton sets them at every step. Keeping
+            # them out of the error test stops IDAS from driving the step to zero at valve kinks.
+            "suppress_algebraic": True,
+            "disable_internal_warnings": True,
+        }
+        if first_step_s is not None:
+            idas_options["step0"] = first_step_s
+        integrator = ca.integrator("interval", "idas", dae, 0.0, [0.0, SAMPLE_TIME_S], idas_options)
         residual = ca.Function("residual", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
         consistent = ca.rootfinder(
             "consistent",
@@ -92,14 +110,13 @@ class IdasSolver:
         z_start = consistent(z_guess, ca.vertcat(x0, u0, p))
         r = integrator(x0=x0, z0=z_start, p=ca.vertcat(wk, p))
         z0 = r["zf"][:, 0]
-        self.step = ca.Function(
+        return ca.Function(
             "step",
             [xz, wk, p],
             [ca.vertcat(r["xf"][:, 1], r["zf"][:, 1]), ca.vertcat(x0, z0), circuit.signals(x0, z0, u0, p)],
             ["xz", "w", "p"],
             ["xz_end", "xz_sample", "y"],
         )
-        self.run = self.step.mapaccum("run", N_SAMPLES, [0], [0])
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:
         """x(0) from the parameters and pressures all at the boost node (pump at rest)."""
@@ -110,22 +127,49 @@ class IdasSolver:
         """Integrate one run; SolverError names the time reached if IDAS or the Newton solve fails."""
         p = np.asarray(p, dtype=float)
         w = inputs.as_matrix()
-        try:
-            _, samples, signals = self.run(self.initial_guess(p), w, p)
-        except RuntimeError as exc:
-            raise SolverError(f"IDAS failed at t = {self._time_of_failure(p, w):.3f} s ({_reason(exc)})") from None
-        samples = np.asarray(samples).T
-        return Trajectory(state=samples[:, :1], algebraic=samples[:, 1:], signals=np.asarray(signals).T)
-
-    def _time_of_failure(self, p: np.ndarray, w: np.ndarray) -> float:
-        """Replay the run interval by interval to find where it fails (only after a failure)."""
         xz = self.initial_guess(p)
-        for k in range(w.shape[1]):
+        samples, signals = [], []
+        for start in range(0, N_SAMPLES, BLOCK_INTERVALS):
+            block = w[:, start : start + BLOCK_INTERVALS]
             try:
-                xz = np.asarray(self.step(xz, w[:, k], p)[0]).ravel()
+                with _quiet_stderr():  # CasADi dumps every failed call's inputs to stderr
+                    xz_end, xz_samples, y = self.fast_block(xz, block, p)
             except RuntimeError:
-                return k * SAMPLE_TIME_S
-        return float("nan")
+                try:
+                    with _quiet_stderr():
+                        xz_end, xz_samples, y = self.careful_block(xz, block, p)
+                except RuntimeError as exc:
+                    t_fail = (start + self._failing_interval(xz, block, p)) * SAMPLE_TIME_S
+                    raise SolverError(f"IDAS failed at t = {t_fail:.3f} s ({_reason(exc)})") from None
+            xz = np.asarray(xz_end)[:, -1]
+            samples.append(np.asarray(xz_samples))
+            signals.append(np.asarray(y))
+        samples = np.hstack(samples).T
+        return Trajectory(state=samples[:, :1], algebraic=samples[:, 1:], signals=np.hstack(signals).T)
+
+    def _failing_interval(self, xz: np.ndarray, block: np.ndarray, p: np.ndarray) -> int:
+        """Replay a failed block interval by interval to find where it fails (only after a failure)."""
+        for k in range(block.shape[1]):
+            try:
+                with _quiet_stderr():
+                    xz = np.asarray(self.step(xz, block[:, k], p)[0]).ravel()
+            except RuntimeError:
+                return k
+        return block.shape[1]
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silence C-level stderr for a call whose failure is expected and handled."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _reason(exc: Exception) -> str:
