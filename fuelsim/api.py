@@ -21,16 +21,9 @@ from fuelsim.model.circuit import SIGNAL_NAMES, SIGNAL_UNITS
 from fuelsim.model.parameters import PARAMETERS
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.randomisation import REFERENCE_DRAWS
-from fuelsim.runs import (
-    DEFAULT_HEALTHY_RUNS,
-    check_fixed,
-    parameter_row,
-    parameter_units,
-    plan_run,
-    recorded_parameter_names,
-    simulate_run,
-)
-from fuelsim.solver.idas import SolverOptions, idas_solver
+from fuelsim.runs import DEFAULT_HEALTHY_RUNS, check_fixed, parameter_units, recorded_parameter_names
+from fuelsim.solver.base import CONSISTENCY_TOL_G_S, SolverOptions
+from fuelsim.sweep import DEFAULT_BATCH_SIZE, SweepSpec, run_sweep
 
 MAX_RUNS = 1_000_000
 
@@ -64,6 +57,28 @@ class DatasetRequest:
         return min(self.runs, DEFAULT_HEALTHY_RUNS) if self.healthy_runs is None else self.healthy_runs
 
 
+@dataclass(frozen=True)
+class Execution:
+    """How a sweep is executed; never changes the data (see fuelsim.sweep)."""
+
+    jobs: int = 1
+    batch_size: int = DEFAULT_BATCH_SIZE
+    executor: str = "processes"
+    scheduler: str | None = None
+
+
+def solver_attributes(options: SolverOptions) -> dict[str, object]:
+    """What a dataset records about the solver that produced it."""
+    if options.method == "idas":
+        return {"solver": "idas", "rtol": options.rtol, "atol": options.atol, "solver_step_s": "adaptive"}
+    return {
+        "solver": "trapezoid",
+        "solver_step_s": inp.SAMPLE_TIME_S,
+        "newton_abstol": CONSISTENCY_TOL_G_S,
+        "newton_abstol_units": "g/s (mass balances), bar (orifice drops)",
+    }
+
+
 def default_output_path(fault: Fault) -> Path:
     return Path("data") / f"{fault.name}.h5"
 
@@ -74,6 +89,7 @@ def generate_dataset(
     overwrite: bool = False,
     command_line: str = "",
     progress: Callable[[int], None] | None = None,
+    execution: Execution = Execution(),
 ) -> Path:
     """Simulate every run of `request` and write the dataset to `out` atomically; returns the path."""
     names = recorded_parameter_names(request.fault, request.fixed)
@@ -96,34 +112,36 @@ def generate_dataset(
         "noise": request.noise.value,
         "sample_rate_hz": 1.0 / inp.SAMPLE_TIME_S,
         "duration_s": inp.DURATION_S,
-        "solver": "idas",
-        "rtol": request.solver.rtol,
-        "atol": request.solver.atol,
+        **solver_attributes(request.solver),
         "fixed_parameters": ", ".join(f"{k}={v!r}" for k, v in request.fixed.items()),
         "fuelsim_version": __version__,
         "casadi_version": casadi.__version__,
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command_line": command_line,
     }
-    plans = [
-        plan_run(i, request.seed, request.fault, request.n_healthy, request.fixed, request.noise)
-        for i in range(request.runs)
-    ]
+    spec = SweepSpec(
+        dataset_seed=request.seed,
+        fault=request.fault.name,
+        healthy_runs=request.n_healthy,
+        fixed=tuple(request.fixed.items()),
+        noise=request.noise.value,
+        solver=request.solver,
+        parameter_names=names,
+    )
     with v1.DatasetWriter(out, request.runs, layout, attrs, overwrite=overwrite) as writer:
-        solver = idas_solver(request.solver)
-        for plan in plans:
-            signals = simulate_run(plan, solver)
-            writer.write_run(
-                plan.index,
-                signals,
-                plan.fault.id,
-                plan.fault.name,
-                plan.fault.health,
-                parameter_row(plan, names),
-                plan.seed,
-            )
+        for batch in run_sweep(spec, request.runs, **execution.__dict__):
+            for k, chunk in enumerate(batch.chunks):
+                writer.write_run(
+                    batch.start + k,
+                    chunk,
+                    batch.fault_ids[k],
+                    batch.fault_names[k],
+                    batch.health[k],
+                    batch.params[k],
+                    batch.seeds[k],
+                )
             if progress is not None:
-                progress(1)
+                progress(len(batch.chunks))
         return writer.commit()
 
 

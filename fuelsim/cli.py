@@ -7,6 +7,7 @@ errors become a one-line message and exit code 2.
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import shlex
 import sys
@@ -87,15 +88,25 @@ def run(
     healthy_runs: Annotated[
         int | None, typer.Option(help="Healthy runs before the fault starts [default: 50; all for healthy].")
     ] = None,
+    solver: Annotated[
+        str, typer.Option(help="trapezoid (compiled fixed-grid, verified against IDAS) or idas (of record).")
+    ] = "trapezoid",
     rtol: Annotated[float, typer.Option(help="IDAS relative tolerance.")] = 1e-4,
     atol: Annotated[float, typer.Option(help="IDAS absolute tolerance (m^3 and bar).")] = 1e-6,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes [default: all cores].")] = None,
+    batch_size: Annotated[int, typer.Option(help="Runs per batch sent to a worker.")] = 8,
+    executor: Annotated[str, typer.Option(help="processes (this machine) or dask.")] = "processes",
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address [default: a LocalCluster of --jobs workers].")
+    ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
 ) -> None:
     """Simulate a dataset of runs and write it as one HDF5 file."""
     from fuelsim import api
     from fuelsim.faults.catalogue import get_fault
     from fuelsim.model.inputs import NoiseMode
-    from fuelsim.solver.idas import SolverOptions
+    from fuelsim.solver.base import SolverOptions
+    from fuelsim.sweep import default_jobs
 
     modes = [m.value for m in NoiseMode]
     if noise not in modes:
@@ -109,7 +120,10 @@ def run(
         fixed=parse_assignments(set_ or []),
         noise=NoiseMode.off if no_noise else NoiseMode(noise),
         healthy_runs=healthy_runs,
-        solver=SolverOptions(rtol=rtol, atol=atol),
+        solver=SolverOptions(solver, rtol=rtol, atol=atol),
+    )
+    execution = api.Execution(
+        jobs=default_jobs() if jobs is None else jobs, batch_size=batch_size, executor=executor, scheduler=scheduler
     )
     path = out_path or api.default_output_path(request.fault)
     if request.fault.id != 0 and request.n_healthy == request.runs:
@@ -129,7 +143,12 @@ def run(
     ) as bar:
         task = bar.add_task("runs", total=request.runs)
         written = api.generate_dataset(
-            request, path, overwrite=overwrite, command_line=command_line, progress=lambda n: bar.advance(task, n)
+            request,
+            path,
+            overwrite=overwrite,
+            command_line=command_line,
+            progress=lambda n: bar.advance(task, n),
+            execution=execution,
         )
     typer.echo(f"wrote {written} ({request.runs} runs, fault {request.fault.name})")
 
@@ -180,7 +199,7 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
         f"fault       {attrs['fault']} (id {attrs['fault_id']}), healthy runs first: {attrs['healthy_runs']}",
         f"runs        {n_runs} x {n_samples} samples at {attrs['sample_rate_hz']:g} Hz, seed {attrs['seed']}, "
         f"noise {attrs['noise']}",
-        f"solver      {attrs['solver']} rtol {attrs['rtol']:g} atol {attrs['atol']:g}",
+        "solver      " + _solver_summary(attrs),
         "labels      " + ", ".join(f"{k}: {v}" for k, v in summary["runs_per_label"].items()),
         "signals     " + ", ".join(f"{n} [{u}]" for n, u in summary["signals"]),
         "parameters  " + ", ".join(f"{n} [{u}]" for n, u in summary["parameters"]),
@@ -189,7 +208,30 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
     typer.echo("\n".join(lines))
 
 
+def _solver_summary(attrs: dict) -> str:
+    if attrs.get("solver") == "idas":
+        return f"idas, rtol {attrs['rtol']:g}, atol {attrs['atol']:g}"
+    return (
+        f"{attrs.get('solver')}, fixed step {attrs.get('solver_step_s')} s, Newton abstol {attrs.get('newton_abstol')}"
+    )
+
+
+@app.command()
+@cli_errors
+def codegen(
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder for the generated C sources.")] = Path("fuelsim_c"),
+    overwrite: Annotated[bool, typer.Option(help="Write into an existing, non-empty folder.")] = False,
+) -> None:
+    """Write the model as C sources (DAE, outputs, the compiled fixed-grid run) with a README."""
+    from fuelsim.codegen.export import export_c_sources
+
+    for path in export_c_sources(out_dir, overwrite=overwrite):
+        typer.echo(str(path))
+
+
 def main() -> None:
+    logging.basicConfig(format="%(message)s", level=logging.WARNING)
+    logging.getLogger("fuelsim").setLevel(logging.INFO)  # e.g. the one-time model compilation
     app()
 
 

@@ -17,7 +17,7 @@ from fuelsim.faults.catalogue import HEALTHY, Fault
 from fuelsim.model import inputs as inp
 from fuelsim.model.parameters import BY_NAME, PARAMETERS, ParameterSet, lookup
 from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS, draw_values
-from fuelsim.solver.idas import IdasSolver
+from fuelsim.solver.base import Solver
 
 DEFAULT_HEALTHY_RUNS = 50  # the reference's fault files start with 50 healthy runs
 
@@ -79,7 +79,7 @@ def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile = inp.REFERENCE_THRO
     return inp.build_inputs(plan.parameters, inp.standard_noise(plan.noise, rng), throttle)
 
 
-def simulate_run(plan: RunPlan, solver: IdasSolver) -> np.ndarray:
+def simulate_run(plan: RunPlan, solver: Solver) -> np.ndarray:
     """Logged signals (n_samples, 13) of one run, after its fault's sensor transform."""
     try:
         trajectory = solver.simulate(np.array(plan.parameters.model_vector()), run_inputs(plan))

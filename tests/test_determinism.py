@@ -9,7 +9,7 @@ from fuelsim import api
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.runs import plan_run, simulate_run
-from fuelsim.solver.idas import idas_solver
+from fuelsim.solver.registry import get_solver
 
 KEYS = ("time", "signals", "labels/fault_id", "labels/health", "params", "runs/seed")
 
@@ -37,7 +37,7 @@ def test_a_run_alone_equals_the_run_in_its_dataset(tmp_path):
         seeds = f["runs/seed"][()]
     plan = plan_run(2, 7, get_fault("pump_leakage"), 1, {}, NoiseMode.independent)
     assert plan.seed == seeds[2] and len(set(seeds.tolist())) == 3
-    assert np.array_equal(simulate_run(plan, idas_solver()), stored)
+    assert np.array_equal(simulate_run(plan, get_solver()), stored)
 
 
 def test_legacy_noise_is_the_same_in_every_run():

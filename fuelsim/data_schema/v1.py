@@ -9,6 +9,7 @@ hands anything out.
 from __future__ import annotations
 
 import os
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,20 @@ SCHEMA_NAME = "fuelsim-dataset"
 SCHEMA_VERSION = 1
 N_HEALTH = 7
 _STR = h5py.string_dtype("utf-8")
-_COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+# Signals: byte shuffle then deflate level 1, one run per chunk (readable by any HDF5 tool).
+_DEFLATE_LEVEL = 1
+_COMPRESSION = {"compression": "gzip", "compression_opts": _DEFLATE_LEVEL, "shuffle": True}
+
+
+def encode_signal_chunk(signals: np.ndarray) -> bytes:
+    """One run's signals through the dataset's filter pipeline (shuffle, deflate), ready to write.
+
+    Runs are compressed where they are simulated, in the worker processes, so the writing process
+    only copies bytes; HDF5 decodes them like any chunk it compressed itself.
+    """
+    raw = np.ascontiguousarray(signals, dtype="<f8")
+    shuffled = np.frombuffer(raw.tobytes(), dtype=np.uint8).reshape(-1, raw.itemsize).T.tobytes()
+    return zlib.compress(shuffled, _DEFLATE_LEVEL)
 
 
 @dataclass(frozen=True)
@@ -102,8 +116,12 @@ class DatasetWriter:
         runs.create_dataset("written", shape=(n_runs,), dtype=bool, track_times=False)
 
     def write_run(self, index: int, signals, fault_id: int, fault_name: str, health, params, seed) -> None:
+        """Store run `index`; `signals` is an (n_samples, n_signals) array or `encode_signal_chunk` bytes."""
         f = self._file
-        f["signals"][index] = signals
+        if isinstance(signals, bytes):
+            f["signals"].id.write_direct_chunk((index, 0, 0), signals, filter_mask=0)
+        else:
+            f["signals"][index] = signals
         f["labels/fault_id"][index] = fault_id
         f["labels/fault_name"][index] = fault_name
         f["labels/health"][index] = health

@@ -2,12 +2,14 @@
 
     x' = f(x, z, u, p),   0 = g(x, z, u, p)
 
-x = tank liquid volume [m^3]; z = pressure drops across the pump and the three series orifices in
-bar, (p_P - p_T, p_P - p_F, p_F - p_S, p_S - p_C): near zero when no fuel flows, so the solver's
-absolute tolerance, not a fraction of the ~2 bar line pressure, governs them; u = (motor speed
-[rad/s], throttle [1]); p = every model parameter of the registry, in registry order. g is the mass
-balance of each node in g/s. `build_circuit()` returns a frozen `Circuit` whose CasADi functions
-have fixed signatures; fault modes and per-run draws are values of p, never another model.
+x = tank liquid volume [m^3]; z = the pressure drops across the pump and the three series orifices in
+bar, (p_P - p_T, p_P - p_F, p_F - p_S, p_S - p_C), and the mass flow of that series chain in g/s;
+u = (motor speed [rad/s], throttle [1]); p = every model parameter of the registry, in registry
+order. g = mass balances at node P and the check valve [g/s] and, for each series orifice, its drop
+against the inverse orifice law [bar]: the same network as the node balances of docs/model.md 6.2,
+written so that Newton converges when the chain carries almost no flow. `build_circuit()` returns a
+frozen `Circuit` whose CasADi functions have fixed signatures; fault modes and per-run draws are
+values of p, never another model.
 """
 
 from __future__ import annotations
@@ -22,12 +24,12 @@ from fuelsim.model.fluid import mixture_density
 from fuelsim.model.parameters import MODEL_PARAMETERS
 
 PRESSURE_SCALE_PA = 1e5  # z holds pressure differences in bar
-MASS_FLOW_SCALE_KG_S = 1e-3  # g is the node mass balance in g/s
+MASS_FLOW_SCALE_KG_S = 1e-3  # mass flows and mass balances in g/s
 
 STATE_NAMES = ("tank_volume",)
 STATE_UNITS = ("m^3",)
-ALGEBRAIC_NAMES = ("dp_pump", "dp_fmu", "dp_sov", "dp_injector")
-ALGEBRAIC_UNITS = ("bar",) * 4
+ALGEBRAIC_NAMES = ("dp_pump", "dp_fmu", "dp_sov", "dp_injector", "chain_mass_flow")
+ALGEBRAIC_UNITS = ("bar",) * 4 + ("g/s",)
 INPUT_NAMES = ("motor_speed", "throttle")
 INPUT_UNITS = ("rad/s", "1")
 BRANCH_NAMES = ("pump", "bypass", "prv", "fmu", "sov", "injector", "check_valve")
@@ -88,40 +90,40 @@ def build_circuit() -> Circuit:
     p = ca.SX.sym("p", len(names))
     prm = {name: p[i] for i, name in enumerate(names)}
     x = ca.SX.sym("x", 1)
-    z = ca.SX.sym("z", 4)
+    z = ca.SX.sym("z", 5)
     u = ca.SX.sym("u", 2)
 
     volume = x[0]
     speed, throttle = u[0], u[1]
     p_T = prm["boost_pressure"]
-    p_P = p_T + z[0] * PRESSURE_SCALE_PA
-    p_F = p_P - z[1] * PRESSURE_SCALE_PA
-    p_S = p_F - z[2] * PRESSURE_SCALE_PA
-    p_C = p_S - z[3] * PRESSURE_SCALE_PA
+    # Drops across the pump and the series orifices, straight from z (no cancellation of absolutes),
+    # and the mass flow of the series chain FMU -> shut-off -> injector -> check valve.
+    dp_pump, dp_fmu, dp_sov, dp_inj = (z[i] * PRESSURE_SCALE_PA for i in range(4))
+    m_chain = z[4] * MASS_FLOW_SCALE_KG_S
+    p_P = p_T + dp_pump
+    p_F = p_P - dp_fmu
+    p_S = p_F - dp_sov
+    p_C = p_S - dp_inj
     p_atm = prm["atmospheric_pressure"]
 
     def rho(pressure):
         return mixture_density(pressure, prm)
 
-    def orifice(p_a, p_b, area, cd):
-        mean_density = (rho(p_a) + rho(p_b)) / 2
-        return c.orifice_mass_flow(
-            p_a, p_b, area, cd, mean_density, prm["kinematic_viscosity"], prm["critical_reynolds"]
-        )
+    def orifice_args(p_a, p_b, area, cd):
+        return area, cd, (rho(p_a) + rho(p_b)) / 2, prm["kinematic_viscosity"], prm["critical_reynolds"]
 
-    def relief_valve(p_a, p_b, prefix):
-        opening = c.pressure_opening(p_a - p_b, prm[f"{prefix}_set_pressure"], prm[f"{prefix}_pressure_range"])
-        area = c.opening_area(
+    def area_of(opening, prefix):
+        return c.opening_area(
             opening, prm[f"{prefix}_area_max"], prm[f"{prefix}_leak_area"], prm[f"{prefix}_smoothing"]
         )
-        return orifice(p_a, p_b, area, prm["discharge_coefficient"])
 
-    def linear_orifice(p_a, p_b, position_m, prefix):
+    def relief_valve(p_a, p_b, dp, prefix):
+        opening = c.pressure_opening(dp, prm[f"{prefix}_set_pressure"], prm[f"{prefix}_pressure_range"])
+        return c.orifice_mass_flow(dp, *orifice_args(p_a, p_b, area_of(opening, prefix), prm["discharge_coefficient"]))
+
+    def linear_orifice_args(p_a, p_b, position_m, prefix):
         opening = c.position_opening(position_m, 0, prm[f"{prefix}_stroke"])
-        area = c.opening_area(
-            opening, prm[f"{prefix}_area_max"], prm[f"{prefix}_leak_area"], prm[f"{prefix}_smoothing"]
-        )
-        return orifice(p_a, p_b, area, prm["discharge_coefficient"])
+        return orifice_args(p_a, p_b, area_of(opening, prefix), prm["discharge_coefficient"])
 
     rho_chamber = rho(prm["chamber_pressure"])
     p_TI = c.tank_inlet_pressure(
@@ -138,33 +140,33 @@ def build_circuit() -> Circuit:
         prm["pump_pressure_nominal"],
         (rho(p_T) + rho(p_P)) / 2,
     )
-    m_bypass = relief_valve(p_P, p_T, "bypass")
-    m_prv = relief_valve(p_P, p_atm, "prv")
-    m_fmu = linear_orifice(p_P, p_F, throttle * prm["fmu_position_per_throttle"], "fmu")
-    m_sov = linear_orifice(p_F, p_S, prm["sov_position"], "sov")
-    m_inj = orifice(p_S, p_C, prm["injector_area"], prm["injector_discharge_coefficient"])
-    cv_opening = c.pressure_opening(
-        p_C - p_TI, prm["cv_crack_pressure"], prm["cv_open_pressure"] - prm["cv_crack_pressure"]
-    )
-    cv_area = c.opening_area(cv_opening, prm["cv_area_max"], prm["cv_leak_area"], prm["cv_smoothing"])
-    m_cv = orifice(p_C, p_TI, cv_area, prm["discharge_coefficient"])
+    m_bypass = relief_valve(p_P, p_T, dp_pump, "bypass")
+    m_prv = relief_valve(p_P, p_atm, (p_T - p_atm) + dp_pump, "prv")
+    fmu = linear_orifice_args(p_P, p_F, throttle * prm["fmu_position_per_throttle"], "fmu")
+    sov = linear_orifice_args(p_F, p_S, prm["sov_position"], "sov")
+    inj = orifice_args(p_S, p_C, prm["injector_area"], prm["injector_discharge_coefficient"])
+    dp_cv = (p_T - p_TI) + dp_pump - dp_fmu - dp_sov - dp_inj
+    cv_opening = c.pressure_opening(dp_cv, prm["cv_crack_pressure"], prm["cv_open_pressure"] - prm["cv_crack_pressure"])
+    m_cv = c.orifice_mass_flow(dp_cv, *orifice_args(p_C, p_TI, area_of(cv_opening, "cv"), prm["discharge_coefficient"]))
+    # What each branch passes at these pressures (the forward law; equal to m_chain on the solution).
+    m_fmu, m_sov, m_inj = (c.orifice_mass_flow(dp, *a) for dp, a in ((dp_fmu, fmu), (dp_sov, sov), (dp_inj, inj)))
 
     ode = ca.vertcat(m_cv / rho_chamber)
-    alg = (
-        ca.vertcat(
-            m_pump - m_bypass - m_prv - m_fmu,  # node P
-            m_fmu - m_sov,  # node F
-            m_sov - m_inj,  # node S
-            m_inj - m_cv,  # node C
-        )
-        / MASS_FLOW_SCALE_KG_S
+    # Node P and the check valve balance mass [g/s]; each series orifice passes the chain flow, written
+    # as its drop [bar] through the inverse law (section 6.2).
+    alg = ca.vertcat(
+        (m_pump - m_bypass - m_prv - m_chain) / MASS_FLOW_SCALE_KG_S,
+        (dp_fmu - c.orifice_pressure_drop(m_chain, *fmu)) / PRESSURE_SCALE_PA,
+        (dp_sov - c.orifice_pressure_drop(m_chain, *sov)) / PRESSURE_SCALE_PA,
+        (dp_inj - c.orifice_pressure_drop(m_chain, *inj)) / PRESSURE_SCALE_PA,
+        (m_cv - m_chain) / MASS_FLOW_SCALE_KG_S,
     )
 
     signals = ca.vertcat(
-        ca.fabs(p_P - p_T),
-        p_F - p_T,
-        p_S - p_T,
-        p_C - p_T,
+        ca.fabs(dp_pump),
+        dp_pump - dp_fmu,
+        dp_pump - dp_fmu - dp_sov,
+        dp_pump - dp_fmu - dp_sov - dp_inj,
         m_prv / rho(p_atm),
         m_bypass / rho(p_T),
         m_pump / rho(p_P),

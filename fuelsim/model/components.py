@@ -48,16 +48,36 @@ def pressure_opening(control_pressure_pa, set_pressure_pa, pressure_range_pa):
     return (control_pressure_pa - set_pressure_pa) / pressure_range_pa
 
 
-def orifice_mass_flow(p_a_pa, p_b_pa, area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit):
-    """Mass flow [kg/s] A -> B through a sharp orifice with a laminar/turbulent transition (section 4.1).
-
-    m = Cd A sqrt(2 rho) dp / (dp^2 + dp_crit^2)^(1/4), dp_crit = pi rho / (8 A) (nu Re_c / Cd)^2.
-    Odd and smooth in dp, with a finite positive slope at dp = 0, so closed valves keep the node
-    Jacobian nonsingular.
-    """
-    dp = p_a_pa - p_b_pa
+def _orifice_constants(area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit):
+    """(k, dp_crit) of the orifice law: k = Cd A sqrt(2 rho), dp_crit = pi rho / (8 A) (nu Re_c / Cd)^2."""
+    k = discharge_coefficient * area_m2 * ca.sqrt(2 * density_kg_m3)
     dp_crit = math.pi * density_kg_m3 / (8 * area_m2) * (viscosity_m2_s * re_crit / discharge_coefficient) ** 2
-    return discharge_coefficient * area_m2 * ca.sqrt(2 * density_kg_m3) * dp * (dp**2 + dp_crit**2) ** (-0.25)
+    return k, dp_crit
+
+
+def orifice_mass_flow(dp_pa, area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit):
+    """Mass flow [kg/s] A -> B through a sharp orifice for dp = p_A - p_B, with a laminar/turbulent
+    transition (section 4.1).
+
+    m = k dp / (dp^2 + dp_crit^2)^(1/4). Odd and smooth in dp, with a finite positive slope at dp = 0,
+    so closed valves keep the node Jacobian nonsingular. It takes the drop itself, not two absolute
+    pressures: near zero flow the laminar slope (~6 g/s per Pa for 100 mm^2) would turn the rounding of
+    ~2e6 Pa into residual noise.
+    """
+    k, dp_crit = _orifice_constants(area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit)
+    return k * dp_pa * (dp_pa**2 + dp_crit**2) ** (-0.25)
+
+
+def orifice_pressure_drop(mass_flow_kg_s, area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit):
+    """The same orifice law solved for the drop [Pa] that passes `mass_flow_kg_s` (section 4.1).
+
+    With s = m / k: dp = s sqrt((s^2 + sqrt(s^4 + 4 dp_crit^2)) / 2), the exact inverse of
+    `orifice_mass_flow`. It grows like m|m| instead of like sqrt(dp), so Newton on a series chain that
+    carries almost no flow converges instead of flipping the sign of every drop.
+    """
+    k, dp_crit = _orifice_constants(area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit)
+    s = mass_flow_kg_s / k
+    return s * ca.sqrt((s**2 + ca.sqrt(s**4 + 4 * dp_crit**2)) / 2)
 
 
 def pump_mass_flow(

@@ -12,47 +12,21 @@ are built once per option set and reused for every run.
 from __future__ import annotations
 
 import contextlib
-import functools
 import os
 import sys
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from fuelsim.errors import ParameterError, SolverError
-from fuelsim.model.circuit import Circuit, build_circuit
+from fuelsim.errors import SolverError
+from fuelsim.model.circuit import Circuit
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
+from fuelsim.solver.base import SolverOptions, Trajectory, consistent_pressures, initial_guess, interval_input
 
-# Newton tolerance on the node mass balances for the consistent pressures at each restart [g/s].
-CONSISTENCY_TOL_G_S = 1e-9
-CONSISTENCY_MAX_ITER = 50
 # First IDAS step of the fast path: a fifth of the interval. The restart is consistent, so IDAS need
 # not creep up from its tiny default estimate on each of the 6001 intervals (halves the run time).
 FIRST_STEP_S = SAMPLE_TIME_S / 5
 BLOCK_INTERVALS = 353  # 6001 = 17 x 353 intervals; a failed block is redone on the careful path
-
-
-@dataclass(frozen=True)
-class SolverOptions:
-    """IDAS tolerances. atol applies to the scaled unknowns: tank volume in m^3, pressure drops in bar."""
-
-    rtol: float = 1e-4
-    atol: float = 1e-6
-
-    def __post_init__(self):
-        for name, value, lower, upper in (("rtol", self.rtol, 1e-12, 1e-2), ("atol", self.atol, 1e-14, 1e-2)):
-            if not (lower <= value <= upper):
-                raise ParameterError(f"{name}={value:g} is out of range [{lower:g}, {upper:g}]")
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """One run on the output grid: state, algebraic unknowns and the 13 logged signals."""
-
-    state: np.ndarray  # (n_samples, 1), tank volume [m^3]
-    algebraic: np.ndarray  # (n_samples, 4), scaled pressure drops [bar]
-    signals: np.ndarray  # (n_samples, 13), section 7 units
 
 
 class IdasSolver:
@@ -80,8 +54,7 @@ class IdasSolver:
         circuit = self.circuit
         t = ca.SX.sym("t")
         w = ca.SX.sym("w", 4)  # speed, speed slope, throttle, throttle slope of the interval
-        u_of_t = ca.vertcat(w[0] + w[1] * t, w[2] + w[3] * t)
-        ode, alg = circuit.dae(circuit.x, circuit.z, u_of_t, circuit.p)
+        ode, alg = circuit.dae(circuit.x, circuit.z, interval_input(w, t), circuit.p)
         dae = {"x": circuit.x, "z": circuit.z, "p": ca.vertcat(w, circuit.p), "t": t, "ode": ode, "alg": alg}
         idas_options = {
             "calc_ic": True,
@@ -95,13 +68,7 @@ class IdasSolver:
         if first_step_s is not None:
             idas_options["step0"] = first_step_s
         integrator = ca.integrator("interval", "idas", dae, 0.0, [0.0, SAMPLE_TIME_S], idas_options)
-        residual = ca.Function("residual", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
-        consistent = ca.rootfinder(
-            "consistent",
-            "newton",
-            residual,
-            {"abstol": CONSISTENCY_TOL_G_S, "max_iter": CONSISTENCY_MAX_ITER, "error_on_fail": True},
-        )
+        consistent = consistent_pressures(circuit, "newton")
         xz = ca.MX.sym("xz", 1 + circuit.z.numel())
         wk = ca.MX.sym("w", 4)
         p = ca.MX.sym("p", circuit.p.numel())
@@ -118,16 +85,11 @@ class IdasSolver:
             ["xz_end", "xz_sample", "y"],
         )
 
-    def initial_guess(self, p: np.ndarray) -> np.ndarray:
-        """x(0) from the parameters and pressures all at the boost node (pump at rest)."""
-        x0 = np.asarray(self.circuit.initial_state(p)).ravel()
-        return np.concatenate([x0, np.zeros(self.circuit.z.numel())])
-
     def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
         """Integrate one run; SolverError names the time reached if IDAS or the Newton solve fails."""
         p = np.asarray(p, dtype=float)
         w = inputs.as_matrix()
-        xz = self.initial_guess(p)
+        xz = initial_guess(self.circuit, p)
         samples, signals = [], []
         for start in range(0, N_SAMPLES, BLOCK_INTERVALS):
             block = w[:, start : start + BLOCK_INTERVALS]
@@ -178,9 +140,3 @@ def _reason(exc: Exception) -> str:
             if marker in line:
                 return line.strip()[-160:]
     return str(exc).splitlines()[-1][-160:]
-
-
-@functools.lru_cache(maxsize=8)
-def idas_solver(options: SolverOptions = SolverOptions()) -> IdasSolver:
-    """The IDAS solver for `options`, built once per process and reused for every run."""
-    return IdasSolver(build_circuit(), options)

@@ -122,3 +122,16 @@ def test_truncated_and_foreign_files_are_rejected(tmp_path):
         v1.read_dataset(text)
     with pytest.raises(SchemaError, match="no such file"):
         v1.read_dataset(tmp_path / "missing.h5")
+
+
+def test_precompressed_chunks_read_back_exactly(tmp_path):
+    path = tmp_path / "d.h5"
+    rng = np.random.default_rng(5)
+    signals = rng.standard_normal((2, 11, 3)) * 1e6
+    with v1.DatasetWriter(path, 2, layout(), {"n_runs": 2}) as w:
+        for i in range(2):
+            chunk = v1.encode_signal_chunk(signals[i])
+            assert len(chunk) < signals[i].nbytes + 64
+            w.write_run(i, chunk, 0, "healthy", np.ones(7, bool), [0.9, 2.5e-5], i)
+        w.commit()
+    assert np.array_equal(v1.read_dataset(path).signals, signals)

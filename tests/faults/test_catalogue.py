@@ -124,10 +124,10 @@ def test_applying_a_fault_leaves_the_defaults_alone():
 @pytest.mark.parametrize(("fault", "signal"), DROPS)
 def test_sensor_drop_run_differs_from_the_healthy_run_only_in_its_signal(fault, signal):
     from fuelsim.runs import simulate_run
-    from fuelsim.solver.idas import idas_solver
+    from fuelsim.solver.registry import get_solver
 
-    dropped = simulate_run(plan_run(0, 9, get_fault(fault), 0, {}, NoiseMode.independent), idas_solver())
-    healthy = simulate_run(plan_run(0, 9, HEALTHY, 0, {}, NoiseMode.independent), idas_solver())
+    dropped = simulate_run(plan_run(0, 9, get_fault(fault), 0, {}, NoiseMode.independent), get_solver())
+    healthy = simulate_run(plan_run(0, 9, HEALTHY, 0, {}, NoiseMode.independent), get_solver())
     k = SIGNAL_NAMES.index(signal)
     assert np.all(dropped[:, k] == 0) and np.all(healthy[2000:, k] > 1e-4)
     others = [i for i in range(13) if i != k]

@@ -54,7 +54,7 @@ ORIFICE = dict(area_m2=20e-6, discharge_coefficient=0.64, density_kg_m3=784.0, v
 
 def orifice(dp, **kw):
     args = {**ORIFICE, **kw}
-    return float(c.orifice_mass_flow(ca.DM(dp), 0.0, *args.values()))
+    return float(c.orifice_mass_flow(ca.DM(dp), *args.values()))
 
 
 @given(st.floats(min_value=-1e7, max_value=1e7, allow_nan=False))

@@ -9,7 +9,8 @@ from fuelsim.errors import SolverError
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.runs import plan_run, simulate_run
-from fuelsim.solver.idas import SolverOptions, idas_solver
+from fuelsim.solver.base import SolverOptions
+from fuelsim.solver.registry import get_solver
 
 
 class FailingFrom:
@@ -26,7 +27,7 @@ class FailingFrom:
 
 
 def test_failure_reports_run_parameters_and_time(monkeypatch):
-    solver = idas_solver(SolverOptions(rtol=2e-4))  # a solver of its own, patched below
+    solver = get_solver(SolverOptions("idas", rtol=2e-4))  # a solver of its own, patched below
     monkeypatch.setattr(solver, "fast_block", FailingFrom(0))
     monkeypatch.setattr(solver, "careful_block", FailingFrom(0))
     monkeypatch.setattr(solver, "step", FailingFrom(3))
@@ -40,7 +41,7 @@ def test_failure_reports_run_parameters_and_time(monkeypatch):
 
 
 def test_bold_path_failure_falls_back_to_the_careful_path(monkeypatch):
-    solver = idas_solver(SolverOptions(rtol=3e-4))
+    solver = get_solver(SolverOptions("idas", rtol=3e-4))
     reference = solver.simulate(*_healthy_inputs())
     monkeypatch.setattr(solver, "fast_block", FailingFrom(0))
     again = solver.simulate(*_healthy_inputs())

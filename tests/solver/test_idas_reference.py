@@ -71,7 +71,7 @@ def test_fault_plateaus_at_other_throttles_match_table_c(fault, theta):
 def test_initial_state_pump_at_rest(healthy_case):
     plan, _, _, trajectory = healthy_case
     p_T = plan.parameters["boost_pressure"]
-    drops_pa = trajectory.algebraic[0] * 1e5
+    drops_pa = trajectory.algebraic[0, :4] * 1e5
     absolute = np.cumsum([p_T + drops_pa[0], -drops_pa[1], -drops_pa[2], -drops_pa[3]])
     np.testing.assert_allclose(absolute, T0_ABSOLUTE_PRESSURES_PA, rtol=0, atol=0.01)
     values = dict(zip(COLUMNS, trajectory.signals[0], strict=False))

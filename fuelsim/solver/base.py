@@ -1,0 +1,78 @@
+"""What every solver back-end shares: the interval input, the consistent restart and the result type.
+
+Every back-end walks the 5 ms grid the same way (docs/model.md section 6.4): at each interval start it
+solves the network for pressures consistent with the post-jump input, samples the signals there
+(right-continuous), then advances the tank volume to the interval end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+from fuelsim.errors import ParameterError
+from fuelsim.model.circuit import Circuit
+from fuelsim.model.inputs import InputTrajectory
+
+# Newton tolerance on the node mass balances for consistent pressures [g/s].
+CONSISTENCY_TOL_G_S = 1e-9
+CONSISTENCY_MAX_ITER = 50
+
+SOLVERS = ("idas", "trapezoid")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Which back-end and its tolerances. rtol/atol are IDAS's (atol on tank volume in m^3 and pressure
+    drops in bar); the fixed-grid trapezoid is controlled by its Newton tolerance and the 5 ms grid."""
+
+    method: str = "trapezoid"
+    rtol: float = 1e-4
+    atol: float = 1e-6
+
+    def __post_init__(self):
+        if self.method not in SOLVERS:
+            raise ParameterError(f"solver {self.method!r} is not one of: {', '.join(SOLVERS)}")
+        for name, value, lower, upper in (("rtol", self.rtol, 1e-12, 1e-2), ("atol", self.atol, 1e-14, 1e-2)):
+            if not (lower <= value <= upper):
+                raise ParameterError(f"{name}={value:g} is out of range [{lower:g}, {upper:g}]")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One run on the output grid: state, algebraic unknowns and the 13 logged signals."""
+
+    state: np.ndarray  # (n_samples, 1), tank volume [m^3]
+    algebraic: np.ndarray  # (n_samples, 5), pressure drops [bar] and chain mass flow [g/s]
+    signals: np.ndarray  # (n_samples, 13), section 7 units
+
+
+class Solver(Protocol):
+    """What the run layer needs of a back-end."""
+
+    name: str
+
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory: ...
+
+
+def interval_input(w, t):
+    """u(t) inside an interval from its row (speed, speed slope, throttle, throttle slope)."""
+    return ca.vertcat(w[0] + w[1] * t, w[2] + w[3] * t)
+
+
+def consistent_pressures(circuit: Circuit, plugin: str) -> ca.Function:
+    """Newton on g(x, z, u, p) = 0 for z: (z_guess, [x; u; p]) -> z. 'fast_newton' code-generates."""
+    residual = ca.Function("residual", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
+    options = {"abstol": CONSISTENCY_TOL_G_S, "max_iter": CONSISTENCY_MAX_ITER}
+    if plugin == "newton":
+        options["error_on_fail"] = True
+    return ca.rootfinder("consistent", plugin, residual, options)
+
+
+def initial_guess(circuit: Circuit, p: np.ndarray) -> np.ndarray:
+    """x(0) from the parameters and pressures all at the boost node (pump at rest)."""
+    x0 = np.asarray(circuit.initial_state(p)).ravel()
+    return np.concatenate([x0, np.zeros(circuit.z.numel())])

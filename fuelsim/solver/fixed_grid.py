@@ -1,0 +1,119 @@
+"""Fixed-grid trapezoidal back-end on the 5 ms output grid, generated to C as one function.
+
+Same walk as IDAS (docs/model.md section 6.4): at each interval start Newton gives the pressures
+consistent with the post-jump input (the sample), then one implicit trapezoidal step on (x, z)
+advances the tank volume to the interval end. The network is quasi-static and the only state, the
+tank volume, moves with a time constant of days (|lambda| dt ~ 1e-8), so a 5 ms step is far inside
+its accuracy and stability range. Each step also returns its Newton residual, and `simulate` checks
+it at every sample and |lambda| dt of the reduced dynamics on every 50th, so a model change that
+breaks either is reported instead of silently integrated.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from fuelsim.errors import SolverError
+from fuelsim.model.circuit import Circuit
+from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
+from fuelsim.solver.base import (
+    CONSISTENCY_MAX_ITER,
+    CONSISTENCY_TOL_G_S,
+    Trajectory,
+    consistent_pressures,
+    initial_guess,
+    interval_input,
+)
+
+# Accept a run only if every Newton solve met its tolerance (with margin) and the state's own
+# dynamics stay slow against the step: |lambda| dt below this bound.
+RESIDUAL_LIMIT_G_S = 1e3 * CONSISTENCY_TOL_G_S
+STIFFNESS_LIMIT = 0.05
+STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
+
+
+def trapezoid_run_function(circuit: Circuit) -> ca.Function:
+    """run(xz0, W, P) -> (xz_end, samples, signals, residual), mapped over all 6001 intervals."""
+    nx, nz = circuit.x.numel(), circuit.z.numel()
+    dt = SAMPLE_TIME_S
+    consistent = consistent_pressures(circuit, "fast_newton")
+
+    # Implicit trapezoidal step: unknowns (x1, z1) at the interval end, with the interval's input.
+    x0, z0, x1, z1 = (ca.SX.sym(n, k) for n, k in (("x0", nx), ("z0", nz), ("x1", nx), ("z1", nz)))
+    w, p = ca.SX.sym("w", 4), circuit.p
+    f0, _ = circuit.dae(x0, z0, interval_input(w, 0), p)
+    f1, g1 = circuit.dae(x1, z1, interval_input(w, dt), p)
+    residual = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1), g1)
+    step_eq = ca.Function("trapezoid", [ca.vertcat(x1, z1), ca.vertcat(x0, z0, w, p)], [residual])
+    step_solve = ca.rootfinder(
+        "trapezoid_newton", "fast_newton", step_eq, {"abstol": CONSISTENCY_TOL_G_S, "max_iter": CONSISTENCY_MAX_ITER}
+    )
+
+    residual_norm = ca.Function("residual_norm", [circuit.x, circuit.z, circuit.u, p], [ca.norm_inf(circuit.alg)])
+
+    xz = ca.MX.sym("xz", nx + nz)
+    wk = ca.MX.sym("w", 4)
+    pm = ca.MX.sym("p", p.numel())
+    x_start, z_guess = xz[:nx], xz[nx:]
+    u0 = wk[[0, 2]]
+    z_start = consistent(z_guess, ca.vertcat(x_start, u0, pm))
+    guess = ca.vertcat(x_start, z_start)
+    end = step_solve(guess, ca.vertcat(x_start, z_start, wk, pm))
+    diagnostics = residual_norm(x_start, z_start, u0, pm)
+    step = ca.Function(
+        "trapezoid_step",
+        [xz, wk, pm],
+        [end, ca.vertcat(x_start, z_start), circuit.signals(x_start, z_start, u0, pm), diagnostics],
+        ["xz", "w", "p"],
+        ["xz_end", "xz_sample", "y", "diagnostics"],
+    )
+    return step.mapaccum("trapezoid_run", N_SAMPLES, [0], [0])
+
+
+def stiffness_function(circuit: Circuit) -> ca.Function:
+    """|lambda| dt of the reduced ODE x' = f(x, z(x)), lambda = f_x - f_z g_z^-1 g_x, at (x, z, u, p)."""
+    xs, zs, us, p = circuit.x, circuit.z, circuit.u, circuit.p
+    ode, alg = circuit.ode, circuit.alg
+    lam = ca.jacobian(ode, xs) - ca.mtimes(ca.jacobian(ode, zs), ca.solve(ca.jacobian(alg, zs), ca.jacobian(alg, xs)))
+    return ca.Function("stiffness", [xs, zs, us, p], [ca.fabs(lam) * SAMPLE_TIME_S])
+
+
+class TrapezoidSolver:
+    """Runs the (compiled, when a C compiler is present) trapezoidal run function."""
+
+    name = "trapezoid"
+
+    def __init__(self, circuit: Circuit, run: ca.Function):
+        self.circuit = circuit
+        self.run = run
+        self.stiffness = stiffness_function(circuit).map(len(range(0, N_SAMPLES, STIFFNESS_EVERY)))
+
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
+        p = np.asarray(p, dtype=float)
+        w = inputs.as_matrix()
+        _, samples, signals, residual = self.run(initial_guess(self.circuit, p), w, p)
+        samples, signals, residual = np.asarray(samples).T, np.asarray(signals).T, np.asarray(residual).ravel()
+        # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
+        converged = (
+            (residual <= RESIDUAL_LIMIT_G_S) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
+        )
+        bad = np.flatnonzero(~converged)
+        if bad.size:
+            t = bad[0] * SAMPLE_TIME_S
+            raise SolverError(
+                f"trapezoid: Newton did not converge at t = {t:.3f} s (residual {residual[bad[0]]:.3g} in g/s "
+                "or bar); use --solver idas"
+            )
+        every = slice(0, None, STIFFNESS_EVERY)
+        stiffness = np.asarray(
+            self.stiffness(samples[every, :1].T, samples[every, 1:].T, w[[0, 2]][:, every], p)
+        ).ravel()
+        stiff = np.flatnonzero(~(stiffness <= STIFFNESS_LIMIT))
+        if stiff.size:
+            t = stiff[0] * STIFFNESS_EVERY * SAMPLE_TIME_S
+            raise SolverError(
+                f"trapezoid: dynamics too fast for the 5 ms grid at t = {t:.3f} s "
+                f"(|lambda| dt = {stiffness[stiff[0]]:.3g}); use --solver idas"
+            )
+        return Trajectory(state=samples[:, :1], algebraic=samples[:, 1:], signals=signals)

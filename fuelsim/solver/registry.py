@@ -1,0 +1,22 @@
+"""One place that turns solver options into a ready solver, built once per process and reused."""
+
+from __future__ import annotations
+
+import functools
+
+from fuelsim.codegen.compiler import compile_function
+from fuelsim.model.circuit import build_circuit
+from fuelsim.solver.base import SolverOptions
+from fuelsim.solver.fixed_grid import TrapezoidSolver, trapezoid_run_function
+from fuelsim.solver.idas import IdasSolver
+
+DEFAULT_OPTIONS = SolverOptions()
+
+
+@functools.lru_cache(maxsize=8)
+def get_solver(options: SolverOptions = DEFAULT_OPTIONS) -> IdasSolver | TrapezoidSolver:
+    """The solver for `options`; the trapezoid's run function is compiled (cached on disk)."""
+    circuit = build_circuit()
+    if options.method == "idas":
+        return IdasSolver(circuit, options)
+    return TrapezoidSolver(circuit, compile_function(trapezoid_run_function(circuit)).function)

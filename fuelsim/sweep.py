@@ -1,0 +1,170 @@
+"""Monte Carlo sweeps: batches of runs on worker processes or a Dask cluster, streamed in run order.
+
+Each run depends only on the dataset seed and its index, so a batch can be simulated anywhere and the
+dataset is the same for any number of workers, batch size or executor. Workers receive a small plain
+`SweepSpec` (no model objects), load the solver once (the compiled library comes from the disk
+cache), simulate their batch and return its signals already compressed in the dataset's chunk
+format. The writing process keeps at most a few batches in memory and writes them in order.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from fuelsim.data_schema.v1 import encode_signal_chunk
+from fuelsim.errors import ParameterError
+from fuelsim.faults.catalogue import get_fault
+from fuelsim.model.inputs import NoiseMode
+from fuelsim.runs import parameter_row, plan_run, simulate_run
+from fuelsim.solver.base import SolverOptions
+from fuelsim.solver.registry import get_solver
+
+EXECUTORS = ("processes", "dask")
+DEFAULT_BATCH_SIZE = 8
+IN_FLIGHT_PER_WORKER = 2  # batches queued per worker: keeps workers busy, memory bounded
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """Everything a worker needs to recompute any run of a dataset (plain, picklable values)."""
+
+    dataset_seed: int
+    fault: str
+    healthy_runs: int
+    fixed: tuple[tuple[str, float], ...]
+    noise: str
+    solver: SolverOptions
+    parameter_names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Runs [start, start + len(chunks)) ready to be written."""
+
+    start: int
+    chunks: list[bytes]
+    fault_ids: list[int]
+    fault_names: list[str]
+    health: np.ndarray
+    params: np.ndarray
+    seeds: np.ndarray
+
+
+def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
+    """Simulate runs start..stop-1 of the dataset `spec` describes (in whatever process this runs)."""
+    solver = get_solver(spec.solver)
+    fault, noise, fixed = get_fault(spec.fault), NoiseMode(spec.noise), dict(spec.fixed)
+    plans = [plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise) for i in range(start, stop)]
+    return BatchResult(
+        start=start,
+        chunks=[encode_signal_chunk(simulate_run(plan, solver)) for plan in plans],
+        fault_ids=[plan.fault.id for plan in plans],
+        fault_names=[plan.fault.name for plan in plans],
+        health=np.array([plan.fault.health for plan in plans]),
+        params=np.array([parameter_row(plan, spec.parameter_names) for plan in plans]),
+        seeds=np.array([plan.seed for plan in plans], dtype=np.uint64),
+    )
+
+
+def default_jobs() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def batches(n_runs: int, batch_size: int) -> list[tuple[int, int]]:
+    return [(start, min(start + batch_size, n_runs)) for start in range(0, n_runs, batch_size)]
+
+
+def _warm_worker(solver: SolverOptions) -> None:
+    get_solver(solver)  # load the compiled model once per worker
+
+
+def _ordered(submit: Callable, ranges: list[tuple[int, int]], window: int, result_of: Callable) -> Iterator:
+    """Submit `ranges` keeping at most `window` pending; yield results in submission order."""
+    pending: deque = deque()
+    remaining = iter(ranges)
+
+    def top_up() -> None:
+        while len(pending) < window and (item := next(remaining, None)) is not None:
+            pending.append(submit(*item))
+
+    top_up()
+    while pending:
+        result = result_of(pending.popleft())
+        top_up()  # keep the workers busy while this batch is written
+        yield result
+
+
+def run_sweep(
+    spec: SweepSpec,
+    n_runs: int,
+    jobs: int = 1,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+    executor: str = "processes",
+    scheduler: str | None = None,
+) -> Iterator[BatchResult]:
+    """Yield the dataset's batches in run order, computed by `jobs` workers of `executor`."""
+    if not (1 <= jobs <= 1024):
+        raise ParameterError(f"jobs={jobs} is out of range [1, 1024]")
+    if not (1 <= batch_size <= 100_000):
+        raise ParameterError(f"batch-size={batch_size} is out of range [1, 100000]")
+    if executor not in EXECUTORS:
+        raise ParameterError(f"executor {executor!r} is not one of: {', '.join(EXECUTORS)}")
+    if scheduler is not None and executor != "dask":
+        raise ParameterError("--scheduler needs --executor dask")
+    ranges = batches(n_runs, batch_size)
+    get_solver(spec.solver)  # compile (or load) once here, before any worker starts
+    if executor == "dask":
+        yield from _dask_sweep(spec, ranges, jobs, scheduler)
+    elif jobs == 1 or len(ranges) == 1:
+        for start, stop in ranges:
+            yield simulate_batch(spec, start, stop)
+    else:
+        context = multiprocessing.get_context("forkserver")
+        with cf.ProcessPoolExecutor(
+            jobs, mp_context=context, initializer=_warm_worker, initargs=(spec.solver,)
+        ) as pool:
+            try:
+                yield from _ordered(
+                    lambda a, b: pool.submit(simulate_batch, spec, a, b),
+                    ranges,
+                    jobs * IN_FLIGHT_PER_WORKER,
+                    lambda future: future.result(),
+                )
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+
+
+def _dask_sweep(spec: SweepSpec, ranges, jobs: int, scheduler: str | None) -> Iterator[BatchResult]:
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ParameterError("--executor dask needs dask[distributed]: pip install 'fuelsim[dask]'") from None
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except OSError as exc:
+            raise ParameterError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    try:
+        window = IN_FLIGHT_PER_WORKER * max(1, len(client.scheduler_info().get("workers", {})) or jobs)
+        yield from _ordered(
+            lambda a, b: client.submit(simulate_batch, spec, a, b, pure=False),
+            ranges,
+            window,
+            lambda future: future.result(),
+        )
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

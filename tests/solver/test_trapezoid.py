@@ -1,0 +1,43 @@
+"""The compiled fixed-grid back-end against IDAS at tight tolerances on all ten reference cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import simulate_case
+
+from fuelsim.errors import SolverError
+from fuelsim.faults.catalogue import FAULTS
+from fuelsim.model.circuit import build_circuit
+from fuelsim.model.inputs import InputTrajectory
+from fuelsim.solver.base import SolverOptions
+from fuelsim.solver.fixed_grid import TrapezoidSolver, trapezoid_run_function
+from fuelsim.solver.registry import get_solver
+
+
+@pytest.mark.parametrize("fault", [f.name for f in FAULTS])
+def test_agrees_with_idas_at_rtol_1e8_on_every_signal(fault):
+    plan, inputs, p, reference = simulate_case(fault, noise="independent", seed=21, rtol=1e-8, atol=1e-10)
+    fast = get_solver(SolverOptions("trapezoid")).simulate(p, inputs)
+    y, y_ref = plan.fault.apply_to_signals(fast.signals), plan.fault.apply_to_signals(reference.signals)
+    # Relative to each sample, with a floor of 1e-6 of the signal's range for values crossing zero.
+    floor = 1e-6 * np.maximum(np.abs(y_ref).max(axis=0), 1e-300)
+    relative = np.abs(y - y_ref) / np.maximum(np.abs(y_ref), floor)
+    assert relative.max() < 1e-4, f"{fault}: worst {relative.max():.2e} on signal {relative.max(axis=0).argmax()}"
+
+
+def test_compiled_equals_the_virtual_machine_bit_for_bit():
+    _, inputs, p, _ = simulate_case("pump_leakage", noise="independent", seed=2)
+    compiled = get_solver(SolverOptions("trapezoid")).simulate(p, inputs)
+    circuit = build_circuit()
+    interpreted = TrapezoidSolver(circuit, trapezoid_run_function(circuit)).simulate(p, inputs)
+    assert np.array_equal(compiled.signals, interpreted.signals)
+
+
+def test_a_run_that_newton_cannot_solve_is_reported_not_written():
+    _, inputs, p, _ = simulate_case("healthy", noise="off")
+    w = inputs.as_matrix().copy()
+    w[0, 3000:] = np.nan  # a broken input: no pressure solves the network
+    broken = InputTrajectory(*w)
+    with pytest.raises(SolverError, match=r"Newton did not converge at t = 15.000 s"):
+        get_solver(SolverOptions("trapezoid")).simulate(p, broken)
