@@ -65,7 +65,8 @@ def orifice_mass_flow(dp_pa, area_m2, discharge_coefficient, density_kg_m3, visc
     ~2e6 Pa into residual noise.
     """
     k, dp_crit = _orifice_constants(area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit)
-    return k * dp_pa * (dp_pa**2 + dp_crit**2) ** (-0.25)
+    # (dp^2 + dp_crit^2)^(-1/4) as two square roots: several times cheaper than pow in the compiled code
+    return k * dp_pa / ca.sqrt(ca.sqrt(dp_pa**2 + dp_crit**2))
 
 
 def orifice_pressure_drop(mass_flow_kg_s, area_m2, discharge_coefficient, density_kg_m3, viscosity_m2_s, re_crit):

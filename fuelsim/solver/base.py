@@ -76,3 +76,19 @@ def initial_guess(circuit: Circuit, p: np.ndarray) -> np.ndarray:
     """x(0) from the parameters and pressures all at the boost node (pump at rest)."""
     x0 = np.asarray(circuit.initial_state(p)).ravel()
     return np.concatenate([x0, np.zeros(circuit.z.numel())])
+
+
+def map_over_intervals(step: ca.Function, name: str, n: int) -> ca.Function:
+    """step(xz, w, p) -> (xz_end, outputs...) chained over n intervals: (xz0, W, p) -> (xz_last, outputs...).
+
+    W has one column per interval; p is shared by all of them and repeated inside the function, not
+    by the caller (passing one column to a mapped input makes CasADi rebuild its sparsity each call).
+    """
+    chained = step.mapaccum(f"{name}_intervals", n, [0], [0])
+    xz0 = ca.MX.sym("xz0", step.size1_in(0))
+    w = ca.MX.sym("W", step.size1_in(1), n)
+    p = ca.MX.sym("p", step.size1_in(2))
+    outputs = chained(xz0, w, ca.repmat(p, 1, n))
+    return ca.Function(
+        name, [xz0, w, p], [outputs[0][:, -1], *outputs[1:]], ["xz0", "W", "p"], ["xz_last", *step.name_out()[1:]]
+    )

@@ -24,6 +24,7 @@ from fuelsim.solver.base import (
     consistent_pressures,
     initial_guess,
     interval_input,
+    map_over_intervals,
 )
 
 # Accept a run only if every Newton solve met its tolerance (with margin) and the state's own
@@ -68,7 +69,7 @@ def trapezoid_run_function(circuit: Circuit) -> ca.Function:
         ["xz", "w", "p"],
         ["xz_end", "xz_sample", "y", "diagnostics"],
     )
-    return step.mapaccum("trapezoid_run", N_SAMPLES, [0], [0])
+    return map_over_intervals(step, "trapezoid_run", N_SAMPLES)
 
 
 def stiffness_function(circuit: Circuit) -> ca.Function:

@@ -21,7 +21,14 @@ import numpy as np
 from fuelsim.errors import SolverError
 from fuelsim.model.circuit import Circuit
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
-from fuelsim.solver.base import SolverOptions, Trajectory, consistent_pressures, initial_guess, interval_input
+from fuelsim.solver.base import (
+    SolverOptions,
+    Trajectory,
+    consistent_pressures,
+    initial_guess,
+    interval_input,
+    map_over_intervals,
+)
 
 # First IDAS step of the fast path: a fifth of the interval. The restart is consistent, so IDAS need
 # not creep up from its tiny default estimate on each of the 6001 intervals (halves the run time).
@@ -46,8 +53,8 @@ class IdasSolver:
         fast = self._interval_step(options, FIRST_STEP_S)
         careful = self._interval_step(options, None)
         self.step = careful
-        self.fast_block = fast.mapaccum("fast_block", BLOCK_INTERVALS, [0], [0])
-        self.careful_block = careful.mapaccum("careful_block", BLOCK_INTERVALS, [0], [0])
+        self.fast_block = map_over_intervals(fast, "fast_block", BLOCK_INTERVALS)
+        self.careful_block = map_over_intervals(careful, "careful_block", BLOCK_INTERVALS)
 
     def _interval_step(self, options: SolverOptions, first_step_s: float | None) -> ca.Function:
         """One interval: Newton-consistent restart, IDAS over 5 ms, the right-continuous sample."""
@@ -103,7 +110,7 @@ class IdasSolver:
                 except RuntimeError as exc:
                     t_fail = (start + self._failing_interval(xz, block, p)) * SAMPLE_TIME_S
                     raise SolverError(f"IDAS failed at t = {t_fail:.3f} s ({_reason(exc)})") from None
-            xz = np.asarray(xz_end)[:, -1]
+            xz = np.asarray(xz_end).ravel()
             samples.append(np.asarray(xz_samples))
             signals.append(np.asarray(y))
         samples = np.hstack(samples).T
