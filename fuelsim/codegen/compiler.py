@@ -104,3 +104,22 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = FLAGS) -> C
     seconds = time.perf_counter() - start
     log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
     return CompiledFunction(ca.external(name, str(library)), library, False, seconds)
+
+
+def jit_options() -> dict | None:
+    """CasADi JIT options for functions that cannot be generated whole (IDAS), or None without a compiler.
+
+    CasADi compiles these in each process (about 0.3 s per integrator) into uniquely named temporary
+    files under the cache's jit folder and removes them when the function is released.
+    """
+    compiler = find_compiler()
+    if compiler is None:
+        _warn_no_compiler()
+        return None
+    folder = cache_dir() / "jit"
+    folder.mkdir(parents=True, exist_ok=True)
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_options": {"compiler": compiler, "flags": ["-O2"], "directory": str(folder) + os.sep},
+    }

@@ -9,13 +9,13 @@ hands anything out.
 from __future__ import annotations
 
 import os
-import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
+from isal import isal_zlib
 
 from fuelsim.errors import OutputError, SchemaError
 
@@ -32,11 +32,12 @@ def encode_signal_chunk(signals: np.ndarray) -> bytes:
     """One run's signals through the dataset's filter pipeline (shuffle, deflate), ready to write.
 
     Runs are compressed where they are simulated, in the worker processes, so the writing process
-    only copies bytes; HDF5 decodes them like any chunk it compressed itself.
+    only copies bytes; HDF5 decodes them like any chunk it compressed itself. ISA-L writes the same
+    zlib stream format about ten times faster than zlib at level 1 (files ~8 % larger).
     """
     raw = np.ascontiguousarray(signals, dtype="<f8")
     shuffled = np.frombuffer(raw.tobytes(), dtype=np.uint8).reshape(-1, raw.itemsize).T.tobytes()
-    return zlib.compress(shuffled, _DEFLATE_LEVEL)
+    return isal_zlib.compress(shuffled, _DEFLATE_LEVEL)
 
 
 @dataclass(frozen=True)

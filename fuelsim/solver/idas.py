@@ -47,9 +47,11 @@ class IdasSolver:
 
     name = "idas"
 
-    def __init__(self, circuit: Circuit, options: SolverOptions):
+    def __init__(self, circuit: Circuit, options: SolverOptions, jit_options: dict | None = None):
         self.circuit = circuit
         self.options = options
+        # IDAS cannot be generated as a whole; with a compiler its model functions are JIT-compiled.
+        self.jit_options = jit_options
         fast = self._interval_step(options, FIRST_STEP_S)
         careful = self._interval_step(options, None)
         self.step = careful
@@ -74,6 +76,8 @@ class IdasSolver:
         }
         if first_step_s is not None:
             idas_options["step0"] = first_step_s
+        if self.jit_options:
+            idas_options.update(self.jit_options)
         integrator = ca.integrator("interval", "idas", dae, 0.0, [0.0, SAMPLE_TIME_S], idas_options)
         consistent = consistent_pressures(circuit, "newton")
         xz = ca.MX.sym("xz", 1 + circuit.z.numel())

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 
-from fuelsim.codegen.compiler import compile_function
+from fuelsim.codegen.compiler import compile_function, jit_options
 from fuelsim.model.circuit import build_circuit
 from fuelsim.solver.base import SolverOptions
 from fuelsim.solver.fixed_grid import TrapezoidSolver, trapezoid_run_function
@@ -15,8 +15,9 @@ DEFAULT_OPTIONS = SolverOptions()
 
 @functools.lru_cache(maxsize=8)
 def get_solver(options: SolverOptions = DEFAULT_OPTIONS) -> IdasSolver | TrapezoidSolver:
-    """The solver for `options`; the trapezoid's run function is compiled (cached on disk)."""
+    """The solver for `options`: the trapezoid's run function compiled and cached on disk, IDAS with its
+    model functions JIT-compiled in this process; both fall back to CasADi's VM without a compiler."""
     circuit = build_circuit()
     if options.method == "idas":
-        return IdasSolver(circuit, options)
+        return IdasSolver(circuit, options, jit_options())
     return TrapezoidSolver(circuit, compile_function(trapezoid_run_function(circuit)).function)

@@ -53,3 +53,17 @@ def _healthy_inputs():
 
     plan = plan_run(0, 1, get_fault("healthy"), 0, {}, NoiseMode.independent)
     return np.array(plan.parameters.model_vector()), run_inputs(plan)
+
+
+def test_jit_compiled_idas_equals_the_interpreted_one():
+    from fuelsim.codegen.compiler import jit_options
+    from fuelsim.model.circuit import build_circuit
+    from fuelsim.solver.idas import IdasSolver
+
+    options = jit_options()
+    if options is None:
+        pytest.skip("no C compiler")
+    p, inputs = _healthy_inputs()
+    compiled = IdasSolver(build_circuit(), SolverOptions("idas"), options).simulate(p, inputs)
+    interpreted = IdasSolver(build_circuit(), SolverOptions("idas")).simulate(p, inputs)
+    np.testing.assert_allclose(compiled.signals, interpreted.signals, rtol=1e-9, atol=1e-15)
