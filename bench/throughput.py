@@ -28,9 +28,11 @@ import psutil
 
 from fuelsim import api
 from fuelsim.faults.catalogue import get_fault
+from fuelsim.model.circuit import build_circuit
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.runs import plan_run, run_inputs
 from fuelsim.solver.base import SolverOptions
+from fuelsim.solver.idas import IdasSolver
 from fuelsim.solver.registry import get_solver
 from fuelsim.sweep import default_jobs
 
@@ -44,7 +46,10 @@ def cpu_seconds() -> float:
 
 
 def serial(method: str, n: int) -> dict:
-    solver = get_solver(SolverOptions(method))
+    # (a) is IDAS as CasADi interprets it (get_solver would JIT-compile its model functions).
+    solver = (
+        IdasSolver(build_circuit(), SolverOptions("idas")) if method == "idas" else get_solver(SolverOptions(method))
+    )
     plans = [plan_run(i, 1, get_fault("pump_leakage"), 50, {}, NoiseMode.independent) for i in range(n)]
     solver.simulate(np.array(plans[0].parameters.model_vector()), run_inputs(plans[0]))  # warm
     times = []
@@ -57,17 +62,21 @@ def serial(method: str, n: int) -> dict:
 
 
 class PeakRss:
-    """Samples the summed RSS of a process and its children every 50 ms."""
+    """Samples the summed RSS of a process and its children every 50 ms, and the children's CPU time."""
 
     def __init__(self, pid: int):
         self.process, self.peak, self._stop = psutil.Process(pid), 0, threading.Event()
+        self.children_cpu: dict[int, float] = {}
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
         while not self._stop.is_set():
             try:
-                procs = [self.process, *self.process.children(recursive=True)]
-                self.peak = max(self.peak, sum(p.memory_info().rss for p in procs if p.is_running()))
+                children = self.process.children(recursive=True)
+                self.peak = max(self.peak, sum(p.memory_info().rss for p in [self.process, *children]))
+                for child in children:
+                    times = child.cpu_times()
+                    self.children_cpu[child.pid] = times.user + times.system
             except psutil.Error:
                 pass
             time.sleep(0.05)
@@ -83,18 +92,21 @@ class PeakRss:
 
 def default_sweep(n: int, folder: Path) -> dict:
     request = api.DatasetRequest(fault=get_fault("pump_leakage"), runs=n, seed=0)
-    cpu0, start = cpu_seconds(), time.perf_counter()
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    cpu0, start = own.ru_utime + own.ru_stime, time.perf_counter()
     with PeakRss(os.getpid()) as rss:
         api.generate_dataset(request, folder / "sweep.h5", execution=api.Execution(jobs=default_jobs()))
     wall = time.perf_counter() - start
-    return {"per_run_s": wall / n, "core_s_per_run": (cpu_seconds() - cpu0) / n, "peak_rss_mb": rss.peak / 1e6}
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    core_s = own.ru_utime + own.ru_stime - cpu0 + sum(rss.children_cpu.values())
+    return {"per_run_s": wall / n, "core_s_per_run": core_s / n, "peak_rss_mb": rss.peak / 1e6}
 
 
-def end_to_end(n: int, folder: Path, env: dict) -> dict:
-    out = folder / f"pump_leakage_{n}.h5"
+def end_to_end(n: int, folder: Path, env: dict, solver: str = "trapezoid") -> dict:
+    out = folder / f"pump_leakage_{solver}_{n}.h5"
     start = time.perf_counter()
-    proc = subprocess.Popen([FUELSIM, "run", "--fault", "pump_leakage", "--runs", str(n), "--out", str(out)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    command = [FUELSIM, "run", "--fault", "pump_leakage", "--runs", str(n), "--solver", solver, "--out", str(out)]
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     with PeakRss(proc.pid) as rss:
         _, stderr = proc.communicate()
     wall = time.perf_counter() - start
@@ -128,7 +140,8 @@ def main() -> None:
         fast = serial("trapezoid", n_fast)
         sweep = default_sweep(n_sweep, folder)
         env = {**os.environ}
-        runs = {n: end_to_end(n, folder, env) for n in e2e}
+        runs = {(n, "trapezoid"): end_to_end(n, folder, env) for n in e2e}
+        runs[(e2e[-1], "idas")] = end_to_end(e2e[-1], folder, env, "idas")
     base = idas["per_run_s"]
     print(f"{'back-end':38s} {'runs/s':>9s} {'core-s/run':>11s} {'x vs (a)':>9s}")
     rows = [("(a) idas, interpreted, serial", idas), ("(b) trapezoid, compiled, serial", fast),
@@ -136,8 +149,8 @@ def main() -> None:
     for label, r in rows:
         print(f"{label:38s} {1 / r['per_run_s']:9.2f} {r['core_s_per_run']:11.4f} {base / r['per_run_s']:9.1f}")
     print(f"(c) peak RSS of the sweep process tree: {sweep['peak_rss_mb']:.0f} MB")
-    for n, r in runs.items():
-        print(f"(d) fuelsim run --fault pump_leakage --runs {n}: {r['wall_s']:.1f} s wall, "
+    for (n, solver), r in runs.items():
+        print(f"(d) fuelsim run --fault pump_leakage --runs {n} --solver {solver}: {r['wall_s']:.1f} s wall, "
               f"peak RSS {r['peak_rss_mb']:.0f} MB, file {r['file_mb']:.0f} MB")  # fmt: skip
     print(f"(e) first-use compile {compile_s:.2f} s; a second process loads from the cache in {hit_s:.2f} s in all")
 

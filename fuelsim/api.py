@@ -22,7 +22,7 @@ from fuelsim.model.parameters import PARAMETERS
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.runs import DEFAULT_HEALTHY_RUNS, check_fixed, parameter_units, recorded_parameter_names
-from fuelsim.solver.base import CONSISTENCY_TOL_G_S, SolverOptions
+from fuelsim.solver.base import NEWTON_ABSTOL, SolverOptions
 from fuelsim.sweep import DEFAULT_BATCH_SIZE, SweepSpec, run_sweep
 
 MAX_RUNS = 1_000_000
@@ -70,11 +70,11 @@ class Execution:
 def solver_attributes(options: SolverOptions) -> dict[str, object]:
     """What a dataset records about the solver that produced it."""
     if options.method == "idas":
-        return {"solver": "idas", "rtol": options.rtol, "atol": options.atol, "solver_step_s": "adaptive"}
+        return {"solver": "idas", "rtol": options.rtol, "atol": options.atol, "solver_step_s": float("nan")}
     return {
         "solver": "trapezoid",
         "solver_step_s": inp.SAMPLE_TIME_S,
-        "newton_abstol": CONSISTENCY_TOL_G_S,
+        "newton_abstol": NEWTON_ABSTOL,
         "newton_abstol_units": "g/s (mass balances), bar (orifice drops)",
     }
 

@@ -91,8 +91,10 @@ def run(
     solver: Annotated[
         str, typer.Option(help="trapezoid (compiled fixed-grid, verified against IDAS) or idas (of record).")
     ] = "trapezoid",
-    rtol: Annotated[float, typer.Option(help="IDAS relative tolerance.")] = 1e-4,
-    atol: Annotated[float, typer.Option(help="IDAS absolute tolerance (m^3 and bar).")] = 1e-6,
+    rtol: Annotated[float | None, typer.Option(help="IDAS relative tolerance [default: 1e-4].")] = None,
+    atol: Annotated[
+        float | None, typer.Option(help="IDAS absolute tolerance in m^3, bar and g/s [default: 1e-6].")
+    ] = None,
     jobs: Annotated[int | None, typer.Option(help="Worker processes [default: all cores].")] = None,
     batch_size: Annotated[int, typer.Option(help="Runs per batch sent to a worker.")] = 8,
     executor: Annotated[str, typer.Option(help="processes (this machine) or dask.")] = "processes",
@@ -113,6 +115,9 @@ def run(
         raise ParameterError(f"--noise {noise!r} is not one of: {', '.join(modes)}")
     if no_noise and noise not in ("independent", "off"):
         raise ParameterError(f"--no-noise conflicts with --noise {noise}")
+    if solver != "idas" and (rtol is not None or atol is not None):
+        raise ParameterError(f"--rtol/--atol set IDAS's tolerances; add --solver idas (not {solver})")
+    tolerances = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
     request = api.DatasetRequest(
         fault=get_fault(fault),
         runs=runs,
@@ -120,7 +125,7 @@ def run(
         fixed=parse_assignments(set_ or []),
         noise=NoiseMode.off if no_noise else NoiseMode(noise),
         healthy_runs=healthy_runs,
-        solver=SolverOptions(solver, rtol=rtol, atol=atol),
+        solver=SolverOptions(solver, **tolerances),
     )
     execution = api.Execution(
         jobs=default_jobs() if jobs is None else jobs, batch_size=batch_size, executor=executor, scheduler=scheduler

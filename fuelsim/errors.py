@@ -23,3 +23,7 @@ class SchemaError(FuelsimError, ValueError):
 
 class OutputError(FuelsimError, OSError):
     """An output path that cannot be written (exists without overwrite, unwritable folder)."""
+
+
+class CompileError(FuelsimError, RuntimeError):
+    """The C compiler failed on generated code."""

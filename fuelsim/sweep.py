@@ -12,6 +12,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing
 import os
+import signal
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -82,6 +83,9 @@ def batches(n_runs: int, batch_size: int) -> list[tuple[int, int]]:
 
 
 def _warm_worker(solver: SolverOptions) -> None:
+    # Ctrl-C is the parent's to handle (it cancels the sweep and removes the partial file); workers
+    # would otherwise each print a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     get_solver(solver)  # load the compiled model once per worker
 
 

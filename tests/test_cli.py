@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import subprocess
@@ -77,7 +78,9 @@ def test_set_overrides_the_fault_value(tmp_path):
         (("--noise", "loud"), "--noise 'loud' is not one of"),
         (("--noise", "legacy", "--no-noise"), "--no-noise conflicts"),
         (("--healthy-runs", "5"), r"healthy-runs=5 is out of range \[0, 2\]"),
-        (("--rtol", "0.5"), r"rtol=0.5 is out of range"),
+        (("--solver", "idas", "--rtol", "0.5"), r"rtol=0.5 is out of range"),
+        (("--rtol", "1e-6"), r"--rtol/--atol set IDAS's tolerances; add --solver idas"),
+        (("--solver", "rk4"), r"solver 'rk4' is not one of: idas, trapezoid"),
         (("--seed", "-1"), "seed=-1 is out of range"),
     ],
 )
@@ -131,3 +134,23 @@ def test_console_script_exit_code_and_message(tmp_path):
     assert result.returncode == 2
     assert result.stderr.startswith("error: unknown fault 'nope'") and "Traceback" not in result.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_ctrl_c_leaves_no_file_and_exits_130(tmp_path):
+    import signal
+
+    exe = os.path.join(os.path.dirname(sys.executable), "fuelsim")
+    out = tmp_path / "x.h5"
+    proc = subprocess.Popen([exe, "run", "--runs", "400", "--jobs", "2", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    for _ in range(2400):  # wait (at most 2 min) until the writer has opened its temporary file
+        if any(p.name.endswith(".partial") for p in tmp_path.iterdir()):
+            break
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=0.05)
+        assert proc.returncode is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "interrupted; no dataset was written" in stderr and "Traceback" not in stderr
+    assert list(tmp_path.iterdir()) == []

@@ -8,6 +8,7 @@ Without a C compiler the function runs in CasADi's virtual machine, with one war
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import logging
@@ -21,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+
+from fuelsim.errors import CompileError
 
 FLAGS = ("-O3", "-fPIC", "-shared")
 log = logging.getLogger(__name__)
@@ -52,9 +55,19 @@ class CompiledFunction:
     compile_seconds: float
 
 
+@functools.lru_cache(maxsize=4)
+def compiler_identity(compiler: str) -> str:
+    """The compiler's path and the first line of its --version (another gcc must not reuse a library)."""
+    try:
+        version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        version = ""
+    return f"{compiler} {version.splitlines()[0] if version else ''}"
+
+
 def cache_key(function: ca.Function, compiler: str, flags: tuple[str, ...] = FLAGS) -> str:
     digest = hashlib.sha256()
-    for part in (function.serialize(), ca.__version__, os.path.basename(compiler), " ".join(flags)):
+    for part in (function.serialize(), ca.__version__, compiler_identity(compiler), " ".join(flags)):
         digest.update(part.encode())
         digest.update(b"\0")
     return digest.hexdigest()[:20]
@@ -99,27 +112,72 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = FLAGS) -> C
             [compiler, *flags, str(source), "-o", str(partial), "-lm"], capture_output=True, text=True
         )
         if result.returncode != 0:
-            raise RuntimeError(f"compiling {name} with {compiler} failed:\n{result.stderr[-2000:]}")
+            raise CompileError(f"compiling {name} with {compiler} failed: {result.stderr.strip()[-500:]}")
         os.replace(partial, library)
     seconds = time.perf_counter() - start
     log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
     return CompiledFunction(ca.external(name, str(library)), library, False, seconds)
 
 
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale_jit_folders(root: Path) -> None:
+    """Empty the JIT folders of processes that have ended (CasADi leaves its generated C behind)."""
+    for folder in root.glob("fuelsim-jit-*"):
+        try:
+            pid = int(folder.name.split("-")[2])
+        except (IndexError, ValueError):
+            continue
+        if not _process_alive(pid):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+@functools.lru_cache(maxsize=1)
+def _jit_folder() -> str:
+    """This process's folder for CasADi's JIT files (cleared by a later process once this one ends)."""
+    root = Path(tempfile.gettempdir())
+    _remove_stale_jit_folders(root)
+    return tempfile.mkdtemp(prefix=f"fuelsim-jit-{os.getpid()}-", dir=root) + os.sep
+
+
 def jit_options() -> dict | None:
     """CasADi JIT options for functions that cannot be generated whole (IDAS), or None without a compiler.
 
-    CasADi compiles these in each process (about 0.3 s per integrator) into uniquely named temporary
-    files under the cache's jit folder and removes them when the function is released.
+    CasADi compiles these in each process (about 0.3 s per integrator, uniquely named files in a
+    private temporary folder; CasADi 3.8 does not remove its generated C, so the folder is cleared by
+    a later fuelsim process once this one has ended).
     """
     compiler = find_compiler()
     if compiler is None:
         _warn_no_compiler()
         return None
-    folder = cache_dir() / "jit"
-    folder.mkdir(parents=True, exist_ok=True)
     return {
         "jit": True,
         "compiler": "shell",
-        "jit_options": {"compiler": compiler, "flags": ["-O2"], "directory": str(folder) + os.sep},
+        "jit_temp_suffix": True,
+        "jit_options": {"compiler": compiler, "flags": ["-O3"]},
     }
+
+
+@contextlib.contextmanager
+def jit_workspace():
+    """Build JIT-compiled CasADi functions inside this process's private JIT folder.
+
+    CasADi 3.8 writes its generated C relative to the working directory whatever its options say,
+    so construction happens with that folder as the working directory (single-threaded, restored
+    right after).
+    """
+    previous = os.getcwd()
+    os.chdir(_jit_folder())
+    try:
+        yield
+    finally:
+        os.chdir(previous)

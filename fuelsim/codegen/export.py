@@ -35,7 +35,7 @@ The semi-explicit DAE x' = f(x, z, u, p), 0 = g(x, z, u, p) of docs/model.md sec
 ## trapezoid_run.c: `trapezoid_run(xz0, W, P) -> (xz_end, samples, y, diagnostics)`
 A whole 30 s run on the 5 ms grid (6001 intervals): xz0 = [V0; z guess], W = 4 x 6001 interval inputs
 (speed at interval start [rad/s], speed slope [rad/s^2], throttle, throttle slope [1/s]), P = p.
-y is 13 x 6001, diagnostics 1 x 6001 (largest Newton residual of the interval, g/s or bar).
+y is 13 x 6001, diagnostics 1 x 6001 (the Newton residual of the sample at each interval start, g/s or bar).
 """
 
 

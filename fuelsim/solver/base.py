@@ -17,8 +17,8 @@ from fuelsim.errors import ParameterError
 from fuelsim.model.circuit import Circuit
 from fuelsim.model.inputs import InputTrajectory
 
-# Newton tolerance on the node mass balances for consistent pressures [g/s].
-CONSISTENCY_TOL_G_S = 1e-9
+# Newton tolerance on the residuals g: g/s for the mass balances, bar for the orifice drops.
+NEWTON_ABSTOL = 1e-9
 CONSISTENCY_MAX_ITER = 50
 
 SOLVERS = ("idas", "trapezoid")
@@ -26,8 +26,9 @@ SOLVERS = ("idas", "trapezoid")
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """Which back-end and its tolerances. rtol/atol are IDAS's (atol on tank volume in m^3 and pressure
-    drops in bar); the fixed-grid trapezoid is controlled by its Newton tolerance and the 5 ms grid."""
+    """Which back-end and its tolerances. rtol/atol are IDAS's (atol in the units of the unknowns: m^3
+    for the tank volume, bar for the drops, g/s for the chain flow); the fixed-grid trapezoid is set by
+    its Newton tolerance and the 5 ms grid."""
 
     method: str = "trapezoid"
     rtol: float = 1e-4
@@ -66,7 +67,7 @@ def interval_input(w, t):
 def consistent_pressures(circuit: Circuit, plugin: str) -> ca.Function:
     """Newton on g(x, z, u, p) = 0 for z: (z_guess, [x; u; p]) -> z. 'fast_newton' code-generates."""
     residual = ca.Function("residual", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
-    options = {"abstol": CONSISTENCY_TOL_G_S, "max_iter": CONSISTENCY_MAX_ITER}
+    options = {"abstol": NEWTON_ABSTOL, "max_iter": CONSISTENCY_MAX_ITER}
     if plugin == "newton":
         options["error_on_fail"] = True
     return ca.rootfinder("consistent", plugin, residual, options)

@@ -4,9 +4,10 @@ Same walk as IDAS (docs/model.md section 6.4): at each interval start Newton giv
 consistent with the post-jump input (the sample), then one implicit trapezoidal step on (x, z)
 advances the tank volume to the interval end. The network is quasi-static and the only state, the
 tank volume, moves with a time constant of days (|lambda| dt ~ 1e-8), so a 5 ms step is far inside
-its accuracy and stability range. Each step also returns its Newton residual, and `simulate` checks
-it at every sample and |lambda| dt of the reduced dynamics on every 50th, so a model change that
-breaks either is reported instead of silently integrated.
+its accuracy and stability range. Each step also returns the residual of the consistent solve at its
+start (the sample), and `simulate` checks it at every sample, with |lambda| dt of the reduced
+dynamics on every 50th, so a model change that breaks either is reported instead of silently
+integrated.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from fuelsim.model.circuit import Circuit
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver.base import (
     CONSISTENCY_MAX_ITER,
-    CONSISTENCY_TOL_G_S,
+    NEWTON_ABSTOL,
     Trajectory,
     consistent_pressures,
     initial_guess,
@@ -29,7 +30,7 @@ from fuelsim.solver.base import (
 
 # Accept a run only if every Newton solve met its tolerance (with margin) and the state's own
 # dynamics stay slow against the step: |lambda| dt below this bound.
-RESIDUAL_LIMIT_G_S = 1e3 * CONSISTENCY_TOL_G_S
+RESIDUAL_LIMIT = 1e3 * NEWTON_ABSTOL
 STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
 
@@ -48,7 +49,7 @@ def trapezoid_run_function(circuit: Circuit) -> ca.Function:
     residual = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1), g1)
     step_eq = ca.Function("trapezoid", [ca.vertcat(x1, z1), ca.vertcat(x0, z0, w, p)], [residual])
     step_solve = ca.rootfinder(
-        "trapezoid_newton", "fast_newton", step_eq, {"abstol": CONSISTENCY_TOL_G_S, "max_iter": CONSISTENCY_MAX_ITER}
+        "trapezoid_newton", "fast_newton", step_eq, {"abstol": NEWTON_ABSTOL, "max_iter": CONSISTENCY_MAX_ITER}
     )
 
     residual_norm = ca.Function("residual_norm", [circuit.x, circuit.z, circuit.u, p], [ca.norm_inf(circuit.alg)])
@@ -96,9 +97,7 @@ class TrapezoidSolver:
         _, samples, signals, residual = self.run(initial_guess(self.circuit, p), w, p)
         samples, signals, residual = np.asarray(samples).T, np.asarray(signals).T, np.asarray(residual).ravel()
         # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
-        converged = (
-            (residual <= RESIDUAL_LIMIT_G_S) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
-        )
+        converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
         bad = np.flatnonzero(~converged)
         if bad.size:
             t = bad[0] * SAMPLE_TIME_S

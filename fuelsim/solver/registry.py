@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 
-from fuelsim.codegen.compiler import compile_function, jit_options
+from fuelsim.codegen.compiler import compile_function, jit_options, jit_workspace
 from fuelsim.model.circuit import build_circuit
 from fuelsim.solver.base import SolverOptions
 from fuelsim.solver.fixed_grid import TrapezoidSolver, trapezoid_run_function
@@ -19,5 +19,9 @@ def get_solver(options: SolverOptions = DEFAULT_OPTIONS) -> IdasSolver | Trapezo
     model functions JIT-compiled in this process; both fall back to CasADi's VM without a compiler."""
     circuit = build_circuit()
     if options.method == "idas":
-        return IdasSolver(circuit, options, jit_options())
+        jit = jit_options()
+        if jit is None:
+            return IdasSolver(circuit, options)
+        with jit_workspace():
+            return IdasSolver(circuit, options, jit)
     return TrapezoidSolver(circuit, compile_function(trapezoid_run_function(circuit)).function)
