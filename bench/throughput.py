@@ -118,7 +118,7 @@ def end_to_end(n: int, folder: Path, env: dict, solver: str = "trapezoid") -> di
 def first_compile(env_cache: Path) -> tuple[float, float]:
     code = "from fuelsim.codegen.compiler import compile_function as c; from fuelsim.solver.fixed_grid import "
     code += "trapezoid_run_function as t; from fuelsim.model.circuit import build_circuit as b; "
-    code += "r = c(t(b())); print(r.compile_seconds, r.cache_hit)"
+    code += "r = c(t(b(), 'plain')); print(r.compile_seconds, r.cache_hit)"
     env = {**os.environ, "FUELSIM_CACHE_DIR": str(env_cache)}
     first = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     start = time.perf_counter()

@@ -90,8 +90,13 @@ def generate_dataset(
     command_line: str = "",
     progress: Callable[[int], None] | None = None,
     execution: Execution = Execution(),
+    cancelled: Callable[[], bool] | None = None,
 ) -> Path:
-    """Simulate every run of `request` and write the dataset to `out` atomically; returns the path."""
+    """Simulate every run of `request` and write the dataset to `out` atomically; returns the path.
+
+    `cancelled` is polled between batches; when it returns True the sweep stops with
+    KeyboardInterrupt and the temporary file is removed.
+    """
     names = recorded_parameter_names(request.fault, request.fixed)
     layout = v1.Layout(
         time_s=inp.time_grid_s(),
@@ -142,6 +147,8 @@ def generate_dataset(
                 )
             if progress is not None:
                 progress(len(batch.chunks))
+            if cancelled is not None and cancelled():
+                raise KeyboardInterrupt
         return writer.commit()
 
 

@@ -6,11 +6,14 @@ errors become a one-line message and exit code 2.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
 import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated
 
@@ -33,6 +36,26 @@ err = Console(stderr=True)
 def _fail(message: str, code: int = 2) -> typer.Exit:
     typer.echo(f"error: {message}", err=True)
     return typer.Exit(code)
+
+
+@contextlib.contextmanager
+def ctrl_c_requests_stop():
+    """While active, Ctrl-C sets a flag (polled between batches) instead of raising anywhere.
+
+    An asynchronous KeyboardInterrupt can land in a finaliser, where Python only prints it and the
+    run goes on; a flag cannot be lost. A second Ctrl-C interrupts at once.
+    """
+    requested = threading.Event()
+
+    def handler(signum, frame):
+        requested.set()
+        signal.signal(signal.SIGINT, previous)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield requested.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def cli_errors(command):
@@ -138,14 +161,17 @@ def run(
             markup=False,
         )
     command_line = shlex.join([os.path.basename(sys.argv[0])] + sys.argv[1:])
-    with Progress(
-        TextColumn(f"{request.fault.name}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=err,
-        transient=True,
-    ) as bar:
+    with (
+        ctrl_c_requests_stop() as cancelled,
+        Progress(
+            TextColumn(f"{request.fault.name}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            console=err,
+            transient=True,
+        ) as bar,
+    ):
         task = bar.add_task("runs", total=request.runs)
         written = api.generate_dataset(
             request,
@@ -154,6 +180,7 @@ def run(
             command_line=command_line,
             progress=lambda n: bar.advance(task, n),
             execution=execution,
+            cancelled=cancelled,
         )
     typer.echo(f"wrote {written} ({request.runs} runs, fault {request.fault.name})")
 

@@ -143,8 +143,8 @@ def test_ctrl_c_leaves_no_file_and_exits_130(tmp_path):
     out = tmp_path / "x.h5"
     proc = subprocess.Popen([exe, "run", "--runs", "400", "--jobs", "2", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    for _ in range(2400):  # wait (at most 2 min) until the writer has opened its temporary file
-        if any(p.name.endswith(".partial") for p in tmp_path.iterdir()):
+    for _ in range(2400):  # wait (at most 2 min) until runs are being written into the temporary file
+        if any(p.name.endswith(".partial") and p.stat().st_size > 4e6 for p in tmp_path.iterdir()):
             break
         with contextlib.suppress(subprocess.TimeoutExpired):
             proc.wait(timeout=0.05)

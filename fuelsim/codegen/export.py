@@ -32,7 +32,7 @@ The semi-explicit DAE x' = f(x, z, u, p), 0 = g(x, z, u, p) of docs/model.md sec
 ## signals.c: `signals(x, z, u, p) -> y (13)`
 {signals}
 
-## trapezoid_run.c: `trapezoid_run(xz0, W, P) -> (xz_end, samples, y, diagnostics)`
+## trapezoid_run_robust.c: `trapezoid_run_robust(xz0, W, P) -> (xz_last, samples, y, residual)`
 A whole 30 s run on the 5 ms grid (6001 intervals): xz0 = [V0; z guess], W = 4 x 6001 interval inputs
 (speed at interval start [rad/s], speed slope [rad/s^2], throttle, throttle slope [1/s]), P = p.
 y is 13 x 6001, diagnostics 1 x 6001 (the Newton residual of the sample at each interval start, g/s or bar).
@@ -40,14 +40,16 @@ y is 13 x 6001, diagnostics 1 x 6001 (the Newton residual of the sample at each 
 
 
 def export_c_sources(folder: Path, overwrite: bool = False) -> list[Path]:
-    """Write dae.c, signals.c, trapezoid_run.c (+ headers) and README.md into `folder`."""
+    """Write dae.c, signals.c, trapezoid_run_robust.c (+ headers) and README.md into `folder`."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise OutputError(f"{folder} exists and is not a folder")
     if folder.is_dir() and any(folder.iterdir()) and not overwrite:
         raise OutputError(f"{folder} is not empty; pass --overwrite to write into it")
     circuit = build_circuit()
-    written = [write_c_source(f, folder) for f in (circuit.dae, circuit.signals, trapezoid_run_function(circuit))]
+    written = [
+        write_c_source(f, folder) for f in (circuit.dae, circuit.signals, trapezoid_run_function(circuit, "robust"))
+    ]
     readme = folder / "README.md"
     readme.write_text(
         _README.format(

@@ -84,6 +84,14 @@ class DatasetWriter:
             self._file = h5py.File(self._tmp, "w", track_order=True)
         except OSError as exc:
             raise OutputError(f"cannot write {self.path}: {exc}") from None
+        try:
+            self._create_layout(layout, attrs)
+        except BaseException:  # including Ctrl-C: never leave the temporary file behind
+            self.abort()
+            raise
+
+    def _create_layout(self, layout: Layout, attrs: Mapping) -> None:
+        n_runs = self.n_runs
         f = self._file
         f.attrs.update({"schema": SCHEMA_NAME, "schema_version": SCHEMA_VERSION, "complete": False})
         f.attrs.update(dict(attrs))

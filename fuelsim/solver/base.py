@@ -16,12 +16,14 @@ import numpy as np
 from fuelsim.errors import ParameterError
 from fuelsim.model.circuit import Circuit
 from fuelsim.model.inputs import InputTrajectory
+from fuelsim.solver.newton import plain_newton, robust_newton
 
 # Newton tolerance on the residuals g: g/s for the mass balances, bar for the orifice drops.
 NEWTON_ABSTOL = 1e-9
 CONSISTENCY_MAX_ITER = 50
 
 SOLVERS = ("idas", "trapezoid")
+NEWTON_SOLVES = {"plain": plain_newton, "robust": robust_newton}
 
 
 @dataclass(frozen=True)
@@ -65,11 +67,15 @@ def interval_input(w, t):
 
 
 def consistent_pressures(circuit: Circuit, plugin: str) -> ca.Function:
-    """Newton on g(x, z, u, p) = 0 for z: (z_guess, [x; u; p]) -> z. 'fast_newton' code-generates."""
-    residual = ca.Function("residual", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
-    options = {"abstol": NEWTON_ABSTOL, "max_iter": CONSISTENCY_MAX_ITER}
-    if plugin == "newton":
-        options["error_on_fail"] = True
+    """Newton on g(x, z, u, p) = 0 for z: (z_guess, [x; u; p]) -> z.
+
+    'newton' is CasADi's (interpreted, errors on failure); 'plain' and 'robust' are the
+    code-generatable solves of fuelsim.solver.newton.
+    """
+    residual = ca.Function("consistent", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
+    if plugin in NEWTON_SOLVES:
+        return NEWTON_SOLVES[plugin](residual, NEWTON_ABSTOL, CONSISTENCY_MAX_ITER)
+    options = {"abstol": NEWTON_ABSTOL, "max_iter": CONSISTENCY_MAX_ITER, "error_on_fail": True}
     return ca.rootfinder("consistent", plugin, residual, options)
 
 

@@ -21,6 +21,7 @@ from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver.base import (
     CONSISTENCY_MAX_ITER,
     NEWTON_ABSTOL,
+    NEWTON_SOLVES,
     Trajectory,
     consistent_pressures,
     initial_guess,
@@ -35,11 +36,11 @@ STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
 
 
-def trapezoid_run_function(circuit: Circuit) -> ca.Function:
+def trapezoid_run_function(circuit: Circuit, newton: str = "plain") -> ca.Function:
     """run(xz0, W, P) -> (xz_end, samples, signals, residual), mapped over all 6001 intervals."""
     nx, nz = circuit.x.numel(), circuit.z.numel()
     dt = SAMPLE_TIME_S
-    consistent = consistent_pressures(circuit, "fast_newton")
+    consistent = consistent_pressures(circuit, newton)
 
     # Implicit trapezoidal step: unknowns (x1, z1) at the interval end, with the interval's input.
     x0, z0, x1, z1 = (ca.SX.sym(n, k) for n, k in (("x0", nx), ("z0", nz), ("x1", nx), ("z1", nz)))
@@ -48,9 +49,7 @@ def trapezoid_run_function(circuit: Circuit) -> ca.Function:
     f1, g1 = circuit.dae(x1, z1, interval_input(w, dt), p)
     residual = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1), g1)
     step_eq = ca.Function("trapezoid", [ca.vertcat(x1, z1), ca.vertcat(x0, z0, w, p)], [residual])
-    step_solve = ca.rootfinder(
-        "trapezoid_newton", "fast_newton", step_eq, {"abstol": NEWTON_ABSTOL, "max_iter": CONSISTENCY_MAX_ITER}
-    )
+    step_solve = NEWTON_SOLVES[newton](step_eq, NEWTON_ABSTOL, CONSISTENCY_MAX_ITER)
 
     residual_norm = ca.Function("residual_norm", [circuit.x, circuit.z, circuit.u, p], [ca.norm_inf(circuit.alg)])
 
@@ -70,7 +69,7 @@ def trapezoid_run_function(circuit: Circuit) -> ca.Function:
         ["xz", "w", "p"],
         ["xz_end", "xz_sample", "y", "diagnostics"],
     )
-    return map_over_intervals(step, "trapezoid_run", N_SAMPLES)
+    return map_over_intervals(step, f"trapezoid_run_{newton}", N_SAMPLES)
 
 
 def stiffness_function(circuit: Circuit) -> ca.Function:
@@ -86,19 +85,25 @@ class TrapezoidSolver:
 
     name = "trapezoid"
 
-    def __init__(self, circuit: Circuit, run: ca.Function):
+    def __init__(self, circuit: Circuit, run: ca.Function, robust_run: ca.Function | None = None):
         self.circuit = circuit
         self.run = run
+        self.robust_run = robust_run  # same result where plain Newton converges; damped where it did not
         self.stiffness = stiffness_function(circuit).map(len(range(0, N_SAMPLES, STIFFNESS_EVERY)))
+
+    def _run(self, run: ca.Function, p: np.ndarray, w: np.ndarray):
+        _, samples, signals, residual = run(initial_guess(self.circuit, p), w, p)
+        samples, signals, residual = np.asarray(samples).T, np.asarray(signals).T, np.asarray(residual).ravel()
+        # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
+        converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
+        return samples, signals, residual, np.flatnonzero(~converged)
 
     def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
         p = np.asarray(p, dtype=float)
         w = inputs.as_matrix()
-        _, samples, signals, residual = self.run(initial_guess(self.circuit, p), w, p)
-        samples, signals, residual = np.asarray(samples).T, np.asarray(signals).T, np.asarray(residual).ravel()
-        # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
-        converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
-        bad = np.flatnonzero(~converged)
+        samples, signals, residual, bad = self._run(self.run, p, w)
+        if bad.size and self.robust_run is not None:
+            samples, signals, residual, bad = self._run(self.robust_run, p, w)
         if bad.size:
             t = bad[0] * SAMPLE_TIME_S
             raise SolverError(

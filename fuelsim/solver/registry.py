@@ -24,4 +24,5 @@ def get_solver(options: SolverOptions = DEFAULT_OPTIONS) -> IdasSolver | Trapezo
             return IdasSolver(circuit, options)
         with jit_workspace():
             return IdasSolver(circuit, options, jit)
-    return TrapezoidSolver(circuit, compile_function(trapezoid_run_function(circuit)).function)
+    plain, robust = (compile_function(trapezoid_run_function(circuit, n)).function for n in ("plain", "robust"))
+    return TrapezoidSolver(circuit, plain, robust)

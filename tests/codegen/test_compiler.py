@@ -74,7 +74,7 @@ def test_second_cli_invocation_does_not_recompile(tmp_path):
         for k in range(2)
     ]
     assert all(r.returncode == 0 for r in runs), runs[0].stderr
-    assert "compiled trapezoid_run in" in runs[0].stderr
+    assert "compiled trapezoid_run_plain in" in runs[0].stderr
     assert "compiled" not in runs[1].stderr
 
 
@@ -82,7 +82,7 @@ def test_export_writes_compilable_sources_and_a_readme(tmp_path):
     out = tmp_path / "c"
     paths = export_c_sources(out)
     names = {p.name for p in out.iterdir()}
-    assert {"dae.c", "dae.h", "signals.c", "trapezoid_run.c", "README.md"} <= names
+    assert {"dae.c", "dae.h", "signals.c", "trapezoid_run_robust.c", "README.md"} <= names
     readme = (out / "README.md").read_text()
     assert "pump_eta_vol [1]" in readme and "p_Combustion [Pa]" in readme
     cc = compiler.find_compiler()

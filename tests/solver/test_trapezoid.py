@@ -41,3 +41,24 @@ def test_a_run_that_newton_cannot_solve_is_reported_not_written():
     broken = InputTrajectory(*w)
     with pytest.raises(SolverError, match=r"Newton did not converge at t = 15.000 s"):
         get_solver(SolverOptions("trapezoid")).simulate(p, broken)
+
+
+def test_plain_newton_2_cycle_at_the_check_valve_is_caught_and_solved():
+    # Run 287 of seed 0 (healthy, independent noise): a +13 rad/s noise jump at 5.08 s opens the check
+    # valve from a closed-valve guess, where plain Newton cycles between closed and wide open.
+    _, inputs, p, reference = simulate_case_of_run(287)
+    solver = get_solver(SolverOptions("trapezoid"))
+    plain = solver._run(solver.run, p, inputs.as_matrix())
+    assert plain[3].size and plain[3][0] == 1016  # the plain solve misses the tolerance there
+    fast = solver.simulate(p, inputs)  # ... and the damped fallback solves it
+    np.testing.assert_allclose(fast.signals, reference.signals, rtol=1e-4, atol=1e-12)
+
+
+def simulate_case_of_run(index):
+    from fuelsim.faults.catalogue import get_fault
+    from fuelsim.model.inputs import NoiseMode
+    from fuelsim.runs import plan_run, run_inputs
+
+    plan = plan_run(index, 0, get_fault("healthy"), 0, {}, NoiseMode.independent)
+    p, inputs = np.array(plan.parameters.model_vector()), run_inputs(plan)
+    return plan, inputs, p, get_solver(SolverOptions("idas", rtol=1e-8, atol=1e-10)).simulate(p, inputs)
