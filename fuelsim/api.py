@@ -91,11 +91,13 @@ def generate_dataset(
     progress: Callable[[int], None] | None = None,
     execution: Execution = Execution(),
     cancelled: Callable[[], bool] | None = None,
+    resume: bool = False,
 ) -> Path:
     """Simulate every run of `request` and write the dataset to `out` atomically; returns the path.
 
     `cancelled` is polled between batches; when it returns True the sweep stops with
-    KeyboardInterrupt and the temporary file is removed.
+    KeyboardInterrupt; the checkpointed temporary file stays for `resume=True`, which continues an
+    interrupted run of the same request and ends with the same data as an uninterrupted one.
     """
     names = recorded_parameter_names(request.fault, request.fixed)
     layout = v1.Layout(
@@ -133,8 +135,10 @@ def generate_dataset(
         solver=request.solver,
         parameter_names=names,
     )
-    with v1.DatasetWriter(out, request.runs, layout, attrs, overwrite=overwrite) as writer:
-        for batch in run_sweep(spec, request.runs, **execution.__dict__):
+    with v1.DatasetWriter(out, request.runs, layout, attrs, overwrite=overwrite, resume=resume) as writer:
+        if progress is not None and writer.committed:
+            progress(writer.committed)
+        for batch in run_sweep(spec, request.runs, start=writer.committed, **execution.__dict__):
             for k, chunk in enumerate(batch.chunks):
                 writer.write_run(
                     batch.start + k,
@@ -145,6 +149,7 @@ def generate_dataset(
                     batch.params[k],
                     batch.seeds[k],
                 )
+            writer.checkpoint(batch.start + len(batch.chunks))
             if progress is not None:
                 progress(len(batch.chunks))
             if cancelled is not None and cancelled():

@@ -68,7 +68,9 @@ def cli_errors(command):
         except FuelsimError as exc:
             raise _fail(str(exc)) from None
         except KeyboardInterrupt:
-            raise _fail("interrupted; no dataset was written", 130) from None
+            raise _fail(
+                "interrupted; no dataset was written (the same command with --resume continues it)", 130
+            ) from None
 
     return wrapper
 
@@ -125,6 +127,7 @@ def run(
         str | None, typer.Option(help="Dask scheduler address [default: a LocalCluster of --jobs workers].")
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
+    resume: Annotated[bool, typer.Option(help="Continue an interrupted run of the same request.")] = False,
 ) -> None:
     """Simulate a dataset of runs and write it as one HDF5 file."""
     from fuelsim import api
@@ -181,6 +184,7 @@ def run(
             progress=lambda n: bar.advance(task, n),
             execution=execution,
             cancelled=cancelled,
+            resume=resume,
         )
     typer.echo(f"wrote {written} ({request.runs} runs, fault {request.fault.name})")
 

@@ -112,8 +112,9 @@ def run_sweep(
     batch_size: int = DEFAULT_BATCH_SIZE,
     executor: str = "processes",
     scheduler: str | None = None,
+    start: int = 0,
 ) -> Iterator[BatchResult]:
-    """Yield the dataset's batches in run order, computed by `jobs` workers of `executor`."""
+    """Yield the dataset's batches from run `start` on, in run order, computed by `jobs` workers."""
     if not (1 <= jobs <= 1024):
         raise ParameterError(f"jobs={jobs} is out of range [1, 1024]")
     if not (1 <= batch_size <= 100_000):
@@ -122,7 +123,9 @@ def run_sweep(
         raise ParameterError(f"executor {executor!r} is not one of: {', '.join(EXECUTORS)}")
     if scheduler is not None and executor != "dask":
         raise ParameterError("--scheduler needs --executor dask")
-    ranges = batches(n_runs, batch_size)
+    ranges = [(a + start, b + start) for a, b in batches(n_runs - start, batch_size)]
+    if not ranges:
+        return
     get_solver(spec.solver)  # compile (or load) once here, before any worker starts
     if executor == "dask":
         yield from _dask_sweep(spec, ranges, jobs, scheduler)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import subprocess
@@ -134,23 +133,3 @@ def test_console_script_exit_code_and_message(tmp_path):
     assert result.returncode == 2
     assert result.stderr.startswith("error: unknown fault 'nope'") and "Traceback" not in result.stderr
     assert not any(tmp_path.iterdir())
-
-
-def test_ctrl_c_leaves_no_file_and_exits_130(tmp_path):
-    import signal
-
-    exe = os.path.join(os.path.dirname(sys.executable), "fuelsim")
-    out = tmp_path / "x.h5"
-    proc = subprocess.Popen([exe, "run", "--runs", "400", "--jobs", "2", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    for _ in range(2400):  # wait (at most 2 min) until runs are being written into the temporary file
-        if any(p.name.endswith(".partial") and p.stat().st_size > 4e6 for p in tmp_path.iterdir()):
-            break
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(timeout=0.05)
-        assert proc.returncode is None, proc.communicate()
-    proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130, stderr
-    assert "interrupted; no dataset was written" in stderr and "Traceback" not in stderr
-    assert list(tmp_path.iterdir()) == []

@@ -54,8 +54,14 @@ class Layout:
     health_names: Sequence[str]
 
 
+# Attributes that describe how and when a file was made, not what it contains: a resumed file may
+# differ from its first attempt in these.
+VOLATILE_ATTRS = ("created_utc", "command_line", "complete", "committed_runs", "resumed")
+
+
 def temporary_path(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.partial")
+    """Where a dataset is written until it is complete: hidden, beside the target, never 'complete'."""
+    return path.with_name(f".{path.name}.partial")
 
 
 def check_output_path(path: Path, overwrite: bool) -> None:
@@ -73,22 +79,65 @@ def check_output_path(path: Path, overwrite: bool) -> None:
 
 
 class DatasetWriter:
-    """Write one dataset run by run; `commit()` makes it visible, leaving the context without it deletes it."""
+    """Write one dataset run by run into a hidden temporary file; `commit()` makes it visible.
 
-    def __init__(self, path: str | os.PathLike, n_runs: int, layout: Layout, attrs: Mapping, overwrite: bool = False):
+    `checkpoint(n)` flushes and records that runs 0..n-1 are safely on disk (`committed_runs`), so a
+    run killed at any point can be resumed (`resume=True`) from the last checkpoint of a temporary
+    file written for the same request. Leaving the context with an error deletes the temporary
+    file; leaving it with KeyboardInterrupt keeps it for a later resume.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        n_runs: int,
+        layout: Layout,
+        attrs: Mapping,
+        overwrite: bool = False,
+        resume: bool = False,
+    ):
         self.path = Path(path)
         check_output_path(self.path, overwrite)
         self._tmp = temporary_path(self.path)
         self.n_runs = n_runs
+        self.committed = 0
+        if resume and self._tmp.is_file():
+            self._reopen(attrs)
+            return
         try:
             self._file = h5py.File(self._tmp, "w", track_order=True)
         except OSError as exc:
             raise OutputError(f"cannot write {self.path}: {exc}") from None
         try:
             self._create_layout(layout, attrs)
-        except BaseException:  # including Ctrl-C: never leave the temporary file behind
+            self.checkpoint(0)
+        except BaseException:  # including Ctrl-C: never leave a half-made layout behind
             self.abort()
             raise
+
+    def _reopen(self, attrs: Mapping) -> None:
+        """Continue a temporary file left by an interrupted run of the same request."""
+        try:
+            self._file = h5py.File(self._tmp, "r+")
+        except OSError as exc:
+            raise OutputError(f"cannot resume {self._tmp} ({exc}); delete it to start again") from None
+        stored = self._file.attrs
+        for key, value in attrs.items():
+            if key in VOLATILE_ATTRS:
+                continue
+            if key not in stored or str(_plain(stored[key])) != str(_plain(value)):
+                old = _plain(stored.get(key))
+                self._file.close()
+                raise OutputError(
+                    f"{self._tmp} was written for another request ({key}: {old!r}, now {_plain(value)!r}); "
+                    "delete it or rerun without --resume"
+                )
+        held = self._file["signals"].shape[0]
+        if held != self.n_runs:
+            self._file.close()
+            raise OutputError(f"{self._tmp} holds {held} runs, not {self.n_runs}")
+        self.committed = int(stored.get("committed_runs", 0))
+        stored["resumed"] = int(stored.get("resumed", 0)) + 1
 
     def _create_layout(self, layout: Layout, attrs: Mapping) -> None:
         n_runs = self.n_runs
@@ -138,6 +187,13 @@ class DatasetWriter:
         f["runs/seed"][index] = seed
         f["runs/written"][index] = True
 
+    def checkpoint(self, runs_done: int) -> None:
+        """Flush, then record that runs 0..runs_done-1 are complete (a second flush makes that durable)."""
+        self._file.flush()
+        self._file.attrs["committed_runs"] = runs_done
+        self._file.flush()
+        self.committed = runs_done
+
     def commit(self) -> Path:
         """Mark the file complete and move it to its final name; fails if a run is missing."""
         written = self._file["runs/written"][()]
@@ -157,7 +213,11 @@ class DatasetWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if self._file.id.valid:
+        if not self._file.id.valid:
+            return
+        if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
+            self._file.close()  # keep the checkpointed temporary file: `--resume` continues it
+        else:
             self.abort()
 
 
