@@ -244,6 +244,44 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
     typer.echo("\n".join(lines))
 
 
+@app.command()
+@cli_errors
+def suite(
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder for the ten datasets and manifest.json.")],
+    runs: Annotated[int, typer.Option(help="Runs per dataset.")] = 1000,
+    seed: Annotated[int, typer.Option(help="Suite seed (each dataset derives its own).")] = 0,
+    resume: Annotated[bool, typer.Option(help="Skip finished files (checksums), continue interrupted ones.")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Regenerate into a folder that already holds a suite.")] = False,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes [default: all cores].")] = None,
+) -> None:
+    """The reference benchmark: healthy + nine fault datasets with the reference composition."""
+    from fuelsim import api
+    from fuelsim.faults.catalogue import FAULTS
+    from fuelsim.suite import MANIFEST_NAME, generate_suite
+    from fuelsim.sweep import default_jobs
+
+    execution = api.Execution(jobs=default_jobs() if jobs is None else jobs)
+    api.DatasetRequest(fault=FAULTS[0], runs=runs, seed=seed)  # validate the numbers before anything starts
+    with (
+        ctrl_c_requests_stop() as cancelled,
+        Progress(
+            TextColumn("{task.description:26s}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=err
+        ) as bar,
+    ):
+        tasks = {f.name: bar.add_task(f.name, total=runs) for f in FAULTS}
+        manifest = generate_suite(
+            out_dir,
+            runs=runs,
+            seed=seed,
+            resume=resume,
+            overwrite=overwrite,
+            execution=execution,
+            progress=lambda fault, n, total: bar.advance(tasks[fault.name], n),
+            cancelled=cancelled,
+        )
+    typer.echo(f"wrote {len(manifest['datasets'])} datasets and {Path(out_dir) / MANIFEST_NAME}")
+
+
 def _solver_summary(attrs: dict) -> str:
     if attrs.get("solver") == "idas":
         return f"idas, rtol {attrs['rtol']:g}, atol {attrs['atol']:g}"

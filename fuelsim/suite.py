@@ -1,0 +1,137 @@
+"""The full benchmark suite: the reference's ten datasets (healthy + nine faults) and a manifest.
+
+Fault files open with healthy runs in the reference's proportion (50 of 1000). Each dataset gets
+its own seed derived from the suite seed and its fault id, so no run is shared
+between files (the healthy runs that open a fault file are not copies of the healthy file's runs).
+`manifest.json` lists every finished file with its sha256 and is rewritten atomically after each
+one, so an interrupted suite keeps what it finished; `resume=True` skips files whose checksum
+matches and continues incomplete ones from their last checkpoint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from fuelsim import __version__, api
+from fuelsim.data_schema import v1
+from fuelsim.errors import OutputError, SchemaError
+from fuelsim.faults.catalogue import FAULTS, Fault
+from fuelsim.runs import DEFAULT_HEALTHY_RUNS
+
+MANIFEST_NAME = "manifest.json"
+MANIFEST_SCHEMA = "fuelsim-suite-manifest"
+MANIFEST_VERSION = 1
+REFERENCE_RUNS = 1000
+
+
+def dataset_seed(suite_seed: int, fault: Fault) -> int:
+    """The seed of one dataset of the suite (independent streams per fault file)."""
+    state = np.random.SeedSequence([int(suite_seed), 1_000_003, fault.id]).generate_state(1, dtype=np.uint64)
+    return int(state[0] >> np.uint64(1))  # below 2^63, as dataset seeds must be
+
+
+def healthy_runs(fault: Fault, runs: int) -> int | None:
+    """Healthy runs opening a fault file: the reference's 50 in 1000, in proportion for other sizes."""
+    return None if fault.id == 0 else round(runs * DEFAULT_HEALTHY_RUNS / REFERENCE_RUNS)
+
+
+def sha256_file(path: str | os.PathLike, block_bytes: int = 1 << 22) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(block_bytes):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def read_manifest(folder: Path) -> dict:
+    """The suite manifest in `folder` (an empty one if there is none); SchemaError if malformed."""
+    path = folder / MANIFEST_NAME
+    if not path.is_file():
+        return {"schema": MANIFEST_SCHEMA, "version": MANIFEST_VERSION, "datasets": []}
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise SchemaError(f"{path}: not a readable manifest ({exc})") from None
+    ok = isinstance(manifest, dict) and manifest.get("schema") == MANIFEST_SCHEMA
+    if not ok or manifest.get("version") != MANIFEST_VERSION or not isinstance(manifest.get("datasets"), list):
+        raise SchemaError(f"{path}: not a fuelsim suite manifest of version {MANIFEST_VERSION}")
+    return manifest
+
+
+def _write_manifest(folder: Path, manifest: dict) -> None:
+    tmp = folder / f".{MANIFEST_NAME}.partial"
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(tmp, folder / MANIFEST_NAME)
+
+
+def generate_suite(
+    folder: str | os.PathLike,
+    runs: int = 1000,
+    seed: int = 0,
+    resume: bool = False,
+    overwrite: bool = False,
+    execution: api.Execution | None = None,
+    progress: Callable[[Fault, int, int], None] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+) -> dict:
+    """Generate (or finish) the ten datasets in `folder` and return the manifest.
+
+    `progress(fault, runs_done_increment, runs_total)` is called as runs finish.
+    """
+    folder = Path(folder)
+    requests = [
+        api.DatasetRequest(fault=f, runs=runs, seed=dataset_seed(seed, f), healthy_runs=healthy_runs(f, runs))
+        for f in FAULTS
+    ]
+    targets = [folder / f"{f.name}.h5" for f in FAULTS]
+    existing = [p.name for p in [*targets, folder / MANIFEST_NAME] if p.exists()]
+    if existing and not (resume or overwrite):
+        raise OutputError(f"{folder} already holds {', '.join(existing)}; pass --resume or --overwrite")
+    folder.mkdir(parents=True, exist_ok=True)
+    manifest = read_manifest(folder) if resume else {"schema": MANIFEST_SCHEMA, "version": MANIFEST_VERSION}
+    if resume and (manifest.get("runs", runs) != runs or manifest.get("seed", seed) != seed):
+        raise OutputError(
+            f"{folder / MANIFEST_NAME} is for --runs {manifest.get('runs')} --seed {manifest.get('seed')}; "
+            "resume with the same values or use --overwrite"
+        )
+    entries = {e.get("file"): e for e in manifest.get("datasets", []) if isinstance(e, dict)}
+    manifest.update({"fuelsim_version": __version__, "seed": seed, "runs": runs})
+    for request, target in zip(requests, targets, strict=True):
+        entry = entries.get(target.name)
+        if resume and entry and target.is_file() and sha256_file(target) == entry.get("sha256"):
+            if progress is not None:
+                progress(request.fault, runs, runs)
+            continue
+        start = time.perf_counter()
+        api.generate_dataset(
+            request,
+            target,
+            overwrite=True,
+            command_line=f"fuelsim suite --runs {runs} --seed {seed}",
+            progress=None if progress is None else (lambda n, f=request.fault: progress(f, n, runs)),
+            execution=execution or api.Execution(),
+            cancelled=cancelled,
+            resume=resume,
+        )
+        entries[target.name] = {
+            "file": target.name,
+            "fault": request.fault.name,
+            "fault_id": request.fault.id,
+            "runs": runs,
+            "healthy_runs": request.n_healthy,
+            "seed": request.seed,
+            "sha256": sha256_file(target),
+            "schema_version": v1.SCHEMA_VERSION,
+            "fuelsim_version": __version__,
+            "wall_time_s": round(time.perf_counter() - start, 3),
+        }
+        manifest["datasets"] = [entries[t.name] for t in targets if t.name in entries]
+        _write_manifest(folder, manifest)
+    return manifest
