@@ -6,20 +6,12 @@ import h5py
 import pytest
 
 from fuelsim import api
+from fuelsim.data_schema import v1
 from fuelsim.errors import ParameterError
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.inputs import NoiseMode
 
-KEYS = (
-    "time",
-    "signals",
-    "labels/fault_id",
-    "labels/fault_name",
-    "labels/health",
-    "labels/UID1",
-    "params",
-    "runs/seed",
-)
+KEYS = v1.REQUIRED_DATASETS
 VOLATILE = {"created_utc", "command_line"}
 
 

@@ -59,6 +59,19 @@ class Layout:
 VOLATILE_ATTRS = ("created_utc", "command_line", "complete", "committed_runs", "resumed")
 
 
+REQUIRED_DATASETS = (
+    "time",
+    "signals",
+    "labels/fault_id",
+    "labels/fault_name",
+    "labels/health",
+    "labels/UID1",
+    "labels/UID2",
+    "params",
+    "runs/seed",
+)
+
+
 def temporary_path(path: Path) -> Path:
     """Where a dataset is written until it is complete: hidden, beside the target, never 'complete'."""
     return path.with_name(f".{path.name}.partial")
@@ -250,17 +263,7 @@ def validate(f: h5py.File) -> None:
     version = _plain(f.attrs.get("schema_version"))
     _require(version == SCHEMA_VERSION, f"{name}: schema version {version!r}, this fuelsim reads {SCHEMA_VERSION}")
     _require(bool(f.attrs.get("complete")), f"{name}: incomplete dataset (the run that wrote it did not finish)")
-    for key in (
-        "time",
-        "signals",
-        "labels/fault_id",
-        "labels/fault_name",
-        "labels/health",
-        "labels/UID1",
-        "labels/UID2",
-        "params",
-        "runs/seed",
-    ):
+    for key in REQUIRED_DATASETS:
         _require(isinstance(f.get(key), h5py.Dataset), f"{name}: missing dataset /{key}")
     n_samples = f["time"].shape[0]
     _require(f["time"].shape == (n_samples,) and f["time"].dtype == np.float64, f"{name}: /time must be float64 (n,)")
