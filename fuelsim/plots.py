@@ -1,0 +1,374 @@
+"""Figures of fuelsim datasets: one run's signals, and one dataset's runs against another's.
+
+`plot_run` draws the reference benchmark's figure set for one run (flows, pressures, PRV flow, motor
+speed, throttle) with the operating phases of `/labels/UID2` shaded; `compare` overlays dataset B's
+runs on dataset A's, with a B - A difference panel per signal. Both write one PNG, atomically (a
+temporary file in the target folder, then `os.replace`), and return its path.
+
+Rendering uses `matplotlib.figure.Figure` on an explicit Agg canvas: no pyplot, no backend switch,
+no global state touched, so the functions are safe to call from scripts, notebooks and workers.
+Displayed units: pressures in MPa, flows in L/min, `RPM_Motor` in rad/s, `Signal_Throttle` in m as
+logged; the axis labels name them. Errors: `ParameterError` (run index, runs, dpi, output suffix,
+different time grids), `SchemaError` (not a valid dataset), `OutputError` (output cannot be written).
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from numbers import Integral
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from fuelsim.data_schema import v1
+from fuelsim.errors import OutputError, ParameterError, SchemaError
+
+__all__ = ["COMPARE_FIGSIZE", "COMPARE_SIGNALS", "RUN_FIGSIZE", "compare", "default_compare_runs", "plot_run"]
+
+RUN_FIGSIZE = (10.0, 12.0)  # inches; the PNG is RUN_FIGSIZE * dpi pixels
+COMPARE_FIGSIZE = (14.0, 11.0)
+COMPARE_SIGNALS = ("p_Pump", "p_FMU", "p_Combustion", "Flow_Pump", "Flow_Engine1", "Flow_Bypass")
+DPI_RANGE = (10, 1000)
+
+# Display conversion per stored unit: (factor, displayed unit). Other units are shown as stored.
+_DISPLAY_UNITS = {"Pa": (1e-6, "MPa"), "m^3/s": (6e4, "L/min"), "rad/s": (1.0, "rad/s"), "m": (1.0, "m")}
+# Colours of the reference benchmark's figure: flows and pressures.
+_COLOURS = {
+    "Flow_Pump": "#ff7f0e",  # orange
+    "Flow_Engine1": "#8c1c3c",  # wine red
+    "Flow_Bypass": "#1f77b4",  # blue
+    "p_Pump": "#1f77b4",  # blue
+    "p_FMU": "#ff7f0e",  # orange
+    "p_Shut": "#2ca02c",  # green
+    "p_Combustion": "#d62728",  # red
+    "Flow_PRV": "#555555",
+    "RPM_Motor": "#444444",
+    "Signal_Throttle": "#444444",
+}
+_PHASE_SHADES = ("#ffffff", "#e9e9e9")  # alternating backgrounds of the UID2 phases
+_COLOUR_A, _COLOUR_B, _COLOUR_DIFF = "#1f5fa8", "#d1495b", "#333333"
+
+# Panels of `plot_run`: (letter, title, y quantity, signals, height ratio).
+_RUN_PANELS = (
+    ("a", "flows", "flow", ("Flow_Pump", "Flow_Engine1", "Flow_Bypass"), 3.0),
+    ("b", "pressures (relative to the boost node)", "pressure", ("p_Pump", "p_FMU", "p_Shut", "p_Combustion"), 3.0),
+    ("c", "PRV flow", "flow", ("Flow_PRV",), 1.6),
+    ("d", "motor speed", "speed", ("RPM_Motor",), 1.6),
+    ("e", "throttle signal (as logged)", "throttle", ("Signal_Throttle",), 1.6),
+)
+_QUANTITY = {"MPa": "pressure", "L/min": "flow"}
+
+
+@dataclass(frozen=True)
+class _Runs:
+    """The selected runs of one dataset, read through the validating opener."""
+
+    path: Path
+    n_runs: int
+    time: np.ndarray
+    uid2: list[str]
+    runs: tuple[int, ...]
+    signals: dict[str, np.ndarray]  # name -> (len(runs), N), in stored units
+    units: dict[str, str]
+    fault_names: list[str]
+    fault_ids: list[int]
+    health: np.ndarray  # (len(runs), 7)
+    components: list[str]
+
+
+def _check_dpi(dpi) -> float:
+    if isinstance(dpi, bool) or not isinstance(dpi, (int, float, np.integer, np.floating)):
+        raise ParameterError(f"dpi must be a number, got {dpi!r}")
+    if not (DPI_RANGE[0] <= dpi <= DPI_RANGE[1]):
+        raise ParameterError(f"dpi={dpi} is out of range [{DPI_RANGE[0]}, {DPI_RANGE[1]}]")
+    return float(dpi)
+
+
+def _check_out(out, default: Path) -> Path:
+    """The output path: a .png file name, its folder created if missing; OutputError if it cannot be."""
+    path = default if out is None else Path(out)
+    if path.is_dir():
+        raise OutputError(f"{path} is a directory")
+    if path.suffix.lower() != ".png":
+        raise ParameterError(f"output {path} must be a .png file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create folder {path.parent}: {exc.strerror or exc}") from None
+    return path
+
+
+def _check_run(run, n_runs: int, path: Path) -> int:
+    if isinstance(run, bool) or not isinstance(run, Integral):
+        raise ParameterError(f"run index must be an integer, got {run!r}")
+    if not (0 <= run < n_runs):
+        raise ParameterError(f"run {run} is out of range [0, {n_runs - 1}]: {path.name} has {n_runs} runs")
+    return int(run)
+
+
+def _read_runs(path: Path, runs, names: Sequence[str]) -> _Runs:
+    """Read signals `names` of the given runs and the labels a figure needs; validates the run indices."""
+    with v1.open_dataset(path) as f:
+        n_runs = f["signals"].shape[0]
+        runs = tuple(_check_run(r, n_runs, path) for r in runs)
+        stored = v1.names_and_units(f["signals"])
+        column = {name: j for j, (name, _) in enumerate(stored)}
+        missing = [n for n in names if n not in column]
+        if missing:
+            raise SchemaError(f"{path}: /signals has no column {', '.join(missing)}")
+        try:
+            rows = [f["signals"][r] for r in runs]  # one chunk per run
+            fault_names = v1.decode_strings(f["labels/fault_name"][()])
+            health = f["labels/health"]
+            components = v1.decode_strings(health.attrs.get("components", [f"h{i}" for i in range(health.shape[1])]))
+            return _Runs(
+                path=path,
+                n_runs=n_runs,
+                time=f["time"][()],
+                uid2=v1.decode_strings(f["labels/UID2"][()]),
+                runs=runs,
+                signals={n: np.array([row[:, column[n]] for row in rows]).reshape(len(runs), -1) for n in names},
+                units={n: u for n, u in stored},
+                fault_names=[fault_names[r] for r in runs],
+                fault_ids=[int(f["labels/fault_id"][r]) for r in runs],
+                health=np.array([health[r] for r in runs], dtype=bool).reshape(len(runs), -1),
+                components=components,
+            )
+        except (OSError, KeyError) as exc:
+            raise SchemaError(f"{path}: damaged dataset ({exc})") from None
+
+
+def _check_runs(runs) -> list:
+    """A non-empty list of distinct run indices (each is range-checked against both files later)."""
+    try:
+        listed = [] if isinstance(runs, (str, bytes)) else list(runs)
+    except TypeError:
+        listed = []
+    if not listed:
+        raise ParameterError(f"runs must be a non-empty sequence of run indices, got {runs!r}")
+    repeated = sorted({r for r in listed if listed.count(r) > 1}, key=str)
+    if repeated:
+        raise ParameterError(f"runs lists run {', '.join(map(str, repeated))} more than once")
+    return listed
+
+
+def _fault_ids(path: Path) -> np.ndarray:
+    """`/labels/fault_id` of a validated dataset (0 = healthy run)."""
+    with v1.open_dataset(path) as f:
+        return f["labels/fault_id"][()]
+
+
+def _display(values: np.ndarray, unit: str) -> tuple[np.ndarray, str]:
+    factor, shown = _DISPLAY_UNITS.get(unit, (1.0, unit))
+    return values * factor, shown
+
+
+def _phases(time: np.ndarray, uid2: Sequence[str]) -> list[tuple[str, float, float]]:
+    """Contiguous UID2 segments as (name, start, end); a segment ends where the next one starts."""
+    labels = np.asarray(uid2, dtype=object)
+    starts = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
+    ends = np.r_[starts[1:], len(labels) - 1]
+    return [(str(labels[s]), float(time[s]), float(time[e])) for s, e in zip(starts, ends, strict=True)]
+
+
+def _shade(ax, phases) -> None:
+    for k, (_, start, end) in enumerate(phases):
+        ax.axvspan(start, end, color=_PHASE_SHADES[k % 2], zorder=0, lw=0)
+
+
+def _phase_strip(ax, phases, time: np.ndarray) -> list:
+    """A thin band above the panels naming the UID2 operating phases; returns the name texts."""
+    _shade(ax, phases)
+    texts = [
+        ax.text((start + end) / 2, 0.5, name, ha="center", va="center", fontsize=8.5, color="#333333")
+        for name, start, end in phases
+    ]
+    ax.set_xlim(time[0], time[-1])
+    ax.set_ylim(0, 1)
+    ax.set_yticks([])
+    ax.tick_params(axis="x", labelbottom=False, bottom=False)
+    ax.set_ylabel("UID2", rotation=0, ha="right", va="center", fontsize=8.5)
+    for spine in ax.spines.values():
+        spine.set_color("#aaaaaa")
+    return texts
+
+
+def _fit_phase_names(fig: Figure, strips) -> None:
+    """Lay the figure out; where a phase name is wider than its phase, stagger the names in two rows."""
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()
+    for ax, texts, phases in strips:
+        widths = [abs(np.diff(ax.transData.transform([(start, 0), (end, 0)])[:, 0])[0]) for _, start, end in phases]
+        if any(t.get_window_extent(renderer).width > w for t, w in zip(texts, widths, strict=True)):
+            for k, text in enumerate(texts):
+                text.set_y(0.73 if k % 2 == 0 else 0.28)
+                text.set_fontsize(8)
+
+
+def _health_text(health: np.ndarray, components: Sequence[str]) -> str:
+    bits = "".join("1" if h else "0" for h in health)
+    faulty = [components[i] if i < len(components) else f"h{i}" for i, h in enumerate(health) if not h]
+    return f"health h0..h6 = {bits} ({'faulty: ' + ', '.join(faulty) if faulty else 'all nominal'})"
+
+
+def _new_figure(figsize) -> Figure:
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)  # explicit Agg canvas: no pyplot, no global backend
+    return fig
+
+
+def _save(fig: Figure, out: Path, dpi: float) -> Path:
+    """Render `fig` to a temporary PNG beside `out` and move it onto `out` (atomic, same folder)."""
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.partial")
+    try:
+        fig.savefig(tmp, format="png", dpi=dpi)
+        os.replace(tmp, out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"cannot write {out}: {exc.strerror or exc}") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
+
+
+def plot_run(path: str | os.PathLike, run: int, out: str | os.PathLike | None = None, dpi: float = 100) -> Path:
+    """Write the figure set of run `run` of dataset `path` as one PNG and return its path.
+
+    Panels, over time [s] with the UID2 phases (slow1, accelerating, fast, decelerating, slow2) shaded
+    and named: (a) Flow_Pump, Flow_Engine1, Flow_Bypass [L/min]; (b) p_Pump, p_FMU, p_Shut,
+    p_Combustion [MPa, relative to the boost node]; (c) Flow_PRV [L/min]; (d) RPM_Motor [rad/s];
+    (e) Signal_Throttle [m]. The title names the file, run, fault and health vector.
+    The default `out` is `<dataset stem>_run<run>.png` beside the dataset; an existing file is
+    replaced. The image is RUN_FIGSIZE * dpi pixels.
+    """
+    path = Path(path)
+    dpi = _check_dpi(dpi)
+    names = [n for *_, signals, _ in _RUN_PANELS for n in signals]
+    data = _read_runs(path, [run], names)
+    run = data.runs[0]
+    out = _check_out(out, path.with_name(f"{path.stem}_run{run}.png"))
+
+    fig = _new_figure(RUN_FIGSIZE)
+    ratios = [0.35] + [h for *_, h in _RUN_PANELS]
+    axes = fig.subplots(len(ratios), 1, sharex=True, gridspec_kw={"height_ratios": ratios})
+    phases = _phases(data.time, data.uid2)
+    strips = [(axes[0], _phase_strip(axes[0], phases, data.time), phases)]
+    for ax, (letter, title, quantity, signals, _) in zip(axes[1:], _RUN_PANELS, strict=True):
+        _shade(ax, phases)
+        shown_units = []
+        for name in signals:
+            y, unit = _display(data.signals[name][0], data.units[name])
+            shown_units.append(unit)
+            ax.plot(data.time, y, color=_COLOURS.get(name), lw=1.1, label=name)
+        ax.set_title(f"({letter}) {title}", loc="left", fontsize=10)
+        ax.set_ylabel(f"{quantity} [{', '.join(dict.fromkeys(shown_units))}]")
+        ax.grid(True, color="#cccccc", lw=0.5, alpha=0.7)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8.5, frameon=False)
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlim(data.time[0], data.time[-1])
+    fault = f"fault {data.fault_names[0]} (id {data.fault_ids[0]})"
+    heading = f"{path.name}, run {run} (of runs 0..{data.n_runs - 1}): {fault}"
+    fig.suptitle(f"{heading}\n{_health_text(data.health[0], data.components)}", fontsize=11)
+    _fit_phase_names(fig, strips)
+    return _save(fig, out, dpi)
+
+
+def default_compare_runs(path_a: str | os.PathLike, path_b: str | os.PathLike) -> tuple[int, int]:
+    """The runs `compare` uses without `runs`: (first healthy run of A, first faulty run of B).
+
+    "Healthy" and "faulty" follow `/labels/fault_id` (0 = healthy). A dataset without a run of the
+    wanted kind (a faulty dataset A made only of faulty runs, a healthy dataset B) falls back to its
+    run 0.
+    """
+    ids_a, ids_b = _fault_ids(Path(path_a)), _fault_ids(Path(path_b))
+    healthy_a, faulty_b = np.flatnonzero(ids_a == 0), np.flatnonzero(ids_b != 0)
+    return (int(healthy_a[0]) if healthy_a.size else 0, int(faulty_b[0]) if faulty_b.size else 0)
+
+
+def _runs_text(runs: Sequence[int]) -> str:
+    return f"run {runs[0]}" if len(runs) == 1 else "runs " + ", ".join(map(str, runs))
+
+
+def _faults_text(data: _Runs) -> str:
+    return ", ".join(dict.fromkeys(data.fault_names))
+
+
+def compare(
+    path_a: str | os.PathLike,
+    path_b: str | os.PathLike,
+    runs: Sequence[int] | None = None,
+    out: str | os.PathLike | None = None,
+    dpi: float = 100,
+) -> Path:
+    """Overlay dataset B's runs on dataset A's and write the figure as one PNG; return its path.
+
+    Signals: p_Pump, p_FMU, p_Combustion [MPa] and Flow_Pump, Flow_Engine1, Flow_Bypass [L/min]. Each
+    gets an overlay panel (every selected run of A and of B) and below it a difference panel: the
+    mean over the selected runs of B minus that of A, in the same unit. UID2 phases are shaded.
+    `runs` lists run indices used in both files (each must exist in both); by default A's first
+    healthy run is compared with B's first faulty run (`default_compare_runs`). Both files must have
+    the same time grid, else ParameterError. The default `out` is `<stemA>_vs_<stemB>.png` in A's
+    folder; an existing file is replaced. The image is COMPARE_FIGSIZE * dpi pixels.
+    """
+    path_a, path_b = Path(path_a), Path(path_b)
+    dpi = _check_dpi(dpi)
+    if runs is None:
+        runs_a, runs_b = default_compare_runs(path_a, path_b)
+        runs_a, runs_b = [runs_a], [runs_b]
+    else:
+        runs_a = runs_b = _check_runs(runs)
+    a = _read_runs(path_a, runs_a, COMPARE_SIGNALS)
+    b = _read_runs(path_b, runs_b, COMPARE_SIGNALS)
+    if a.time.shape != b.time.shape:
+        raise ParameterError(
+            f"{path_a.name} and {path_b.name} have different time grids ({a.time.size} and {b.time.size} samples)"
+        )
+    if not np.array_equal(a.time, b.time):
+        raise ParameterError(f"{path_a.name} and {path_b.name} have different time grids (same length, other times)")
+    out = _check_out(out, path_a.with_name(f"{path_a.stem}_vs_{path_b.stem}.png"))
+
+    fig = _new_figure(COMPARE_FIGSIZE)
+    columns = (COMPARE_SIGNALS[:3], COMPARE_SIGNALS[3:])  # pressures left, flows right
+    ratios = [0.45] + [3.0, 1.3] * len(columns[0])
+    grid = fig.add_gridspec(len(ratios), len(columns), height_ratios=ratios)
+    phases = _phases(a.time, a.uid2)
+    label_a = f"A: {path_a.name}, {_runs_text(a.runs)} ({_faults_text(a)})"
+    label_b = f"B: {path_b.name}, {_runs_text(b.runs)} ({_faults_text(b)})"
+    alpha = 0.9 if len(a.runs) == 1 else 0.55
+    handles, strips = [], []
+    for c, signals in enumerate(columns):
+        strip = fig.add_subplot(grid[0, c])
+        strips.append((strip, _phase_strip(strip, phases, a.time), phases))
+        for k, name in enumerate(signals):
+            top = fig.add_subplot(grid[1 + 2 * k, c], sharex=strip)
+            diff = fig.add_subplot(grid[2 + 2 * k, c], sharex=strip)
+            ya, unit = _display(a.signals[name], a.units[name])
+            yb, _ = _display(b.signals[name], b.units[name])
+            for ax in (top, diff):
+                _shade(ax, phases)
+                ax.grid(True, color="#cccccc", lw=0.5, alpha=0.7)
+            lines_a = top.plot(a.time, ya.T, color=_COLOUR_A, lw=1.0, alpha=alpha)
+            lines_b = top.plot(b.time, yb.T, color=_COLOUR_B, lw=1.0, alpha=alpha)
+            handles = [lines_a[0], lines_b[0]]
+            top.set_title(name, loc="left", fontsize=10)
+            top.set_ylabel(f"{_QUANTITY.get(unit, name)} [{unit}]")
+            top.tick_params(axis="x", labelbottom=False)
+            diff.axhline(0.0, color="#888888", lw=0.6)
+            diff.plot(a.time, yb.mean(axis=0) - ya.mean(axis=0), color=_COLOUR_DIFF, lw=1.0)
+            diff.set_ylabel(f"B - A\n[{unit}]", fontsize=9)
+            if k < len(signals) - 1:
+                diff.tick_params(axis="x", labelbottom=False)
+            else:
+                diff.set_xlabel("time [s]")
+        strip.set_xlim(a.time[0], a.time[-1])
+    fig.legend(handles, [label_a, label_b], loc="outside lower center", ncols=2, frameon=False, fontsize=9)
+    mean_note = "mean over the selected runs" if len(a.runs) > 1 or len(b.runs) > 1 else "one run each"
+    fig.suptitle(f"{path_b.name} (B) against {path_a.name} (A); difference panels B - A, {mean_note}", fontsize=11)
+    _fit_phase_names(fig, strips)
+    return _save(fig, out, dpi)
