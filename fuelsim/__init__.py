@@ -1,3 +1,12 @@
 """fuelsim: an open simulator and fault-diagnosis benchmark of an aircraft main fuel pump circuit."""
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # `fuelsim.load` without importing the model, solvers and h5py on `import fuelsim`.
+    if name == "load":
+        from fuelsim.dataset import load
+
+        return load
+    raise AttributeError(f"module 'fuelsim' has no attribute {name!r}")

@@ -284,6 +284,32 @@ def suite(
 
 @app.command()
 @cli_errors
+def export(
+    path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
+    out_file: Annotated[Path, typer.Option("--out", help="Output file.")],
+    fmt: Annotated[str, typer.Option("--format", help="csv (the reference layout) or parquet (long format).")] = "csv",
+    runs: Annotated[str | None, typer.Option(help="Runs to export, a:b (b exclusive) or k [default: all].")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
+) -> None:
+    """Export runs to CSV exactly as the reference files, or to parquet for dataframe users."""
+    from fuelsim import export as exporters
+    from fuelsim.data_schema import v1
+
+    writers = {"csv": exporters.export_csv, "parquet": exporters.export_parquet}
+    if fmt not in writers:
+        raise ParameterError(f"--format {fmt!r} is not one of: {', '.join(writers)}")
+    with v1.open_dataset(path) as f:
+        total = len(exporters.parse_runs(runs, f["signals"].shape[0])) if runs else f["signals"].shape[0]
+    with Progress(
+        TextColumn(fmt), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=err, transient=True
+    ) as bar:
+        task = bar.add_task(fmt, total=total)
+        written = writers[fmt](path, out_file, runs=runs, overwrite=overwrite, progress=lambda n: bar.advance(task, n))
+    typer.echo(f"wrote {written} ({total} runs, {fmt})")
+
+
+@app.command()
+@cli_errors
 def plot(
     path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
     run: Annotated[int, typer.Option(help="Run index.")] = 0,

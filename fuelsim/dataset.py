@@ -1,0 +1,583 @@
+"""Python access to a fuelsim dataset (docs/data_schema.md): lazy, run by run, as numpy, pandas or xarray.
+
+`load(path)` validates the file and keeps it open read-only; nothing but small metadata is read until a
+run is asked for, so a 1000-run file opens instantly and `to_xarray()` indexes it without loading it.
+`windows` cuts ML samples that never cross runs, and `split` makes a recorded, re-usable run split
+stratified by fault. Every problem raises a typed fuelsim error; h5py errors never escape.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+import operator
+import os
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from fuelsim.data_schema import v1
+from fuelsim.errors import OutputError, ParameterError, SchemaError
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+SPLIT_FORMAT = "fuelsim-split"
+SPLIT_VERSION = 1
+PARTS = ("train", "val", "test")
+FRACTION_TOLERANCE = 1e-9
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+def load(path: str | os.PathLike) -> Dataset:
+    """Open and validate a dataset for reading (SchemaError if it is not a complete v1 file)."""
+    return Dataset(path)
+
+
+def _plain(value):
+    """An HDF5 attribute as a plain Python value (numpy scalars, arrays and bytes unwrapped)."""
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray):
+        return [_plain(v) for v in value.tolist()]
+    if isinstance(value, np.generic):
+        return _plain(value.item())
+    return value
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    """The array made read-only, so cached metadata cannot be changed through a returned reference."""
+    array.flags.writeable = False
+    return array
+
+
+def _index(name: str, value) -> int:
+    """`value` as a Python int (numpy integers accepted; bool, float and str refused)."""
+    if isinstance(value, bool | np.bool_):
+        raise ParameterError(f"{name} must be an integer, got {value!r}")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise ParameterError(f"{name} must be an integer, got {value!r}") from None
+
+
+class Dataset:
+    """An open, validated dataset; reads lazily. Use as a context manager or call close()."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self._file = v1.open_dataset(self.path)
+        signals = self._file["signals"]
+        self.n_runs, self.n_samples, self.n_signals = (int(n) for n in signals.shape)
+
+    # -- file handling -------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        if self._file.id.valid:
+            self._file.close()
+
+    @property
+    def closed(self) -> bool:
+        return not self._file.id.valid
+
+    def __enter__(self) -> Dataset:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self.closed else f"{self.n_runs} runs x {self.n_samples} samples x {self.n_signals} signals"
+        return f"<fuelsim Dataset {str(self.path)!r}: {state}>"
+
+    def _read(self, key: str, selection=()):
+        """`/key[selection]`, with h5py failures reported as SchemaError (damaged file) or closed-file errors."""
+        if self.closed:
+            raise ValueError(f"{self.path}: dataset is closed")
+        try:
+            node = self._file[key]
+            if node.dtype.kind == "O":  # variable-length strings
+                node = node.asstr()
+            return node[selection]
+        except (OSError, KeyError, RuntimeError) as exc:
+            raise SchemaError(f"{self.path}: damaged dataset, cannot read /{key} ({exc})") from None
+
+    def _attr_strings(self, key: str, attr: str) -> list[str]:
+        if self.closed:
+            raise ValueError(f"{self.path}: dataset is closed")
+        try:
+            return v1.decode_strings(self._file[key].attrs[attr])
+        except (OSError, KeyError) as exc:
+            raise SchemaError(f"{self.path}: damaged dataset, cannot read /{key} attribute {attr} ({exc})") from None
+
+    def sha256(self) -> str:
+        """Hex SHA-256 of the file's bytes, identifying the exact file a split was made from."""
+        return _file_sha256(self.path)
+
+    # -- metadata ------------------------------------------------------------------------------------
+
+    @property
+    def attrs(self) -> dict:
+        """The root attributes (docs/data_schema.md section 2) as plain Python values (a new dict)."""
+        if self.closed:
+            raise ValueError(f"{self.path}: dataset is closed")
+        return {k: _plain(v) for k, v in self._file.attrs.items()}
+
+    @functools.cached_property
+    def time_s(self) -> np.ndarray:
+        """The time grid [s], (n_samples,), the same for every run."""
+        return _frozen(self._read("time", ()))
+
+    @functools.cached_property
+    def signal_names(self) -> tuple[str, ...]:
+        return tuple(self._attr_strings("signals", "names"))
+
+    @property
+    def signal_units(self) -> dict[str, str]:
+        return dict(zip(self.signal_names, self._signal_units, strict=True))
+
+    @functools.cached_property
+    def _signal_units(self) -> tuple[str, ...]:
+        return tuple(self._attr_strings("signals", "units"))
+
+    @functools.cached_property
+    def fault_ids(self) -> np.ndarray:
+        """Fault id of every run, int16 (n_runs,); 0 for healthy runs."""
+        return _frozen(self._read("labels/fault_id", ()))
+
+    @functools.cached_property
+    def fault_names(self) -> np.ndarray:
+        """Fault name of every run, str (n_runs,)."""
+        return _frozen(np.asarray(self._read("labels/fault_name", ()), dtype=str))
+
+    @functools.cached_property
+    def health(self) -> np.ndarray:
+        """Health vector of every run, bool (n_runs, 7), True = nominal; columns are `components`."""
+        return _frozen(self._read("labels/health", ()))
+
+    @functools.cached_property
+    def components(self) -> tuple[str, ...]:
+        """Component names of the `health` columns (motor, sensor, pump, prv, fmu, bypass_valve, reservoir)."""
+        return tuple(self._attr_strings("labels/health", "components"))
+
+    @functools.cached_property
+    def uid1(self) -> np.ndarray:
+        """Phase label per sample (idle, ramp up, running), str (n_samples,)."""
+        return _frozen(np.asarray(self._read("labels/UID1", ()), dtype=str))
+
+    @functools.cached_property
+    def uid2(self) -> np.ndarray:
+        """Phase label per sample (slow1, accelerating, fast, decelerating, slow2), str (n_samples,)."""
+        return _frozen(np.asarray(self._read("labels/UID2", ()), dtype=str))
+
+    @functools.cached_property
+    def seeds(self) -> np.ndarray:
+        """Seed of every run, uint64 (n_runs,), enough to recompute the run alone."""
+        return _frozen(self._read("runs/seed", ()))
+
+    @functools.cached_property
+    def _params(self) -> tuple[np.ndarray, list[str], list[str]]:
+        values = _frozen(self._read("params", ()))
+        names = self._attr_strings("params", "names")
+        units = self._attr_strings("params", "units")
+        if len(units) != len(names):
+            raise SchemaError(f"{self.path}: /params attribute units has {len(units)} entries, names {len(names)}")
+        return values, names, units
+
+    @property
+    def params(self) -> pd.DataFrame:
+        """Realised parameter values, one row per run, columns = parameter names; attrs["units"] in SI."""
+        values, names, units = self._params
+        df = pd.DataFrame(np.array(values), index=pd.RangeIndex(self.n_runs, name="run"), columns=names)
+        df.attrs["units"] = dict(zip(names, units, strict=True))
+        return df
+
+    # -- runs ----------------------------------------------------------------------------------------
+
+    def _run(self, run) -> int:
+        k = _index("run", run)
+        if not 0 <= k < self.n_runs:
+            raise ParameterError(f"run {k} is out of range [0, {self.n_runs - 1}] ({self.n_runs} runs)")
+        return k
+
+    def _runs(self, runs) -> np.ndarray:
+        """Validated run indices (int64) in the given order; all runs for None."""
+        if runs is None:
+            return np.arange(self.n_runs, dtype=np.int64)
+        if isinstance(runs, str | bytes) or not isinstance(runs, Iterable):
+            raise ParameterError(f"runs must be a sequence of run indices, got {runs!r}")
+        if isinstance(runs, np.ndarray) and runs.dtype.kind in "iu":
+            out = runs.astype(np.int64).ravel()
+            bad = out[(out < 0) | (out >= self.n_runs)]
+            if bad.size:
+                raise ParameterError(f"run {bad[0]} is out of range [0, {self.n_runs - 1}] ({self.n_runs} runs)")
+            return out
+        return np.array([self._run(r) for r in runs], dtype=np.int64)
+
+    def _signal_columns(self, signals) -> list[int]:
+        if signals is None:
+            return list(range(self.n_signals))
+        if isinstance(signals, str):
+            signals = [signals]
+        columns = []
+        for name in signals:
+            if name not in self.signal_names:
+                raise ParameterError(f"unknown signal {name!r}; known: {', '.join(self.signal_names)}")
+            columns.append(self.signal_names.index(name))
+        if not columns:
+            raise ParameterError("signals must name at least one signal")
+        return columns
+
+    def run_signals(self, run: int) -> np.ndarray:
+        """The 13 signals of one run, float64 (n_samples, n_signals); reads exactly one chunk."""
+        return self._read("signals", self._run(run))
+
+    def _read_signals(self, selection) -> np.ndarray:
+        return self._read("signals", selection)
+
+    def to_pandas(self, run: int) -> pd.DataFrame:
+        """One run as a DataFrame: time index "t" [s], the signal columns as stored, then UID1 and UID2.
+
+        `df.attrs` holds units (per column, and "t"), run, fault_id, fault_name, health {component: bool},
+        seed and the run's parameter values.
+        """
+        k = self._run(run)
+        values, names, _ = self._params
+        df = pd.DataFrame(
+            self.run_signals(k), index=pd.Index(np.array(self.time_s), name="t"), columns=list(self.signal_names)
+        )
+        df["UID1"] = self.uid1
+        df["UID2"] = self.uid2
+        df.attrs.update(
+            units={"t": "s", **self.signal_units},
+            run=k,
+            fault_id=int(self.fault_ids[k]),
+            fault_name=str(self.fault_names[k]),
+            health={c: bool(h) for c, h in zip(self.components, self.health[k], strict=True)},
+            seed=int(self.seeds[k]),
+            params={n: float(v) for n, v in zip(names, values[k], strict=True)},
+        )
+        return df
+
+    def to_xarray(self) -> xr.Dataset:
+        """The dataset as an xarray.Dataset whose `signals` (run, time, signal) stay in the file until indexed.
+
+        `ds.to_xarray().signals.isel(run=0).values` reads one chunk. Coordinates: run, time [s], signal,
+        signal_units, component, fault_id/fault_name/seed (run), health (run, component), UID1/UID2 (time);
+        `params` (run, parameter) with parameter_units. The file must stay open while the result is used.
+        """
+        import xarray as xr
+        from xarray.core import indexing
+
+        values, names, units = self._params
+        lazy = indexing.LazilyIndexedArray(_signals_array_class()(self))
+        signals = xr.Variable(("run", "time", "signal"), lazy, attrs={"units_coordinate": "signal_units"})
+        coords = {
+            "run": ("run", np.arange(self.n_runs)),
+            "time": ("time", np.array(self.time_s), {"units": "s"}),
+            "signal": ("signal", list(self.signal_names)),
+            "signal_units": ("signal", list(self._signal_units)),
+            "component": ("component", list(self.components)),
+            "parameter": ("parameter", names),
+            "parameter_units": ("parameter", units),
+            "fault_id": ("run", np.array(self.fault_ids)),
+            "fault_name": ("run", np.array(self.fault_names)),
+            "seed": ("run", np.array(self.seeds)),
+            "health": (("run", "component"), np.array(self.health), {"meaning": "True = nominal component"}),
+            "UID1": ("time", np.array(self.uid1)),
+            "UID2": ("time", np.array(self.uid2)),
+        }
+        data_vars = {"signals": signals, "params": (("run", "parameter"), np.array(values))}
+        return xr.Dataset(data_vars, coords=coords, attrs=dict(self.attrs))
+
+    def windows(
+        self, length: int, stride: int, runs: Iterable[int] | None = None, signals: Sequence[str] | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Sliding windows for ML, cut inside each run (never across runs), reading one run at a time.
+
+        Returns X, float64 (n_windows, length, n_signals selected), and labels per window: run, start
+        (sample index), t_start_s, fault_id, fault_name, health (n_windows, 7), and uid1/uid2 at the
+        window's last sample. Each run gives floor((n_samples - length) / stride) + 1 windows.
+        """
+        length, stride = _index("length", length), _index("stride", stride)
+        if not 1 <= length <= self.n_samples:
+            raise ParameterError(f"length={length} is out of range [1, {self.n_samples}] (samples per run)")
+        if stride < 1:
+            raise ParameterError(f"stride={stride} is out of range [1, inf)")
+        columns = self._signal_columns(signals)
+        run_index = self._runs(runs)
+        starts = np.arange(0, self.n_samples - length + 1, stride, dtype=np.int64)
+        per_run = len(starts)
+        x = np.empty((len(run_index) * per_run, length, len(columns)), dtype=np.float64)
+        for i, r in enumerate(run_index):
+            view = np.lib.stride_tricks.sliding_window_view(self.run_signals(r)[:, columns], length, axis=0)
+            x[i * per_run : (i + 1) * per_run] = view[::stride].transpose(0, 2, 1)  # (windows, length, signals)
+        run = np.repeat(run_index, per_run)
+        start = np.tile(starts, len(run_index))
+        last = start + length - 1
+        labels = {
+            "run": run,
+            "start": start,
+            "t_start_s": self.time_s[start],
+            "fault_id": self.fault_ids[run],
+            "fault_name": self.fault_names[run],
+            "health": self.health[run],
+            "uid1": self.uid1[last],
+            "uid2": self.uid2[last],
+        }
+        return x, labels
+
+    def split(self, train: float, val: float, test: float, seed: int = 0) -> Split:
+        """A split of the runs into train/val/test, stratified by fault_id, deterministic for `seed`.
+
+        Each fault id keeps its share in every part to within two runs, and each part's total is within
+        one run of its fraction. The result records the file's SHA-256 so it can be checked on re-use.
+        """
+        fractions = _check_fractions(train, val, test)
+        seed = _check_seed(seed)
+        parts = stratified_split(self.fault_ids, fractions, seed)
+        return Split(
+            *parts,
+            fractions=fractions,
+            seed=seed,
+            n_runs=self.n_runs,
+            dataset_path=str(self.path),
+            dataset_sha256=self.sha256(),
+        )
+
+
+@functools.cache
+def _signals_array_class() -> type:
+    """The xarray backend array class for /signals (defined on first use: xarray is imported lazily)."""
+    from xarray.backends import BackendArray
+    from xarray.core import indexing
+
+    class SignalsArray(BackendArray):
+        """/signals as an xarray backend array: every read goes to the file, one selection at a time."""
+
+        def __init__(self, dataset: Dataset):
+            self._dataset = dataset
+            self.shape = (dataset.n_runs, dataset.n_samples, dataset.n_signals)
+            self.dtype = np.dtype(np.float64)
+
+        def __getitem__(self, key: indexing.ExplicitIndexer) -> np.ndarray:
+            return indexing.explicit_indexing_adapter(
+                key, self.shape, indexing.IndexingSupport.OUTER_1VECTOR, self._read
+            )
+
+        def _read(self, key: tuple) -> np.ndarray:
+            """Read slices, integers and at most one index array; h5py needs that array increasing and unique."""
+            vector = [axis for axis, k in enumerate(key) if isinstance(k, np.ndarray)]
+            if not vector:
+                return self._dataset._read_signals(key)
+            axis = vector[0]
+            if key[axis].size == 0:
+                shape = [
+                    len(range(*k.indices(n))) if isinstance(k, slice) else np.size(k)
+                    for k, n in zip(key, self.shape, strict=True)
+                    if not isinstance(k, int | np.integer)
+                ]
+                return np.empty(shape, dtype=self.dtype)
+            unique, inverse = np.unique(key[axis], return_inverse=True)
+            data = self._dataset._read_signals(key[:axis] + (unique,) + key[axis + 1 :])
+            out_axis = sum(not isinstance(k, int | np.integer) for k in key[:axis])
+            return np.take(data, inverse, axis=out_axis)
+
+    return SignalsArray
+
+
+def _check_fractions(train, val, test) -> tuple[float, float, float]:
+    fractions = []
+    for name, value in zip(PARTS, (train, val, test), strict=True):
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+            raise ParameterError(f"{name} fraction must be a number, got {value!r}")
+        if not (math.isfinite(value) and value >= 0):
+            raise ParameterError(f"{name} fraction {value!r} must be finite and >= 0")
+        fractions.append(float(value))
+    total = math.fsum(fractions)
+    if abs(total - 1.0) > FRACTION_TOLERANCE:
+        raise ParameterError(
+            f"fractions train={train!r}, val={val!r}, test={test!r} sum to {total!r}, not 1 (tolerance 1e-9)"
+        )
+    return tuple(fractions)
+
+
+def _check_seed(seed) -> int:
+    seed = _index("seed", seed)
+    if not 0 <= seed < 2**63:
+        raise ParameterError(f"seed={seed} is out of range [0, 2^63)")
+    return seed
+
+
+def stratified_split(
+    fault_ids: np.ndarray, fractions: Sequence[float], seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sorted run indices (int64) of each part, stratified by fault id.
+
+    Runs are shuffled within each fault id (numpy PCG64 from `seed`), the strata are laid end to end
+    in id order, and the positions are dealt to the parts by largest deficit (the part furthest behind
+    its fraction gets the next run). Every prefix then holds each part's share to within one run, so
+    every stratum does to within two and the totals to within one.
+    """
+    fault_ids = np.asarray(fault_ids)
+    rng = np.random.default_rng(seed)
+    order = np.concatenate(
+        [rng.permutation(np.flatnonzero(fault_ids == g)) for g in np.unique(fault_ids)] or [np.empty(0, np.int64)]
+    )
+    counts = [0] * len(fractions)
+    dealt = np.empty(len(order), dtype=np.int64)
+    for i in range(len(order)):
+        deficits = [f * (i + 1) - c for f, c in zip(fractions, counts, strict=True)]
+        part = deficits.index(max(deficits))
+        counts[part] += 1
+        dealt[i] = part
+    return tuple(np.sort(order[dealt == p]).astype(np.int64) for p in range(len(fractions)))
+
+
+def _file_sha256(path: Path) -> str:
+    try:
+        with open(path, "rb") as fh:
+            return hashlib.file_digest(fh, "sha256").hexdigest()
+    except OSError as exc:
+        raise SchemaError(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+@dataclass(frozen=True, eq=False)
+class Split:
+    """A recorded run split: index arrays per part, how it was made, and which exact file it belongs to."""
+
+    train: np.ndarray
+    val: np.ndarray
+    test: np.ndarray
+    fractions: tuple[float, float, float]
+    seed: int
+    n_runs: int
+    dataset_path: str
+    dataset_sha256: str
+
+    def __post_init__(self):
+        """Validate: disjoint parts covering range(n_runs) exactly, valid fractions, seed and digest."""
+        n_runs = _index("n_runs", self.n_runs)
+        if n_runs < 1:
+            raise ParameterError(f"n_runs={n_runs} must be >= 1")
+        object.__setattr__(self, "n_runs", n_runs)
+        object.__setattr__(self, "fractions", _check_fractions(*self.fractions))
+        object.__setattr__(self, "seed", _check_seed(self.seed))
+        if not isinstance(self.dataset_path, str):
+            raise ParameterError(f"dataset_path must be a string, got {self.dataset_path!r}")
+        if not (isinstance(self.dataset_sha256, str) and _SHA256.fullmatch(self.dataset_sha256)):
+            raise ParameterError(f"dataset_sha256 must be 64 lowercase hex digits, got {self.dataset_sha256!r}")
+        seen = np.zeros(n_runs, dtype=np.int64)
+        for name in PARTS:
+            values = getattr(self, name)
+            if isinstance(values, np.ndarray):
+                if values.ndim != 1 or (values.size and values.dtype.kind not in "iu"):
+                    raise ParameterError(f"{name} must be a 1-D array of run indices")
+                index = values.astype(np.int64)
+            else:
+                index = np.array([_index(f"{name} index", v) for v in values], dtype=np.int64)
+            bad = index[(index < 0) | (index >= n_runs)]
+            if bad.size:
+                raise ParameterError(f"{name} index {bad[0]} is out of range [0, {n_runs - 1}]")
+            np.add.at(seen, index, 1)
+            object.__setattr__(self, name, _frozen(index))
+        if (seen != 1).any():
+            twice, missing = np.flatnonzero(seen > 1), np.flatnonzero(seen == 0)
+            raise ParameterError(
+                f"the parts must hold every run exactly once: {twice.size} runs repeated "
+                f"{twice[:5].tolist()}, {missing.size} missing {missing[:5].tolist()}"
+            )
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Split):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, p), getattr(other, p)) for p in PARTS) and (
+            self.fractions,
+            self.seed,
+            self.n_runs,
+            self.dataset_path,
+            self.dataset_sha256,
+        ) == (other.fractions, other.seed, other.n_runs, other.dataset_path, other.dataset_sha256)
+
+    def to_dict(self) -> dict:
+        """The split as plain JSON-ready data."""
+        return {
+            "format": SPLIT_FORMAT,
+            "version": SPLIT_VERSION,
+            "dataset": {"path": self.dataset_path, "sha256": self.dataset_sha256, "n_runs": self.n_runs},
+            "stratify": "fault_id",
+            "seed": self.seed,
+            "fractions": dict(zip(PARTS, self.fractions, strict=True)),
+            **{p: getattr(self, p).tolist() for p in PARTS},
+        }
+
+    def to_json(self, path: str | os.PathLike) -> Path:
+        """Write the split as plain JSON (replacing the file); returns the path."""
+        path = Path(path)
+        try:
+            path.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+        return path
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike) -> Split:
+        """Read a split written by `to_json`; SchemaError naming the file if anything is off."""
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SchemaError(f"{path}: cannot read split file ({exc})") from None
+        try:
+            doc = json.loads(text, parse_constant=_reject_constant)
+            return cls._from_dict(doc)
+        except (ValueError, TypeError, KeyError) as exc:  # ParameterError is a ValueError
+            raise SchemaError(f"{path}: not a valid fuelsim split ({exc})") from None
+
+    @classmethod
+    def _from_dict(cls, doc) -> Split:
+        expected = {"format", "version", "dataset", "stratify", "seed", "fractions", *PARTS}
+        if not isinstance(doc, dict) or set(doc) != expected:
+            keys = sorted(doc) if isinstance(doc, dict) else type(doc).__name__
+            raise ValueError(f"expected keys {sorted(expected)}, got {keys}")
+        if doc["format"] != SPLIT_FORMAT or doc["version"] != SPLIT_VERSION:
+            raise ValueError(f"format {doc['format']!r} version {doc['version']!r}, expected {SPLIT_FORMAT!r} 1")
+        if doc["stratify"] != "fault_id":
+            raise ValueError(f"stratify {doc['stratify']!r}, expected 'fault_id'")
+        dataset, fractions = doc["dataset"], doc["fractions"]
+        if not isinstance(dataset, dict) or set(dataset) != {"path", "sha256", "n_runs"}:
+            raise ValueError("dataset must hold exactly path, sha256 and n_runs")
+        if not isinstance(fractions, dict) or set(fractions) != set(PARTS):
+            raise ValueError("fractions must hold exactly train, val and test")
+        for p in PARTS:
+            if not isinstance(doc[p], list):
+                raise ValueError(f"{p} must be a list of run indices")
+        return cls(
+            *(doc[p] for p in PARTS),
+            fractions=tuple(fractions[p] for p in PARTS),
+            seed=doc["seed"],
+            n_runs=dataset["n_runs"],
+            dataset_path=dataset["path"],
+            dataset_sha256=dataset["sha256"],
+        )
+
+    def verify(self, dataset: Dataset | str | os.PathLike) -> None:
+        """Raise SchemaError unless `dataset` is the very file (same SHA-256) this split was made from."""
+        path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
+        digest = _file_sha256(path)
+        if digest != self.dataset_sha256:
+            raise SchemaError(
+                f"{path}: SHA-256 {digest[:12]}... differs from the split's {self.dataset_sha256[:12]}... "
+                f"(split made from {self.dataset_path})"
+            )
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"non-standard JSON constant {name}")
