@@ -23,7 +23,7 @@ from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.runs import DEFAULT_HEALTHY_RUNS, check_fixed, parameter_units, recorded_parameter_names
 from fuelsim.solver.base import NEWTON_ABSTOL, SolverOptions
-from fuelsim.sweep import DEFAULT_BATCH_SIZE, SweepSpec, run_sweep
+from fuelsim.sweep import DEFAULT_BATCH_SIZE, SweepSpec, check_execution, run_sweep
 
 MAX_RUNS = 1_000_000
 
@@ -65,6 +65,9 @@ class Execution:
     batch_size: int = DEFAULT_BATCH_SIZE
     executor: str = "processes"
     scheduler: str | None = None
+
+    def __post_init__(self):
+        check_execution(self.jobs, self.batch_size, self.executor, self.scheduler)
 
 
 def solver_attributes(options: SolverOptions) -> dict[str, object]:

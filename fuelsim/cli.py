@@ -284,6 +284,26 @@ def suite(
 
 @app.command()
 @cli_errors
+def validate(
+    path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
+    manifest: Annotated[
+        Path | None, typer.Option(help="Suite manifest.json [default: the one beside PATH, if any].")
+    ] = None,
+) -> None:
+    """Check a dataset: schema, dtypes, finite values, time grid, labels, mass conservation, manifest.
+
+    Exit code 0 when every check passes, 1 otherwise; the report names each check.
+    """
+    from fuelsim.validate import validate_dataset
+
+    report = validate_dataset(path, manifest=manifest)
+    typer.echo(report.format())
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+@cli_errors
 def export(
     path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
     out_file: Annotated[Path, typer.Option("--out", help="Output file.")],

@@ -9,7 +9,6 @@ stratified by fault. Every problem raises a typed fuelsim error; h5py errors nev
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import math
 import operator
@@ -25,6 +24,7 @@ import pandas as pd
 
 from fuelsim.data_schema import v1
 from fuelsim.errors import OutputError, ParameterError, SchemaError
+from fuelsim.validate import sha256_file
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -443,8 +443,7 @@ def stratified_split(
 
 def _file_sha256(path: Path) -> str:
     try:
-        with open(path, "rb") as fh:
-            return hashlib.file_digest(fh, "sha256").hexdigest()
+        return sha256_file(path)
     except OSError as exc:
         raise SchemaError(f"{path}: cannot read ({exc.strerror or exc})") from None
 

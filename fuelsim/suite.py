@@ -10,7 +10,6 @@ matches and continues incomplete ones from their last checkpoint.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -21,13 +20,11 @@ import numpy as np
 
 from fuelsim import __version__, api
 from fuelsim.data_schema import v1
-from fuelsim.errors import OutputError, SchemaError
+from fuelsim.errors import OutputError
 from fuelsim.faults.catalogue import FAULTS, Fault
 from fuelsim.runs import DEFAULT_HEALTHY_RUNS
+from fuelsim.validate import MANIFEST_NAME, MANIFEST_SCHEMA, MANIFEST_VERSION, load_manifest, sha256_file
 
-MANIFEST_NAME = "manifest.json"
-MANIFEST_SCHEMA = "fuelsim-suite-manifest"
-MANIFEST_VERSION = 1
 REFERENCE_RUNS = 1000
 
 
@@ -42,27 +39,12 @@ def healthy_runs(fault: Fault, runs: int) -> int | None:
     return None if fault.id == 0 else round(runs * DEFAULT_HEALTHY_RUNS / REFERENCE_RUNS)
 
 
-def sha256_file(path: str | os.PathLike, block_bytes: int = 1 << 22) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(block_bytes):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def read_manifest(folder: Path) -> dict:
     """The suite manifest in `folder` (an empty one if there is none); SchemaError if malformed."""
     path = folder / MANIFEST_NAME
     if not path.is_file():
         return {"schema": MANIFEST_SCHEMA, "version": MANIFEST_VERSION, "datasets": []}
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise SchemaError(f"{path}: not a readable manifest ({exc})") from None
-    ok = isinstance(manifest, dict) and manifest.get("schema") == MANIFEST_SCHEMA
-    if not ok or manifest.get("version") != MANIFEST_VERSION or not isinstance(manifest.get("datasets"), list):
-        raise SchemaError(f"{path}: not a fuelsim suite manifest of version {MANIFEST_VERSION}")
-    return manifest
+    return load_manifest(path)
 
 
 def _write_manifest(folder: Path, manifest: dict) -> None:

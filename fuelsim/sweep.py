@@ -58,6 +58,18 @@ class BatchResult:
     seeds: np.ndarray
 
 
+def check_execution(jobs: int, batch_size: int, executor: str, scheduler: str | None) -> None:
+    """ParameterError for execution options no sweep can run with."""
+    if not (1 <= jobs <= 1024):
+        raise ParameterError(f"jobs={jobs} is out of range [1, 1024]")
+    if not (1 <= batch_size <= 100_000):
+        raise ParameterError(f"batch-size={batch_size} is out of range [1, 100000]")
+    if executor not in EXECUTORS:
+        raise ParameterError(f"executor {executor!r} is not one of: {', '.join(EXECUTORS)}")
+    if scheduler is not None and executor != "dask":
+        raise ParameterError("--scheduler needs --executor dask")
+
+
 def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
     """Simulate runs start..stop-1 of the dataset `spec` describes (in whatever process this runs)."""
     solver = get_solver(spec.solver)
@@ -115,14 +127,7 @@ def run_sweep(
     start: int = 0,
 ) -> Iterator[BatchResult]:
     """Yield the dataset's batches from run `start` on, in run order, computed by `jobs` workers."""
-    if not (1 <= jobs <= 1024):
-        raise ParameterError(f"jobs={jobs} is out of range [1, 1024]")
-    if not (1 <= batch_size <= 100_000):
-        raise ParameterError(f"batch-size={batch_size} is out of range [1, 100000]")
-    if executor not in EXECUTORS:
-        raise ParameterError(f"executor {executor!r} is not one of: {', '.join(EXECUTORS)}")
-    if scheduler is not None and executor != "dask":
-        raise ParameterError("--scheduler needs --executor dask")
+    check_execution(jobs, batch_size, executor, scheduler)
     ranges = [(a + start, b + start) for a, b in batches(n_runs - start, batch_size)]
     if not ranges:
         return

@@ -133,3 +133,21 @@ def test_console_script_exit_code_and_message(tmp_path):
     assert result.returncode == 2
     assert result.stderr.startswith("error: unknown fault 'nope'") and "Traceback" not in result.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_data_commands_end_to_end(tmp_path):
+    out = tmp_path / "d.h5"
+    assert invoke("run", "--fault", "prv_leakage", "--runs", 2, "--healthy-runs", 1, "--out", out).exit_code == 0
+    ok = invoke("validate", out)
+    assert ok.exit_code == 0 and "valid (" in ok.output and "FAIL" not in ok.output
+    csv = invoke("export", out, "--format", "csv", "--out", tmp_path / "d.csv", "--runs", "1")
+    assert csv.exit_code == 0 and (tmp_path / "d.csv").read_text().count("\n") == 1 + 6001
+    assert invoke("export", out, "--format", "xlsx", "--out", tmp_path / "d.x").exit_code == 2
+    png = invoke("plot", out, "--run", 1, "--out", tmp_path / "r.png")
+    assert png.exit_code == 0 and (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = invoke("plot", out, "--run", 5)
+    assert bad.exit_code == 2 and "run 5 is out of range" in bad.output
+    with h5py.File(out, "r+") as f:
+        f["signals"][1, 3000, 6] *= 1.01  # a pump flow that no longer balances
+    broken = invoke("validate", out)
+    assert broken.exit_code == 1 and "FAIL  conservation" in broken.output

@@ -7,6 +7,7 @@ touches the base parameter set.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -75,10 +76,11 @@ _BY_NAME = {f.name: f for f in FAULTS}
 
 def get_fault(key: str | int) -> Fault:
     """A fault by name or id, or FaultError listing the catalogue."""
-    if isinstance(key, int) or (isinstance(key, str) and key.isdigit()):
-        index = int(key)
-        if 0 <= index < len(FAULTS):
-            return FAULTS[index]
+    if isinstance(key, int) and not isinstance(key, bool):
+        if 0 <= key < len(FAULTS):
+            return FAULTS[key]
+    elif isinstance(key, str) and re.fullmatch(r"[0-9]", key):  # ASCII ids 0-9 only (not '²' or '03')
+        return FAULTS[int(key)]
     elif key in _BY_NAME:
         return _BY_NAME[key]
     raise FaultError(f"unknown fault {key!r}; choose one of: {', '.join(_BY_NAME)} (or an id 0-9)")

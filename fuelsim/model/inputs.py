@@ -58,7 +58,10 @@ class ThrottleProfile:
     values: tuple[float, ...]
 
     def __post_init__(self):
-        t, v = np.asarray(self.times_s, float), np.asarray(self.values, float)
+        try:
+            t, v = np.asarray(self.times_s, float), np.asarray(self.values, float)
+        except (TypeError, ValueError, OverflowError):
+            raise ParameterError("throttle breakpoints and values must be two flat lists of numbers") from None
         if t.ndim != 1 or t.size < 1 or t.shape != v.shape:
             raise ParameterError("throttle profile needs equally many breakpoint times and values")
         if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):

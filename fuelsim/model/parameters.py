@@ -37,8 +37,8 @@ class Parameter:
         """Return `value` as float, or raise ParameterError naming the value and the allowed range."""
         try:
             value = float(value)
-        except (TypeError, ValueError):
-            raise ParameterError(f"{self.name}: {value!r} is not a number") from None
+        except (TypeError, ValueError, OverflowError):
+            raise ParameterError(f"{self.name}: {str(value)[:40]!r} is not a number in the float range") from None
         if not math.isfinite(value) or not (self.lower <= value <= self.upper):
             raise ParameterError(
                 f"{self.name}={value:g} {self.unit} is out of range [{self.lower:g}, {self.upper:g}] {self.unit}"
