@@ -60,6 +60,8 @@ def test_interrupt_then_resume_gives_the_uninterrupted_data(tmp_path, uninterrup
     assert not out.exists() and [p.name for p in tmp_path.iterdir()] == [partial.name]
     with pytest.raises(SchemaError, match="incomplete dataset"):
         v1.read_dataset(partial)
+    rejected = fuelsim("validate", str(partial))
+    assert rejected.returncode == 1 and "FAIL  schema" in rejected.stdout and "incomplete" in rejected.stdout
     with h5py.File(partial) as f:
         done = int(f.attrs["committed_runs"])
     assert 0 < done < 120
