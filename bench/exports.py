@@ -10,6 +10,7 @@ of the HDF5, CSV and parquet files.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import subprocess
 import sys
 import tempfile
@@ -27,10 +28,8 @@ def timed(command: list[str]) -> tuple[float, float]:
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     handle, peak = psutil.Process(proc.pid), 0
     while proc.poll() is None:
-        try:
+        with contextlib.suppress(psutil.Error):
             peak = max(peak, handle.memory_info().rss)
-        except psutil.Error:
-            pass
         time.sleep(0.02)
     if proc.returncode != 0:
         raise SystemExit(proc.stderr.read().decode())
