@@ -19,23 +19,10 @@ import numpy as np
 from fuelsim.data_schema import v1
 from fuelsim.dataset import Dataset
 from fuelsim.errors import OutputError, ParameterError, SchemaError
+from fuelsim.model.circuit import SIGNAL_NAMES
 
 # The reference CSV (specification section 7, "CSV layout"): time, the 13 logged signals, two phase labels.
-CSV_SIGNALS = (
-    "p_Pump",
-    "p_FMU",
-    "p_Shut",
-    "p_Combustion",
-    "Flow_PRV",
-    "Flow_Bypass",
-    "Flow_Pump",
-    "Flow_Engine1",
-    "Flow_Engine2",
-    "Flow_Engine3",
-    "Flow_Engine4",
-    "RPM_Motor",
-    "Signal_Throttle",
-)
+CSV_SIGNALS = SIGNAL_NAMES  # the model logs exactly the reference signals, in its order
 CSV_COLUMNS = ("t", *CSV_SIGNALS, "UID1", "UID2")
 CSV_NUMBER_FORMAT = "%.5e"  # MATLAB sprintf('%.5e'): 6 significant digits, two-digit exponent at least
 # MATLAB spells the non-finite values NaN, Inf and -Inf where C and Python write nan, inf and -inf.
