@@ -47,6 +47,14 @@ def simulate_case(fault: str = "healthy", noise: str = "off", seed: int = 0, rto
     return _simulate(fault, tuple(sorted(values.items())), noise, seed, rtol, atol)
 
 
+def small_dataset(path, fault="pump_leakage", runs=2, seed=5, healthy_runs=1, jobs=1):
+    """Write a small real dataset with the default (compiled) solver and return its path."""
+    from fuelsim import api
+
+    request = api.DatasetRequest(fault=get_fault(fault), runs=runs, seed=seed, healthy_runs=healthy_runs)
+    return api.generate_dataset(request, path, execution=api.Execution(jobs=jobs))
+
+
 def column(signals: np.ndarray, name: str) -> np.ndarray:
     return signals[:, SIGNAL_NAMES.index(name)]
 

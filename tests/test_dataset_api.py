@@ -8,11 +8,10 @@ import json
 import h5py
 import numpy as np
 import pytest
+from conftest import small_dataset
 
-from fuelsim import api
 from fuelsim import dataset as fd
 from fuelsim.errors import ParameterError, SchemaError
-from fuelsim.faults.catalogue import get_fault
 
 N_RUNS = 4
 COMPONENTS = ["motor", "sensor", "pump", "prv", "fmu", "bypass_valve", "reservoir"]
@@ -21,8 +20,7 @@ COMPONENTS = ["motor", "sensor", "pump", "prv", "fmu", "bypass_valve", "reservoi
 @pytest.fixture(scope="module")
 def path(tmp_path_factory):
     """A small real dataset: run 0 healthy, runs 1-3 pump leakage."""
-    request = api.DatasetRequest(fault=get_fault("pump_leakage"), runs=N_RUNS, seed=1, healthy_runs=1)
-    return api.generate_dataset(request, tmp_path_factory.mktemp("ds") / "d.h5", execution=api.Execution(jobs=1))
+    return small_dataset(tmp_path_factory.mktemp("ds") / "d.h5", runs=N_RUNS, seed=1)
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,11 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import small_dataset
 
-from fuelsim import api, export
 from fuelsim import dataset as fd
+from fuelsim import export
 from fuelsim.errors import OutputError, ParameterError, SchemaError
-from fuelsim.faults.catalogue import get_fault
 
 HEADER = (
     "t,p_Pump,p_FMU,p_Shut,p_Combustion,Flow_PRV,Flow_Bypass,Flow_Pump,Flow_Engine1,Flow_Engine2,Flow_Engine3,"
@@ -38,8 +38,7 @@ def labels_by_row(table):
 @pytest.fixture(scope="module")
 def path(tmp_path_factory):
     """Two real runs: run 0 healthy, run 1 pump leakage."""
-    request = api.DatasetRequest(fault=get_fault("pump_leakage"), runs=2, seed=5, healthy_runs=1)
-    return api.generate_dataset(request, tmp_path_factory.mktemp("ds") / "d.h5", execution=api.Execution(jobs=1))
+    return small_dataset(tmp_path_factory.mktemp("ds") / "d.h5")
 
 
 @pytest.fixture(scope="module")
