@@ -59,3 +59,17 @@ def test_bad_execution_options(tmp_path, execution, message):
     with pytest.raises(ParameterError, match=message):
         generate(tmp_path / "x.h5", **execution)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_dask_scheduler_address_writes_the_same_file(tmp_path, serial):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        path = generate(tmp_path / "remote.h5", jobs=2, batch_size=3, executor="dask", scheduler=c.scheduler_address)
+    assert contents(path) == serial
+
+
+def test_unreachable_dask_scheduler_is_a_clear_error(tmp_path):
+    pytest.importorskip("dask.distributed")
+    with pytest.raises(ParameterError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        generate(tmp_path / "x.h5", executor="dask", scheduler="tcp://127.0.0.1:9")
+    assert list(tmp_path.iterdir()) == []
