@@ -55,6 +55,23 @@ def small_dataset(path, fault="pump_leakage", runs=2, seed=5, healthy_runs=1, jo
     return api.generate_dataset(request, path, execution=api.Execution(jobs=jobs))
 
 
+def read_stored(path) -> dict:
+    """A dataset read directly with h5py: the reference the API and export tests compare against."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return {
+            "time": f["time"][()],
+            "signals": f["signals"][()],
+            "names": [n.decode() if isinstance(n, bytes) else n for n in f["signals"].attrs["names"]],
+            "health": f["labels/health"][()],
+            "uid1": f["labels/UID1"].asstr()[()],
+            "uid2": f["labels/UID2"].asstr()[()],
+            "params": f["params"][()],
+            "seeds": f["runs/seed"][()],
+        }
+
+
 def column(signals: np.ndarray, name: str) -> np.ndarray:
     return signals[:, SIGNAL_NAMES.index(name)]
 

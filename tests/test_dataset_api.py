@@ -8,7 +8,7 @@ import json
 import h5py
 import numpy as np
 import pytest
-from conftest import small_dataset
+from conftest import read_stored, small_dataset
 
 from fuelsim import dataset as fd
 from fuelsim.errors import ParameterError, SchemaError
@@ -25,17 +25,7 @@ def path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stored(path):
-    """The file read directly with h5py, the reference for every comparison."""
-    with h5py.File(path, "r") as f:
-        return {
-            "time": f["time"][()],
-            "signals": f["signals"][()],
-            "names": [n.decode() if isinstance(n, bytes) else n for n in f["signals"].attrs["names"]],
-            "uid1": f["labels/UID1"].asstr()[()],
-            "uid2": f["labels/UID2"].asstr()[()],
-            "params": f["params"][()],
-            "seeds": f["runs/seed"][()],
-        }
+    return read_stored(path)
 
 
 @pytest.fixture()

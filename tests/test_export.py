@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 
-import h5py
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import small_dataset
+from conftest import read_stored, small_dataset
 
 from fuelsim import dataset as fd
 from fuelsim import export
@@ -43,14 +42,7 @@ def path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stored(path):
-    with h5py.File(path, "r") as f:
-        return {
-            "time": f["time"][()],
-            "signals": f["signals"][()],
-            "health": f["labels/health"][()],
-            "uid1": f["labels/UID1"].asstr()[()],
-            "uid2": f["labels/UID2"].asstr()[()],
-        }
+    return read_stored(path)
 
 
 @pytest.fixture(scope="module")

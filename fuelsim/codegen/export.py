@@ -6,7 +6,17 @@ from pathlib import Path
 
 from fuelsim.codegen.compiler import FLAGS, write_c_source
 from fuelsim.errors import OutputError
-from fuelsim.model.circuit import ALGEBRAIC_NAMES, ALGEBRAIC_UNITS, SIGNAL_NAMES, SIGNAL_UNITS, build_circuit
+from fuelsim.model.circuit import (
+    ALGEBRAIC_NAMES,
+    ALGEBRAIC_UNITS,
+    INPUT_NAMES,
+    INPUT_UNITS,
+    SIGNAL_NAMES,
+    SIGNAL_UNITS,
+    STATE_NAMES,
+    STATE_UNITS,
+    build_circuit,
+)
 from fuelsim.model.parameters import MODEL_PARAMETERS
 from fuelsim.solver.fixed_grid import trapezoid_run_function
 
@@ -21,9 +31,9 @@ and call through the CasADi C API declared in the matching `.h` (`NAME(arg, res,
 
 ## dae.c: `dae(x, z, u, p) -> (ode, alg)`
 The semi-explicit DAE x' = f(x, z, u, p), 0 = g(x, z, u, p) of docs/model.md section 6.
-- x (1): tank liquid volume [m^3]
+- x ({n_x}): {x}
 - z (5): {z}
-- u (2): motor speed [rad/s], throttle [1]
+- u ({n_u}): {u}
 - p ({n_p}): the model parameters, in this order:
 {params}
 - alg: mass balances at node P and the check valve [g/s]; each series orifice's drop minus the
@@ -37,6 +47,10 @@ A whole 30 s run on the 5 ms grid (6001 intervals): xz0 = [V0; z guess], W = 4 x
 (speed at interval start [rad/s], speed slope [rad/s^2], throttle, throttle slope [1/s]), P = p.
 y is 13 x 6001, diagnostics 1 x 6001 (the Newton residual of the sample at each interval start, g/s or bar).
 """
+
+
+def _named(names, units) -> str:
+    return ", ".join(f"{n} [{u}]" for n, u in zip(names, units, strict=True))
 
 
 def export_c_sources(folder: Path, overwrite: bool = False) -> list[Path]:
@@ -54,7 +68,11 @@ def export_c_sources(folder: Path, overwrite: bool = False) -> list[Path]:
     readme.write_text(
         _README.format(
             flags=" ".join(FLAGS),
-            z=", ".join(f"{n} [{u}]" for n, u in zip(ALGEBRAIC_NAMES, ALGEBRAIC_UNITS, strict=True)),
+            n_x=len(STATE_NAMES),
+            x=_named(STATE_NAMES, STATE_UNITS),
+            z=_named(ALGEBRAIC_NAMES, ALGEBRAIC_UNITS),
+            n_u=len(INPUT_NAMES),
+            u=_named(INPUT_NAMES, INPUT_UNITS),
             n_p=len(MODEL_PARAMETERS),
             params="\n".join(f"  {i}. {p.name} [{p.unit}]: {p.description}" for i, p in enumerate(MODEL_PARAMETERS)),
             signals="\n".join(

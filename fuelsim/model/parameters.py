@@ -119,7 +119,6 @@ PARAMETERS: tuple[Parameter, ...] = (
 
 BY_NAME: Mapping[str, Parameter] = MappingProxyType({p.name: p for p in PARAMETERS})
 MODEL_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.role == "model")
-INPUT_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.role == "input")
 
 
 def lookup(name: str) -> Parameter:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import column, simulate_case
 
-from fuelsim.model.circuit import build_circuit
+from fuelsim.model.circuit import BRANCH_NAMES, build_circuit
 
 CASES = [("healthy", "independent"), ("pump_leakage", "independent"), ("high_boost_pressure", "legacy")]
 
@@ -18,7 +18,7 @@ def branch_flows(case):
     args = (trajectory.state.T, trajectory.algebraic.T, u, np.repeat(p[:, None], u.shape[1], axis=1))
     m = np.asarray(circuit.mass_flows.map(u.shape[1])(*args)).T
     rho = np.asarray(circuit.densities.map(u.shape[1])(*args)).T
-    return dict(zip(("pump", "bypass", "prv", "fmu", "sov", "injector", "cv"), m.T, strict=True)), rho
+    return dict(zip(BRANCH_NAMES, m.T, strict=True)), rho
 
 
 @pytest.mark.parametrize(("fault", "noise"), CASES)
@@ -28,7 +28,7 @@ def test_node_mass_balances_hold_at_every_sample(fault, noise):
     # Node P: the pump feeds bypass, relief valve and FMU.
     np.testing.assert_allclose(m["pump"], m["bypass"] + m["prv"] + m["fmu"], rtol=0, atol=1e-9 * scale)
     # Series chain: FMU = shut-off = injector = check valve.
-    for branch in ("sov", "injector", "cv"):
+    for branch in ("sov", "injector", "check_valve"):
         np.testing.assert_allclose(m[branch], m["fmu"], rtol=0, atol=1e-9 * scale)
 
 
