@@ -1,0 +1,79 @@
+"""The reference datasets keep their contents: checksums of /signals, /params, the labels and the seeds.
+
+The checksums (tests/data/reference_checksums.json) were recorded before the restructuring of issue 7:
+the ten suite files of suite seed 0 at 20 runs with the default back-end, and two IDAS runs per
+fault with the same dataset seeds. Moving code around must not change a single bit of the data; a
+change of the numerics comes with a new solver version, new checksums here, and stays within the
+accuracy bound of tests/solver/test_trapezoid.py.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from fuelsim import api
+from fuelsim.faults.catalogue import FAULTS
+from fuelsim.solver.base import SolverOptions
+from fuelsim.suite import dataset_seed, generate_suite
+
+RECORDED = json.loads((Path(__file__).parent / "data" / "reference_checksums.json").read_text())
+CONTENT = ("signals", "params", "labels/fault_id", "labels/fault_name", "labels/health", "labels/UID1", "labels/UID2",
+           "runs/seed")  # fmt: skip
+
+
+def digests(path: Path) -> dict:
+    """sha256 prefix of each content dataset's values (strings joined by newlines), and the parameter names."""
+    out = {}
+    with h5py.File(path) as f:
+        for key in CONTENT:
+            node = f[key]
+            values = node.asstr()[()] if h5py.check_string_dtype(node.dtype) else node[()]
+            raw = "\n".join(values.tolist()).encode() if values.dtype.kind in "OU" else np.ascontiguousarray(values)
+            out[key] = hashlib.sha256(raw if isinstance(raw, bytes) else raw.tobytes()).hexdigest()[:16]
+        out["param_names"] = [n.decode() if isinstance(n, bytes) else str(n) for n in f["params"].attrs["names"]]
+    return out
+
+
+@pytest.fixture(scope="module")
+def trapezoid_suite(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("reference")
+    generate_suite(folder, runs=20, seed=0)
+    return folder
+
+
+@pytest.mark.parametrize("fault", [f.name for f in FAULTS])
+def test_default_back_end_reproduces_the_recorded_suite(trapezoid_suite, fault):
+    assert digests(trapezoid_suite / f"{fault}.h5") == RECORDED["trapezoid"][fault]
+
+
+@pytest.mark.parametrize("fault", FAULTS, ids=[f.name for f in FAULTS])
+def test_idas_reproduces_the_recorded_runs(tmp_path, fault):
+    request = api.DatasetRequest(
+        fault=fault,
+        runs=2,
+        seed=dataset_seed(0, fault),
+        healthy_runs=None if fault.id == 0 else 1,
+        solver=SolverOptions("idas"),
+    )
+    path = api.generate_dataset(request, tmp_path / f"{fault.name}.h5")
+    assert digests(path) == RECORDED["idas"][fault.name]
+
+
+PREVIOUS = json.loads((Path(__file__).parent / "data" / "trapezoid_v1_samples.json").read_text())
+
+
+@pytest.mark.parametrize("fault", [f.name for f in FAULTS])
+def test_default_back_end_stays_within_1e6_of_its_first_version(trapezoid_suite, fault):
+    # Run 1 (faulty) of each suite file, sampled as the first trapezoid version wrote it.
+    with h5py.File(trapezoid_suite / f"{fault}.h5") as f:
+        y = f["signals"][PREVIOUS["run"]][PREVIOUS["sample_index"]]
+    before = np.array(PREVIOUS["values"][fault])
+    floor = 1e-6 * np.maximum(np.abs(before).max(axis=0), 1e-300)  # signals that cross zero
+    relative = np.abs(y - before) / np.maximum(np.abs(before), floor)
+    assert relative.max() <= 1e-6, f"worst {relative.max():.2e} at signal {relative.max(axis=0).argmax()}"
