@@ -28,13 +28,14 @@ from reference_values import (  # noqa: E402
     TABLE_C_OTHER_COLUMNS,
 )
 
-from fuelsim.codegen.compiler import jit_options  # noqa: E402
 from fuelsim.faults.catalogue import get_fault  # noqa: E402
 from fuelsim.model.circuit import SIGNAL_NAMES, build_circuit  # noqa: E402
 from fuelsim.model.inputs import SAMPLE_TIME_S, NoiseMode  # noqa: E402
-from fuelsim.runs import plan_run, run_inputs  # noqa: E402
-from fuelsim.solver.base import SolverOptions  # noqa: E402
-from fuelsim.solver.idas import IdasSolver  # noqa: E402
+from fuelsim.pipeline.runs import plan_run, run_inputs  # noqa: E402
+from fuelsim.solver.idas import (
+    IdasOptions,
+    IdasSolver,  # noqa: E402
+)
 
 
 def median_time(solver: IdasSolver, n: int = 20) -> float:
@@ -75,8 +76,8 @@ def worst_table_error(solver: IdasSolver) -> tuple[float, str]:
 
 def main() -> None:
     circuit = build_circuit()
-    interpreted = IdasSolver(circuit, SolverOptions("idas"))
-    jitted = IdasSolver(circuit, SolverOptions("idas"), jit_options())
+    interpreted = IdasSolver(circuit, IdasOptions(), jit=False)
+    jitted = IdasSolver(circuit, IdasOptions(), jit=True)
     t_vm, t_jit = median_time(interpreted), median_time(jitted)
     print(f"IDAS rtol 1e-4 atol 1e-6, median of 20 noisy pump_leakage runs: interpreted {t_vm:.3f} s, "
           f"JIT {t_jit:.3f} s per 30 s run ({t_vm / t_jit:.2f}x)")  # fmt: skip

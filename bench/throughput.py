@@ -30,11 +30,11 @@ from fuelsim import api
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.circuit import build_circuit
 from fuelsim.model.inputs import NoiseMode
-from fuelsim.runs import plan_run, run_inputs
-from fuelsim.solver.base import SolverOptions
-from fuelsim.solver.idas import IdasSolver
-from fuelsim.solver.registry import get_solver
-from fuelsim.sweep import default_jobs
+from fuelsim.pipeline.runs import plan_run, run_inputs
+from fuelsim.pipeline.sweep import default_jobs
+from fuelsim.solver.backends import get_solver
+from fuelsim.solver.base import options_for
+from fuelsim.solver.idas import IdasOptions, IdasSolver
 
 FUELSIM = str(Path(sys.executable).with_name("fuelsim"))
 
@@ -48,7 +48,7 @@ def cpu_seconds() -> float:
 def serial(method: str, n: int) -> dict:
     # (a) is IDAS as CasADi interprets it (get_solver would JIT-compile its model functions).
     solver = (
-        IdasSolver(build_circuit(), SolverOptions("idas")) if method == "idas" else get_solver(SolverOptions(method))
+        IdasSolver(build_circuit(), IdasOptions(), jit=False) if method == "idas" else get_solver(options_for(method))
     )
     plans = [plan_run(i, 1, get_fault("pump_leakage"), 50, {}, NoiseMode.independent) for i in range(n)]
     solver.simulate(np.array(plans[0].parameters.model_vector()), run_inputs(plans[0]))  # warm
@@ -116,7 +116,7 @@ def end_to_end(n: int, folder: Path, env: dict, solver: str = "trapezoid") -> di
 
 
 def first_compile(env_cache: Path) -> tuple[float, float]:
-    code = "from fuelsim.codegen.compiler import compile_function as c; from fuelsim.solver.fixed_grid import "
+    code = "from fuelsim.solver.compiler import compile_function as c; from fuelsim.solver.trapezoid import "
     code += "trapezoid_run_function as t; from fuelsim.model.circuit import build_circuit as b; "
     code += "r = c(t(b(), 'plain')); print(r.compile_seconds, r.cache_hit)"
     env = {**os.environ, "FUELSIM_CACHE_DIR": str(env_cache)}

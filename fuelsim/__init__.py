@@ -6,7 +6,7 @@ __version__ = "0.1.0"
 def __getattr__(name: str):
     # `fuelsim.load` without importing the model, solvers and h5py on `import fuelsim`.
     if name == "load":
-        from fuelsim.dataset import load
+        from fuelsim.io.reader import load
 
         return load
     raise AttributeError(f"module 'fuelsim' has no attribute {name!r}")

@@ -15,7 +15,6 @@ different time grids), `SchemaError` (not a valid dataset), `OutputError` (outpu
 from __future__ import annotations
 
 import os
-import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from numbers import Integral
@@ -25,8 +24,10 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from fuelsim.data_schema import v1
-from fuelsim.errors import OutputError, ParameterError, SchemaError
+from fuelsim.checks import check_number
+from fuelsim.errors import ParameterError, SchemaError
+from fuelsim.files import atomic_output, check_output_file
+from fuelsim.io.reader import Dataset
 
 __all__ = ["COMPARE_FIGSIZE", "COMPARE_SIGNALS", "RUN_FIGSIZE", "compare", "default_compare_runs", "plot_run"]
 
@@ -84,23 +85,15 @@ class _Runs:
 def _check_dpi(dpi) -> float:
     if isinstance(dpi, bool) or not isinstance(dpi, (int, float, np.integer, np.floating)):
         raise ParameterError(f"dpi must be a number, got {dpi!r}")
-    if not (DPI_RANGE[0] <= dpi <= DPI_RANGE[1]):
-        raise ParameterError(f"dpi={dpi} is out of range [{DPI_RANGE[0]}, {DPI_RANGE[1]}]")
-    return float(dpi)
+    return check_number("dpi", dpi, *DPI_RANGE)
 
 
 def _check_out(out, default: Path) -> Path:
-    """The output path: a .png file name, its folder created if missing; OutputError if it cannot be."""
+    """The output path: a .png file name that may be written (its folder created if missing)."""
     path = default if out is None else Path(out)
-    if path.is_dir():
-        raise OutputError(f"{path} is a directory")
-    if path.suffix.lower() != ".png":
+    if path.suffix.lower() != ".png" and not path.is_dir():
         raise ParameterError(f"output {path} must be a .png file")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"cannot create folder {path.parent}: {exc.strerror or exc}") from None
-    return path
+    return check_output_file(path, overwrite=True)
 
 
 def _check_run(run, n_runs: int, path: Path) -> int:
@@ -113,34 +106,26 @@ def _check_run(run, n_runs: int, path: Path) -> int:
 
 def _read_runs(path: Path, runs, names: Sequence[str]) -> _Runs:
     """Read signals `names` of the given runs and the labels a figure needs; validates the run indices."""
-    with v1.open_dataset(path) as f:
-        n_runs = f["signals"].shape[0]
-        runs = tuple(_check_run(r, n_runs, path) for r in runs)
-        stored = v1.names_and_units(f["signals"])
-        column = {name: j for j, (name, _) in enumerate(stored)}
-        missing = [n for n in names if n not in column]
+    with Dataset(path) as ds:
+        runs = tuple(_check_run(r, ds.n_runs, path) for r in runs)
+        missing = [n for n in names if n not in ds.signal_names]
         if missing:
             raise SchemaError(f"{path}: /signals has no column {', '.join(missing)}")
-        try:
-            rows = [f["signals"][r] for r in runs]  # one chunk per run
-            fault_names = v1.decode_strings(f["labels/fault_name"][()])
-            health = f["labels/health"]
-            components = v1.decode_strings(health.attrs.get("components", [f"h{i}" for i in range(health.shape[1])]))
-            return _Runs(
-                path=path,
-                n_runs=n_runs,
-                time=f["time"][()],
-                uid2=v1.decode_strings(f["labels/UID2"][()]),
-                runs=runs,
-                signals={n: np.array([row[:, column[n]] for row in rows]).reshape(len(runs), -1) for n in names},
-                units={n: u for n, u in stored},
-                fault_names=[fault_names[r] for r in runs],
-                fault_ids=[int(f["labels/fault_id"][r]) for r in runs],
-                health=np.array([health[r] for r in runs], dtype=bool).reshape(len(runs), -1),
-                components=components,
-            )
-        except (OSError, KeyError) as exc:
-            raise SchemaError(f"{path}: damaged dataset ({exc})") from None
+        column = {name: ds.signal_names.index(name) for name in names}
+        rows = [ds.run_signals(r) for r in runs]  # one chunk per run
+        return _Runs(
+            path=path,
+            n_runs=ds.n_runs,
+            time=np.array(ds.time_s),
+            uid2=ds.uid2.tolist(),
+            runs=runs,
+            signals={n: np.array([row[:, column[n]] for row in rows]).reshape(len(runs), -1) for n in names},
+            units=ds.signal_units,
+            fault_names=[str(ds.fault_names[r]) for r in runs],
+            fault_ids=[int(ds.fault_ids[r]) for r in runs],
+            health=np.array([ds.health[r] for r in runs], dtype=bool).reshape(len(runs), -1),
+            components=list(ds.components),
+        )
 
 
 def _check_runs(runs) -> list:
@@ -159,8 +144,8 @@ def _check_runs(runs) -> list:
 
 def _fault_ids(path: Path) -> np.ndarray:
     """`/labels/fault_id` of a validated dataset (0 = healthy run)."""
-    with v1.open_dataset(path) as f:
-        return f["labels/fault_id"][()]
+    with Dataset(path) as ds:
+        return np.array(ds.fault_ids)
 
 
 def _display(values: np.ndarray, unit: str) -> tuple[np.ndarray, str]:
@@ -224,16 +209,8 @@ def _new_figure(figsize) -> Figure:
 
 def _save(fig: Figure, out: Path, dpi: float) -> Path:
     """Render `fig` to a temporary PNG beside `out` and move it onto `out` (atomic, same folder)."""
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.partial")
-    try:
+    with atomic_output(out) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"cannot write {out}: {exc.strerror or exc}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out
 
 

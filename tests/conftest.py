@@ -16,9 +16,9 @@ from reference_values import SAVED_PARAMETERS  # noqa: E402
 from fuelsim.faults.catalogue import get_fault  # noqa: E402
 from fuelsim.model.circuit import SIGNAL_NAMES  # noqa: E402
 from fuelsim.model.inputs import NoiseMode  # noqa: E402
-from fuelsim.runs import plan_run, run_inputs  # noqa: E402
-from fuelsim.solver.base import SolverOptions
-from fuelsim.solver.registry import get_solver  # noqa: E402
+from fuelsim.pipeline.runs import plan_run, run_inputs  # noqa: E402
+from fuelsim.solver.backends import get_solver  # noqa: E402
+from fuelsim.solver.idas import IdasOptions
 
 # The reference's parameter faults with the values their table uses (F4 at eta_vol = 0.80).
 PARAMETER_FAULTS = {
@@ -34,7 +34,7 @@ PARAMETER_FAULTS = {
 @functools.lru_cache(maxsize=64)
 def _simulate(fault: str, fixed: tuple, noise: str, seed: int, rtol: float, atol: float):
     plan = plan_run(0, seed, get_fault(fault), 0, dict(fixed), NoiseMode(noise))
-    solver = get_solver(SolverOptions("idas", rtol=rtol, atol=atol))
+    solver = get_solver(IdasOptions(rtol=rtol, atol=atol))
     inputs = run_inputs(plan)
     p = np.array(plan.parameters.model_vector())
     trajectory = solver.simulate(p, inputs)

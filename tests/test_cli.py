@@ -14,7 +14,7 @@ from reference_values import TABLE_A, TABLE_C
 from typer.testing import CliRunner
 
 from fuelsim.cli import app
-from fuelsim.data_schema import v1
+from fuelsim.io.reader import read_dataset
 
 SAVED = ["--set", "pump_eta_vol=0.9093", "--set", "injector_area=2.48427e-5", "--set", "chamber_pressure=1.27502e6"]
 
@@ -27,7 +27,7 @@ def test_acceptance_command_reproduces_table_a(tmp_path):
     out = tmp_path / "h.h5"
     result = invoke("run", "--fault", "healthy", "--runs", 1, "--no-noise", *SAVED, "--out", out)
     assert result.exit_code == 0, result.output
-    d = v1.read_dataset(out)
+    d = read_dataset(out)
     for theta, t in ((0.2, 10), (0.9, 16), (0.3, 25)):
         np.testing.assert_allclose(d.signals[0, t * 200, :11], TABLE_A[theta], rtol=1e-3)
     assert d.attrs["noise"] == "off" and d.attrs["fault"] == "healthy"
@@ -39,7 +39,7 @@ def test_fault_dataset_composition_and_labels(tmp_path):
     out = tmp_path / "f.h5"
     result = invoke("run", "--fault", "fmu_orifice", "--runs", 3, "--healthy-runs", 1, "--seed", 4, "--out", out)
     assert result.exit_code == 0, result.output
-    d = v1.read_dataset(out)
+    d = read_dataset(out)
     assert list(d.fault_id) == [0, 7, 7] and d.fault_name == ["healthy", "fmu_orifice", "fmu_orifice"]
     assert d.health[0].all() and not d.health[1, 4] and d.health[1].sum() == 6
     assert "fmu_area_max" in d.param_names
@@ -58,11 +58,11 @@ def test_set_overrides_the_fault_value(tmp_path):
     out = tmp_path / "b.h5"
     args = ("run", "--fault", "bypass_orifice", "--runs", 1, "--healthy-runs", 0, "--no-noise", *SAVED)
     assert invoke(*args, "--out", out).exit_code == 0
-    y = v1.read_dataset(out).signals[0, 2000, :11]
+    y = read_dataset(out).signals[0, 2000, :11]
     np.testing.assert_allclose(y, TABLE_C["bypass_orifice"], rtol=1e-3)
     out2 = tmp_path / "b2.h5"
     assert invoke(*args, "--set", "bypass_area_max=157e-6", "--out", out2).exit_code == 0
-    np.testing.assert_allclose(v1.read_dataset(out2).signals[0, 2000, :11], TABLE_A[0.2], rtol=1e-3)
+    np.testing.assert_allclose(read_dataset(out2).signals[0, 2000, :11], TABLE_A[0.2], rtol=1e-3)
 
 
 @pytest.mark.parametrize(
@@ -71,14 +71,14 @@ def test_set_overrides_the_fault_value(tmp_path):
         (("--fault", "pump_leak"), "unknown fault 'pump_leak'"),
         (("--runs", "0"), r"runs=0 is out of range \[1, 1000000\]"),
         (("--set", "no_such=1"), "unknown parameter 'no_such'"),
-        (("--set", "pump_eta_vol=2"), r"pump_eta_vol=2 1 is out of range \[0.5, 1\]"),
+        (("--set", "pump_eta_vol=2"), r"pump_eta_vol=2 is out of range \[0.5, 1\]$"),
         (("--set", "pump_eta_vol"), "--set expects NAME=VALUE"),
         (("--set", "pump_eta_vol=__import__('os')"), "is not a number"),
         (("--noise", "loud"), "--noise 'loud' is not one of"),
         (("--noise", "legacy", "--no-noise"), "--no-noise conflicts"),
         (("--healthy-runs", "5"), r"healthy-runs=5 is out of range \[0, 2\]"),
         (("--solver", "idas", "--rtol", "0.5"), r"rtol=0.5 is out of range"),
-        (("--rtol", "1e-6"), r"--rtol/--atol set IDAS's tolerances; add --solver idas"),
+        (("--rtol", "1e-6"), r"--rtol is not an option of solver trapezoid"),
         (("--solver", "rk4"), r"solver 'rk4' is not one of: idas, trapezoid"),
         (("--seed", "-1"), "seed=-1 is out of range"),
     ],

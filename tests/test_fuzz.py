@@ -24,8 +24,8 @@ from fuelsim.errors import FaultError, ParameterError
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.inputs import REFERENCE_THROTTLE, NoiseMode, ThrottleProfile, time_grid_s
 from fuelsim.model.parameters import BY_NAME, DEFAULTS, PARAMETERS, ParameterSet, lookup
-from fuelsim.solver.base import SOLVERS
-from fuelsim.sweep import EXECUTORS
+from fuelsim.pipeline.sweep import EXECUTORS
+from fuelsim.solver.backends import BACKENDS as SOLVERS
 
 FUZZ = settings(max_examples=50, deadline=None)
 FUZZ_WITH_FIXTURE = settings(
@@ -241,7 +241,7 @@ def no_simulation(monkeypatch):
     def refuse(*args, **kwargs):
         raise RuntimeError("a simulation started for an invalid request")
 
-    monkeypatch.setattr("fuelsim.sweep.get_solver", refuse)
+    monkeypatch.setattr("fuelsim.pipeline.sweep.get_solver", refuse)
 
 
 @FUZZ_WITH_FIXTURE

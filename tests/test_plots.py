@@ -13,9 +13,10 @@ from matplotlib.figure import Figure
 from matplotlib.image import imread
 
 from fuelsim import api, plots
-from fuelsim.data_schema import v1
 from fuelsim.errors import OutputError, ParameterError, SchemaError
 from fuelsim.faults.catalogue import get_fault
+from fuelsim.io import schema as v1
+from fuelsim.io.reader import read_dataset
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -104,10 +105,10 @@ def test_plot_run_rejects_a_run_that_is_not_an_integer(fault_path, tmp_path, run
 
 
 def test_plot_run_output_errors(fault_path, tmp_path):
-    with pytest.raises(OutputError, match="is a directory"):
+    with pytest.raises(OutputError, match="is a folder"):
         plots.plot_run(fault_path, 0, out=tmp_path)
     (tmp_path / "dir.png").mkdir()
-    with pytest.raises(OutputError, match="is a directory"):
+    with pytest.raises(OutputError, match="is a folder"):
         plots.compare(fault_path, fault_path, out=tmp_path / "dir.png")
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
@@ -184,7 +185,7 @@ def test_compare_requires_the_same_time_grid(healthy_path, tmp_path):
         plots.compare(healthy_path, shifted, out=tmp_path / "c.png")
 
     short = tmp_path / "short.h5"
-    contents = v1.read_dataset(healthy_path)
+    contents = read_dataset(healthy_path)
     n = 101
     layout = v1.Layout(
         time_s=contents.time_s[:n],

@@ -19,8 +19,8 @@ import pytest
 
 from fuelsim import api
 from fuelsim.faults.catalogue import FAULTS
-from fuelsim.solver.base import SolverOptions
-from fuelsim.suite import dataset_seed, generate_suite
+from fuelsim.pipeline.suite import dataset_seed, generate_suite
+from fuelsim.solver.idas import IdasOptions
 
 RECORDED = json.loads((Path(__file__).parent / "data" / "reference_checksums.json").read_text())
 CONTENT = ("signals", "params", "labels/fault_id", "labels/fault_name", "labels/health", "labels/UID1", "labels/UID2",
@@ -59,7 +59,7 @@ def test_idas_reproduces_the_recorded_runs(tmp_path, fault):
         runs=2,
         seed=dataset_seed(0, fault),
         healthy_runs=None if fault.id == 0 else 1,
-        solver=SolverOptions("idas"),
+        solver=IdasOptions(),
     )
     path = api.generate_dataset(request, tmp_path / f"{fault.name}.h5")
     assert digests(path) == RECORDED["idas"][fault.name]

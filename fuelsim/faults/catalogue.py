@@ -15,11 +15,11 @@ from types import MappingProxyType
 import numpy as np
 
 from fuelsim.errors import FaultError
-from fuelsim.model.circuit import SIGNAL_NAMES
+from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.randomisation import Draw
 
-# Health vector h0..h6 of the paper: True = nominal.
-COMPONENTS = ("motor", "sensor", "pump", "prv", "fmu", "bypass_valve", "reservoir")
+# The health vector of the circuit (h0 ... h6 of the paper): True = nominal.
+COMPONENTS = REFERENCE.health_names
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class Fault:
         """Logged signals (n_samples, 13) after the sensor fault, if any; a new array."""
         out = np.array(signals, copy=True)
         if self.dropped_signal is not None:
-            out[:, SIGNAL_NAMES.index(self.dropped_signal)] = 0.0
+            out[:, REFERENCE.index("output", self.dropped_signal)] = 0.0
         return out
 
 
@@ -72,6 +72,7 @@ FAULTS: tuple[Fault, ...] = (
 
 HEALTHY = FAULTS[0]
 _BY_NAME = {f.name: f for f in FAULTS}
+_ID = re.compile(r"0|[1-9][0-9]*")  # ASCII decimal ids without leading zeros (not '²' or '03')
 
 
 def get_fault(key: str | int) -> Fault:
@@ -79,8 +80,8 @@ def get_fault(key: str | int) -> Fault:
     if isinstance(key, int) and not isinstance(key, bool):
         if 0 <= key < len(FAULTS):
             return FAULTS[key]
-    elif isinstance(key, str) and re.fullmatch(r"[0-9]", key):  # ASCII ids 0-9 only (not '²' or '03')
+    elif isinstance(key, str) and _ID.fullmatch(key) and int(key) < len(FAULTS):
         return FAULTS[int(key)]
     elif key in _BY_NAME:
         return _BY_NAME[key]
-    raise FaultError(f"unknown fault {key!r}; choose one of: {', '.join(_BY_NAME)} (or an id 0-9)")
+    raise FaultError(f"unknown fault {key!r}; choose one of: {', '.join(_BY_NAME)} (or an id 0-{len(FAULTS) - 1})")

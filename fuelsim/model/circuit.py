@@ -1,134 +1,94 @@
-"""The fuel circuit assembled from its components into one semi-explicit DAE (docs/model.md section 6).
+"""The fuel circuit, declared by name from its components (docs/model.md sections 2, 6 and 7).
 
     x' = f(x, z, u, p),   0 = g(x, z, u, p)
 
-x = tank liquid volume [m^3]; z = the pressure drops across the pump and the three series orifices in
-bar, (p_P - p_T, p_P - p_F, p_F - p_S, p_S - p_C), and the mass flow of that series chain in g/s;
-u = (motor speed [rad/s], throttle [1]); p = every model parameter of the registry, in registry
-order. g = mass balances at node P and the check valve [g/s] and, for each series orifice, its drop
-against the inverse orifice law [bar]: the same network as the node balances of docs/model.md 6.2,
-written so that Newton converges when the chain carries almost no flow. `build_circuit()` returns a
-frozen `Circuit` whose CasADi functions have fixed signatures; fault modes and per-run draws are
-values of p, never another model.
+x = tank liquid volume [m^3]; z = the pressure drops across the pump and the three series orifices
+in bar and the mass flow of that series chain in g/s; u = (motor speed [rad/s], throttle [1]);
+p = every model parameter of the registry, in registry order. g = mass balances at node P and the
+check valve [g/s] and, for each series orifice, its drop against the inverse orifice law [bar]: the
+same network as the node balances of docs/model.md 6.2, written so that Newton converges when the
+chain carries almost no flow.
+
+Every name, unit, order and size lives in the declaration below (`declare_circuit`); the frozen
+`Model` it builds is the only source of them. `build_circuit()` returns the reference circuit;
+`build_circuit(extension, ...)` the same circuit with further declarations (docs/model.md section
+6.6 shows one). Fault modes and per-run draws are values of p, never another model.
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import casadi as ca
 
 from fuelsim.model import components as c
+from fuelsim.model.declaration import Extension, Model, ModelBuilder, Sensor
 from fuelsim.model.fluid import mixture_density
 from fuelsim.model.parameters import MODEL_PARAMETERS
 
 PRESSURE_SCALE_PA = 1e5  # z holds pressure differences in bar
-MASS_FLOW_SCALE_KG_S = 1e-3  # mass flows and mass balances in g/s
+MASS_FLOW_SCALE_KG_S = 1e-3  # the chain flow and the mass balances in g/s
 
-STATE_NAMES = ("tank_volume",)
-STATE_UNITS = ("m^3",)
-ALGEBRAIC_NAMES = ("dp_pump", "dp_fmu", "dp_sov", "dp_injector", "chain_mass_flow")
-ALGEBRAIC_UNITS = ("bar",) * 4 + ("g/s",)
-INPUT_NAMES = ("motor_speed", "throttle")
-INPUT_UNITS = ("rad/s", "1")
-BRANCH_NAMES = ("pump", "bypass", "prv", "fmu", "sov", "injector", "check_valve")
-
-# The logged signals, in the reference's order and units (section 7).
-SIGNAL_NAMES = (
-    "p_Pump",
-    "p_FMU",
-    "p_Shut",
-    "p_Combustion",
-    "Flow_PRV",
-    "Flow_Bypass",
-    "Flow_Pump",
-    "Flow_Engine1",
-    "Flow_Engine2",
-    "Flow_Engine3",
-    "Flow_Engine4",
-    "RPM_Motor",
-    "Signal_Throttle",
-)
-SIGNAL_UNITS = ("Pa",) * 4 + ("m^3/s",) * 7 + ("rad/s", "m")
+# The paper's health vector h0 ... h6 (True = nominal).
+HEALTH_VARIABLES = ("motor", "sensor", "pump", "prv", "fmu", "bypass_valve", "reservoir")
 
 
-@dataclass(frozen=True)
-class Circuit:
-    """The frozen DAE and its named functions. Build it with `build_circuit()`.
+def declare_circuit(b: ModelBuilder) -> None:
+    """Declare the reference circuit into `b`: variables, topology, equations, logged outputs."""
+    prm = b.prm
+    b.health_variables(HEALTH_VARIABLES)
+    volume = b.state("tank_volume", "m^3", "liquid volume in the combustion tank", "4.9")
+    scaled = {"unit": "bar", "scale": PRESSURE_SCALE_PA, "section": "6.1"}
+    dp_pump = b.algebraic("dp_pump", description="pressure gain of the pump, p_P - p_T", **scaled)
+    dp_fmu = b.algebraic("dp_fmu", description="drop across the FMU, p_P - p_F", **scaled)
+    dp_sov = b.algebraic("dp_sov", description="drop across the shut-off valve, p_F - p_S", **scaled)
+    dp_inj = b.algebraic("dp_injector", description="drop across the injector, p_S - p_C", **scaled)
+    m_chain = b.algebraic(
+        "chain_mass_flow", "g/s", "mass flow FMU -> shut-off -> injector -> check valve", "6.1", MASS_FLOW_SCALE_KG_S
+    )
+    speed = b.input("motor_speed", "rad/s", "pump shaft speed, noise included", "5.2")
+    throttle = b.input("throttle", "1", "pilot throttle, the FMU opening command", "5.1")
 
-    Functions (all SX, inputs x, z, u, p unless noted):
-      dae        -> (ode, alg)                  the semi-explicit DAE, alg scaled to g/s
-      signals    -> 13 logged signals           section 7, before any sensor fault
-      mass_flows -> 7 branch mass flows [kg/s]  pump, bypass, prv, fmu, sov, injector, check valve
-      densities  -> rho at T, ATM, P, F, S, C   [kg/m^3], the sensor densities of section 4.10
-      initial_state(p) -> x0                    V(0) = initial level x tank area
-    """
-
-    x: ca.SX
-    z: ca.SX
-    u: ca.SX
-    p: ca.SX
-    ode: ca.SX
-    alg: ca.SX
-    dae: ca.Function
-    signals: ca.Function
-    mass_flows: ca.Function
-    densities: ca.Function
-    initial_state: ca.Function
-    parameter_names: tuple[str, ...]
-
-    @property
-    def sizes(self) -> dict[str, int]:
-        return {"x": self.x.numel(), "z": self.z.numel(), "u": self.u.numel(), "p": self.p.numel()}
-
-
-@functools.lru_cache(maxsize=1)
-def build_circuit() -> Circuit:
-    """Assemble the circuit of docs/model.md section 2 and freeze it (built once per process)."""
-    names = tuple(p.name for p in MODEL_PARAMETERS)
-    p = ca.SX.sym("p", len(names))
-    prm = {name: p[i] for i, name in enumerate(names)}
-    x = ca.SX.sym("x", 1)
-    z = ca.SX.sym("z", 5)
-    u = ca.SX.sym("u", 2)
-
-    volume = x[0]
-    speed, throttle = u[0], u[1]
-    p_T = prm["boost_pressure"]
-    # Drops across the pump and the series orifices, straight from z (no cancellation of absolutes),
-    # and the mass flow of the series chain FMU -> shut-off -> injector -> check valve.
-    dp_pump, dp_fmu, dp_sov, dp_inj = (z[i] * PRESSURE_SCALE_PA for i in range(4))
-    m_chain = z[4] * MASS_FLOW_SCALE_KG_S
+    # Pressures: boundaries from parameters and the tank; internal nodes from the drops in z.
+    p_T, p_atm = prm["boost_pressure"], prm["atmospheric_pressure"]
     p_P = p_T + dp_pump
     p_F = p_P - dp_fmu
     p_S = p_F - dp_sov
     p_C = p_S - dp_inj
-    p_atm = prm["atmospheric_pressure"]
+    rho_chamber = mixture_density(prm["chamber_pressure"], prm)
+    p_TI = c.tank_inlet_pressure(
+        volume, prm["chamber_pressure"], rho_chamber, prm["gravity"], prm["tank_area"], prm["tank_inlet_height"]
+    )
+    pressure = {"T": p_T, "ATM": p_atm, "P": p_P, "F": p_F, "S": p_S, "C": p_C, "TI": p_TI}
+    # One density per node (section 3), shared by every law and sensor that needs it.
+    rho = {node: mixture_density(value, prm) for node, value in pressure.items()}
+    for node in ("T", "ATM", "P", "F", "S", "C"):
+        b.quantity("densities", node, rho[node])
 
-    def rho(pressure):
-        return mixture_density(pressure, prm)
+    b.node("T", "boundary", "boost reservoir, pump inlet", "reservoir", pressure_parameter="boost_pressure")
+    b.node("ATM", "boundary", "atmosphere at the relief valve outlet", pressure_parameter="atmospheric_pressure")
+    b.node("P", "internal", "pump discharge")
+    b.node("F", "internal", "FMU outlet, shut-off valve inlet")
+    b.node("S", "internal", "shut-off valve outlet, injector inlet")
+    b.node("C", "internal", "injector outlet, check valve inlet")
+    b.node("TI", "boundary", "combustion tank inlet: chamber pressure plus the liquid head")
 
-    def orifice_args(p_a, p_b, area, cd):
-        return area, cd, (rho(p_a) + rho(p_b)) / 2, prm["kinematic_viscosity"], prm["critical_reynolds"]
+    def orifice_args(a: str, b_: str, area, cd):
+        """The orifice law's arguments between nodes a and b_ (mean density, section 4.1)."""
+        return area, cd, (rho[a] + rho[b_]) / 2, prm["kinematic_viscosity"], prm["critical_reynolds"]
 
-    def area_of(opening, prefix):
+    def area_of(opening, prefix: str):
         return c.opening_area(
             opening, prm[f"{prefix}_area_max"], prm[f"{prefix}_leak_area"], prm[f"{prefix}_smoothing"]
         )
 
-    def relief_valve(p_a, p_b, dp, prefix):
+    def relief_valve(a: str, b_: str, dp, prefix: str):
         opening = c.pressure_opening(dp, prm[f"{prefix}_set_pressure"], prm[f"{prefix}_pressure_range"])
-        return c.orifice_mass_flow(dp, *orifice_args(p_a, p_b, area_of(opening, prefix), prm["discharge_coefficient"]))
+        return c.orifice_mass_flow(dp, *orifice_args(a, b_, area_of(opening, prefix), prm["discharge_coefficient"]))
 
-    def linear_orifice_args(p_a, p_b, position_m, prefix):
+    def linear_orifice_args(a: str, b_: str, position_m, prefix: str):
         opening = c.position_opening(position_m, 0, prm[f"{prefix}_stroke"])
-        return orifice_args(p_a, p_b, area_of(opening, prefix), prm["discharge_coefficient"])
-
-    rho_chamber = rho(prm["chamber_pressure"])
-    p_TI = c.tank_inlet_pressure(
-        volume, prm["chamber_pressure"], rho_chamber, prm["gravity"], prm["tank_area"], prm["tank_inlet_height"]
-    )
+        return orifice_args(a, b_, area_of(opening, prefix), prm["discharge_coefficient"])
 
     m_pump = c.pump_mass_flow(
         p_T,
@@ -138,64 +98,85 @@ def build_circuit() -> Circuit:
         prm["pump_eta_vol"],
         prm["pump_speed_nominal"],
         prm["pump_pressure_nominal"],
-        (rho(p_T) + rho(p_P)) / 2,
+        (rho["T"] + rho["P"]) / 2,
     )
-    m_bypass = relief_valve(p_P, p_T, dp_pump, "bypass")
-    m_prv = relief_valve(p_P, p_atm, (p_T - p_atm) + dp_pump, "prv")
-    fmu = linear_orifice_args(p_P, p_F, throttle * prm["fmu_position_per_throttle"], "fmu")
-    sov = linear_orifice_args(p_F, p_S, prm["sov_position"], "sov")
-    inj = orifice_args(p_S, p_C, prm["injector_area"], prm["injector_discharge_coefficient"])
+    m_bypass = relief_valve("P", "T", dp_pump, "bypass")
+    m_prv = relief_valve("P", "ATM", (p_T - p_atm) + dp_pump, "prv")
+    fmu = linear_orifice_args("P", "F", throttle * prm["fmu_position_per_throttle"], "fmu")
+    sov = linear_orifice_args("F", "S", prm["sov_position"], "sov")
+    inj = orifice_args("S", "C", prm["injector_area"], prm["injector_discharge_coefficient"])
     dp_cv = (p_T - p_TI) + dp_pump - dp_fmu - dp_sov - dp_inj
     cv_opening = c.pressure_opening(dp_cv, prm["cv_crack_pressure"], prm["cv_open_pressure"] - prm["cv_crack_pressure"])
-    m_cv = c.orifice_mass_flow(dp_cv, *orifice_args(p_C, p_TI, area_of(cv_opening, "cv"), prm["discharge_coefficient"]))
-    # What each branch passes at these pressures (the forward law; equal to m_chain on the solution).
+    m_cv = c.orifice_mass_flow(dp_cv, *orifice_args("C", "TI", area_of(cv_opening, "cv"), prm["discharge_coefficient"]))
+    # What each series orifice passes at these drops (the forward law; equal to m_chain on the solution).
     m_fmu, m_sov, m_inj = (c.orifice_mass_flow(dp, *a) for dp, a in ((dp_fmu, fmu), (dp_sov, sov), (dp_inj, inj)))
 
-    ode = ca.vertcat(m_cv / rho_chamber)
+    for name, a, b_, health, flow, description, section in (
+        ("pump", "T", "P", "pump", m_pump, "main gear pump, fixed displacement", "4.3"),
+        ("bypass", "P", "T", "bypass_valve", m_bypass, "bypass valve (pressure regulator)", "4.6"),
+        ("prv", "P", "ATM", "prv", m_prv, "200 bar pressure-relief valve", "4.6"),
+        ("fmu", "P", "F", "fmu", m_fmu, "fuel metering unit, opened by the throttle", "4.5"),
+        ("sov", "F", "S", None, m_sov, "shut-off valve, held open", "4.5"),
+        ("injector", "S", "C", None, m_inj, "injector nozzle", "4.4"),
+        ("check_valve", "C", "TI", None, m_cv, "check valve into the combustion tank", "4.7"),
+    ):
+        b.branch(name, a, b_, health, flow, description, section)
+
+    b.ode("tank_volume", m_cv / rho_chamber, initial=prm["tank_level_initial"] * prm["tank_area"])
     # Node P and the check valve balance mass [g/s]; each series orifice passes the chain flow, written
     # as its drop [bar] through the inverse law (section 6.2).
-    alg = ca.vertcat(
-        (m_pump - m_bypass - m_prv - m_chain) / MASS_FLOW_SCALE_KG_S,
-        (dp_fmu - c.orifice_pressure_drop(m_chain, *fmu)) / PRESSURE_SCALE_PA,
-        (dp_sov - c.orifice_pressure_drop(m_chain, *sov)) / PRESSURE_SCALE_PA,
-        (dp_inj - c.orifice_pressure_drop(m_chain, *inj)) / PRESSURE_SCALE_PA,
-        (m_cv - m_chain) / MASS_FLOW_SCALE_KG_S,
-    )
+    mass = {"unit": "g/s", "scale": MASS_FLOW_SCALE_KG_S, "section": "6.2"}
+    drop = {"unit": "bar", "scale": PRESSURE_SCALE_PA, "section": "6.2"}
+    b.equation("node_P", m_pump - m_bypass - m_prv - m_chain, description="pump = bypass + PRV + chain", **mass)
+    b.equation("fmu", dp_fmu - c.orifice_pressure_drop(m_chain, *fmu), description="FMU passes the chain flow", **drop)
+    b.equation("sov", dp_sov - c.orifice_pressure_drop(m_chain, *sov), description="shut-off valve passes it", **drop)
+    b.equation("injector", dp_inj - c.orifice_pressure_drop(m_chain, *inj), description="injector passes it", **drop)
+    b.equation("check_valve", m_cv - m_chain, description="check valve passes the chain flow", **mass)
 
-    signals = ca.vertcat(
-        ca.fabs(dp_pump),
-        dp_pump - dp_fmu,
-        dp_pump - dp_fmu - dp_sov,
-        dp_pump - dp_fmu - dp_sov - dp_inj,
-        m_prv / rho(p_atm),
-        m_bypass / rho(p_T),
-        m_pump / rho(p_P),
-        m_fmu / rho(p_P),
-        m_fmu / rho(p_F),
-        m_inj / rho(p_S),
-        m_inj / rho(p_C),
-        speed,
-        throttle * prm["fmu_position_per_throttle"],
-    )
-    args = [x, z, u, p]
-    arg_names = ["x", "z", "u", "p"]
-    return Circuit(
-        x=x,
-        z=z,
-        u=u,
-        p=p,
-        ode=ode,
-        alg=alg,
-        dae=ca.Function("dae", args, [ode, alg], arg_names, ["ode", "alg"]),
-        signals=ca.Function("signals", args, [signals], arg_names, ["y"]),
-        mass_flows=ca.Function(
-            "mass_flows", args, [ca.vertcat(m_pump, m_bypass, m_prv, m_fmu, m_sov, m_inj, m_cv)], arg_names, ["m"]
+    # The logged signals, in the reference's order and units (section 7). Pressures are sums of the
+    # drops in z (never differences of absolute pressures), flows the branch mass flow over the
+    # density at the sensor's node.
+    def pressure_sensor(node: str, rectified: bool = False) -> Sensor:
+        return Sensor("pressure", node=node, reference="T", rectified=rectified)
+
+    def flow_sensor(branch: str, node: str) -> Sensor:
+        return Sensor("flow", node=node, branch=branch)
+
+    for name, unit, expression, description, sensor in (
+        ("p_Pump", "Pa", ca.fabs(dp_pump), "|p_P - p_T| (the reference's Abs block)", pressure_sensor("P", True)),
+        ("p_FMU", "Pa", dp_pump - dp_fmu, "p_F - p_T", pressure_sensor("F")),
+        ("p_Shut", "Pa", dp_pump - dp_fmu - dp_sov, "p_S - p_T", pressure_sensor("S")),
+        ("p_Combustion", "Pa", dp_pump - dp_fmu - dp_sov - dp_inj, "p_C - p_T", pressure_sensor("C")),
+        ("Flow_PRV", "m^3/s", m_prv / rho["ATM"], "relief valve flow at ATM", flow_sensor("prv", "ATM")),
+        ("Flow_Bypass", "m^3/s", m_bypass / rho["T"], "bypass flow at T", flow_sensor("bypass", "T")),
+        ("Flow_Pump", "m^3/s", m_pump / rho["P"], "pump flow at P", flow_sensor("pump", "P")),
+        ("Flow_Engine1", "m^3/s", m_fmu / rho["P"], "FMU flow at its inlet P", flow_sensor("fmu", "P")),
+        ("Flow_Engine2", "m^3/s", m_fmu / rho["F"], "FMU flow at its outlet F", flow_sensor("fmu", "F")),
+        ("Flow_Engine3", "m^3/s", m_inj / rho["S"], "injector flow at its inlet S", flow_sensor("injector", "S")),
+        ("Flow_Engine4", "m^3/s", m_inj / rho["C"], "injector flow at its outlet C", flow_sensor("injector", "C")),
+        ("RPM_Motor", "rad/s", speed, "motor speed, noise included (rad/s)", Sensor("input", source="motor_speed")),
+        (
+            "Signal_Throttle",
+            "m",
+            throttle * prm["fmu_position_per_throttle"],
+            "FMU spool position commanded by the throttle",
+            Sensor("input", source="throttle"),
         ),
-        densities=ca.Function(
-            "densities", args, [ca.vertcat(*(rho(q) for q in (p_T, p_atm, p_P, p_F, p_S, p_C)))], arg_names, ["rho"]
-        ),
-        initial_state=ca.Function(
-            "initial_state", [p], [ca.vertcat(prm["tank_level_initial"] * prm["tank_area"])], ["p"], ["x0"]
-        ),
-        parameter_names=names,
-    )
+    ):
+        b.output(name, unit, expression, description, sensor, section="7")
+
+
+@functools.lru_cache(maxsize=8)
+def build_circuit(*extensions: Extension) -> Model:
+    """The reference circuit frozen into a `Model` (built once per process), with `extensions` applied."""
+    builder = ModelBuilder("fuel_circuit", [p.name for p in MODEL_PARAMETERS])
+    declare_circuit(builder)
+    for extension in extensions:
+        extension(builder)
+    return builder.build()
+
+
+REFERENCE = build_circuit()
+SIGNAL_NAMES = REFERENCE.signal_names
+SIGNAL_UNITS = REFERENCE.signal_units
+BRANCH_NAMES = tuple(branch.name for branch in REFERENCE.branches)

@@ -7,11 +7,11 @@ new set, so nothing leaks from one run into the next.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from fuelsim.checks import check_number
 from fuelsim.errors import ParameterError
 
 
@@ -20,7 +20,8 @@ class Parameter:
     """One named constant of the model or of its inputs.
 
     `role` is "model" for entries of the DAE parameter vector p and "input" for numbers that shape the
-    input signals (motor ramp, noise). `drawn` marks the values drawn afresh for every run.
+    input signals (motor ramp, noise). `drawn` marks the values drawn afresh for every run. `group` is
+    the component (or the fluid, or the inputs) it belongs to.
     """
 
     name: str
@@ -32,90 +33,131 @@ class Parameter:
     section: str
     role: str = "model"
     drawn: bool = False
+    group: str = ""
 
     def check(self, value: float) -> float:
         """Return `value` as float, or raise ParameterError naming the value and the allowed range."""
-        try:
-            value = float(value)
-        except (TypeError, ValueError, OverflowError):
-            raise ParameterError(f"{self.name}: {str(value)[:40]!r} is not a number in the float range") from None
-        if not math.isfinite(value) or not (self.lower <= value <= self.upper):
-            raise ParameterError(
-                f"{self.name}={value:g} {self.unit} is out of range [{self.lower:g}, {self.upper:g}] {self.unit}"
-            )
-        return value
+        return check_number(self.name, value, self.lower, self.upper, self.unit)
 
 
-def _p(name, unit, default, lower, upper, description, section, role="model", drawn=False):
-    return Parameter(name, unit, default, lower, upper, description, section, role, drawn)
+@dataclass(frozen=True)
+class ParameterGroup:
+    """The parameters of one component (PyBaMM's parameter groups): name, what it is, its entries."""
+
+    name: str
+    description: str
+    parameters: tuple[Parameter, ...]
+
+
+def _group(name: str, description: str, *entries: tuple) -> ParameterGroup:
+    """A group from rows (name, unit, default, lower, upper, description, section[, role[, drawn]])."""
+    return ParameterGroup(name, description, tuple(Parameter(*row[:7], *row[7:], group=name) for row in entries))
 
 
 # Order matters: it is the order of the DAE parameter vector p. Sections refer to docs/model.md.
-PARAMETERS: tuple[Parameter, ...] = (
-    # Fluid (Isothermal Liquid Properties block)
-    _p("liquid_density", "kg/m^3", 784.0, 500.0, 1200.0, "liquid density at p_atm, no air", "3"),
-    _p("bulk_modulus", "Pa", 1.5e9, 1e8, 1e10, "isothermal liquid bulk modulus", "3"),
-    _p("kinematic_viscosity", "m^2/s", 9.6e-7, 1e-8, 1e-4, "kinematic viscosity (constant)", "3"),
-    _p("atmospheric_pressure", "Pa", 101325.0, 5e4, 1.2e5, "atmospheric pressure (absolute)", "3"),
-    _p("air_fraction", "1", 0.005, 0.0, 0.5, "entrained air volume fraction at p_atm", "3"),
-    _p("air_polytropic_index", "1", 1.0, 1.0, 1.4, "polytropic index of the entrained air", "3"),
-    _p("air_density", "kg/m^3", 1.225, 0.1, 10.0, "air density at p_atm", "3"),
-    _p("min_pressure", "Pa", 1.0, 0.0, 1e4, "lower guard on pressure in the density law", "3"),
-    _p("gravity", "m/s^2", 9.81, 9.0, 10.0, "gravitational acceleration", "4.9"),
-    # Orifice law
-    _p("critical_reynolds", "1", 150.0, 1.0, 1e4, "laminar/turbulent transition Reynolds number", "4.1"),
-    _p("discharge_coefficient", "1", 0.64, 0.1, 1.0, "C_d of FMU, shut-off and valves", "4.1"),
-    # Pump (Fixed-Displacement Pump (IL), analytical)
-    _p("pump_displacement", "m^3/rev", 40.7e-6, 1e-6, 2e-4, "pump displacement per revolution", "4.3"),
-    _p("pump_speed_nominal", "rad/s", 628.32, 1.0, 5000.0, "nominal shaft speed", "4.3"),
-    _p("pump_pressure_nominal", "Pa", 1.55e6, 1e4, 1e8, "nominal pressure gain", "4.3"),
-    _p("pump_eta_vol", "1", 0.9093, 0.5, 1.0, "volumetric efficiency at nominal", "4.3", drawn=True),
-    # Bypass valve (pressure-differential relief valve, P -> T)
-    _p("bypass_set_pressure", "Pa", 6.7e6, 1e5, 5e7, "bypass set pressure differential", "4.6"),
-    _p("bypass_pressure_range", "Pa", 3.45e5, 1e3, 1e7, "bypass regulation range", "4.6"),
-    _p("bypass_area_max", "m^2", 157e-6, 1e-7, 1e-3, "bypass open area (healthy 157 mm^2)", "4.6"),
-    _p("bypass_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "bypass closed (leakage) area", "4.6"),
-    _p("bypass_smoothing", "1", 0.01, 0.0, 1.0, "bypass opening smoothing factor", "4.2"),
-    # Pressure-relief valve (P -> ATM)
-    _p("prv_set_pressure", "Pa", 2.0e7, 1e5, 1e8, "PRV set pressure differential", "4.6"),
-    _p("prv_pressure_range", "Pa", 1e5, 1e3, 1e7, "PRV regulation range", "4.6"),
-    _p("prv_area_max", "m^2", 1e-4, 1e-7, 1e-3, "PRV open area", "4.6"),
-    _p("prv_leak_area", "m^2", 1e-8, 1e-12, 1e-4, "PRV closed (leakage) area", "4.6"),
-    _p("prv_smoothing", "1", 0.01, 0.0, 1.0, "PRV opening smoothing factor", "4.2"),
-    # Fuel metering unit (variable orifice, linear)
-    _p("fmu_area_max", "m^2", 1e-4, 1e-7, 1e-3, "FMU open area", "4.5"),
-    _p("fmu_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "FMU closed (leakage) area", "4.5"),
-    _p("fmu_stroke", "m", 1e-3, 1e-6, 1.0, "FMU travel from closed to open", "4.5"),
-    _p("fmu_smoothing", "1", 0.1, 0.0, 1.0, "FMU opening smoothing factor", "4.2"),
-    _p("fmu_position_per_throttle", "m", 1e-3, 1e-6, 1.0, "FMU spool position at throttle 1", "4.5"),
-    # Shut-off valve (variable orifice, held open)
-    _p("sov_area_max", "m^2", 1e-4, 1e-7, 1e-3, "shut-off valve open area", "4.5"),
-    _p("sov_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "shut-off valve closed area", "4.5"),
-    _p("sov_stroke", "m", 1e-3, 1e-6, 1.0, "shut-off valve travel", "4.5"),
-    _p("sov_smoothing", "1", 0.05, 0.0, 1.0, "shut-off valve smoothing factor", "4.2"),
-    _p("sov_position", "m", 1.0, 0.0, 10.0, "shut-off valve position command", "4.5"),
-    # Injector nozzle (constant orifice)
-    _p("injector_area", "m^2", 24.8427e-6, 1e-6, 1e-4, "injector nozzle area", "4.4", drawn=True),
-    _p("injector_discharge_coefficient", "1", 0.7, 0.1, 1.0, "injector C_d", "4.4"),
-    # Check valve (pressure-differential, C -> TI)
-    _p("cv_crack_pressure", "Pa", 1e5, 0.0, 1e7, "check valve cracking pressure differential", "4.7"),
-    _p("cv_open_pressure", "Pa", 3e5, 1.0, 1e7, "check valve fully-open pressure differential", "4.7"),
-    _p("cv_area_max", "m^2", 1e-4, 1e-7, 1e-3, "check valve open area", "4.7"),
-    _p("cv_leak_area", "m^2", 1e-10, 1e-14, 1e-5, "check valve closed area", "4.7"),
-    _p("cv_smoothing", "1", 0.01, 0.0, 1.0, "check valve opening smoothing factor", "4.2"),
-    # Combustion chamber tank and boost reservoir
-    _p("chamber_pressure", "Pa", 1.27502e6, 2e5, 5e6, "combustion tank pressure (absolute)", "4.9", drawn=True),
-    _p("tank_area", "m^2", 1.0, 1e-3, 100.0, "tank cross-section", "4.9"),
-    _p("tank_inlet_height", "m", 0.1, 0.0, 10.0, "tank inlet height above the bottom", "4.9"),
-    _p("tank_level_initial", "m", 5.0, 0.2, 10.0, "initial liquid level (sets V(0))", "4.9"),
-    _p("boost_pressure", "Pa", 2e5, 1.1e5, 2e6, "boost reservoir pressure (absolute)", "4.8"),
-    # Inputs: motor speed command and its noise
-    _p("motor_ramp_start", "s", 5.0, 0.0, 30.0, "motor ramp start time", "5.2", role="input"),
-    _p("motor_ramp_rate", "rad/s^2", 500.0, 1.0, 1e5, "motor ramp rate", "5.2", role="input"),
-    _p("motor_speed_max", "rad/s", 628.32, 0.0, 2000.0, "motor speed saturation", "5.2", role="input"),
-    _p("noise_start", "s", 5.01, 0.0, 30.0, "noise switch-on time", "5.2", role="input"),
-    _p("noise_power", "(rad/s)^2*s", 0.05, 0.0, 10.0, "band-limited white noise power", "5.2", role="input"),
+GROUPS: tuple[ParameterGroup, ...] = (
+    _group(
+        "fluid",
+        "Isothermal Liquid Properties block",
+        ("liquid_density", "kg/m^3", 784.0, 500.0, 1200.0, "liquid density at p_atm, no air", "3"),
+        ("bulk_modulus", "Pa", 1.5e9, 1e8, 1e10, "isothermal liquid bulk modulus", "3"),
+        ("kinematic_viscosity", "m^2/s", 9.6e-7, 1e-8, 1e-4, "kinematic viscosity (constant)", "3"),
+        ("atmospheric_pressure", "Pa", 101325.0, 5e4, 1.2e5, "atmospheric pressure (absolute)", "3"),
+        ("air_fraction", "1", 0.005, 0.0, 0.5, "entrained air volume fraction at p_atm", "3"),
+        ("air_polytropic_index", "1", 1.0, 1.0, 1.4, "polytropic index of the entrained air", "3"),
+        ("air_density", "kg/m^3", 1.225, 0.1, 10.0, "air density at p_atm", "3"),
+        ("min_pressure", "Pa", 1.0, 0.0, 1e4, "lower guard on pressure in the density law", "3"),
+        ("gravity", "m/s^2", 9.81, 9.0, 10.0, "gravitational acceleration", "4.9"),
+    ),
+    _group(
+        "orifice_law",
+        "the orifice law shared by every orifice and valve",
+        ("critical_reynolds", "1", 150.0, 1.0, 1e4, "laminar/turbulent transition Reynolds number", "4.1"),
+        ("discharge_coefficient", "1", 0.64, 0.1, 1.0, "C_d of FMU, shut-off and valves", "4.1"),
+    ),
+    _group(
+        "pump",
+        "Fixed-Displacement Pump (IL), analytical leakage",
+        ("pump_displacement", "m^3/rev", 40.7e-6, 1e-6, 2e-4, "pump displacement per revolution", "4.3"),
+        ("pump_speed_nominal", "rad/s", 628.32, 1.0, 5000.0, "nominal shaft speed", "4.3"),
+        ("pump_pressure_nominal", "Pa", 1.55e6, 1e4, 1e8, "nominal pressure gain", "4.3"),
+        ("pump_eta_vol", "1", 0.9093, 0.5, 1.0, "volumetric efficiency at nominal", "4.3", "model", True),
+    ),
+    _group(
+        "bypass",
+        "bypass valve: pressure-differential relief valve P -> T",
+        ("bypass_set_pressure", "Pa", 6.7e6, 1e5, 5e7, "bypass set pressure differential", "4.6"),
+        ("bypass_pressure_range", "Pa", 3.45e5, 1e3, 1e7, "bypass regulation range", "4.6"),
+        ("bypass_area_max", "m^2", 157e-6, 1e-7, 1e-3, "bypass open area (healthy 157 mm^2)", "4.6"),
+        ("bypass_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "bypass closed (leakage) area", "4.6"),
+        ("bypass_smoothing", "1", 0.01, 0.0, 1.0, "bypass opening smoothing factor", "4.2"),
+    ),
+    _group(
+        "prv",
+        "pressure-relief valve P -> ATM",
+        ("prv_set_pressure", "Pa", 2.0e7, 1e5, 1e8, "PRV set pressure differential", "4.6"),
+        ("prv_pressure_range", "Pa", 1e5, 1e3, 1e7, "PRV regulation range", "4.6"),
+        ("prv_area_max", "m^2", 1e-4, 1e-7, 1e-3, "PRV open area", "4.6"),
+        ("prv_leak_area", "m^2", 1e-8, 1e-12, 1e-4, "PRV closed (leakage) area", "4.6"),
+        ("prv_smoothing", "1", 0.01, 0.0, 1.0, "PRV opening smoothing factor", "4.2"),
+    ),
+    _group(
+        "fmu",
+        "fuel metering unit: linear variable orifice P -> F",
+        ("fmu_area_max", "m^2", 1e-4, 1e-7, 1e-3, "FMU open area", "4.5"),
+        ("fmu_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "FMU closed (leakage) area", "4.5"),
+        ("fmu_stroke", "m", 1e-3, 1e-6, 1.0, "FMU travel from closed to open", "4.5"),
+        ("fmu_smoothing", "1", 0.1, 0.0, 1.0, "FMU opening smoothing factor", "4.2"),
+        ("fmu_position_per_throttle", "m", 1e-3, 1e-6, 1.0, "FMU spool position at throttle 1", "4.5"),
+    ),
+    _group(
+        "sov",
+        "shut-off valve: linear variable orifice F -> S, held open",
+        ("sov_area_max", "m^2", 1e-4, 1e-7, 1e-3, "shut-off valve open area", "4.5"),
+        ("sov_leak_area", "m^2", 1e-8, 1e-12, 1e-5, "shut-off valve closed area", "4.5"),
+        ("sov_stroke", "m", 1e-3, 1e-6, 1.0, "shut-off valve travel", "4.5"),
+        ("sov_smoothing", "1", 0.05, 0.0, 1.0, "shut-off valve smoothing factor", "4.2"),
+        ("sov_position", "m", 1.0, 0.0, 10.0, "shut-off valve position command", "4.5"),
+    ),
+    _group(
+        "injector",
+        "injector nozzle: constant orifice S -> C",
+        ("injector_area", "m^2", 24.8427e-6, 1e-6, 1e-4, "injector nozzle area", "4.4", "model", True),
+        ("injector_discharge_coefficient", "1", 0.7, 0.1, 1.0, "injector C_d", "4.4"),
+    ),
+    _group(
+        "check_valve",
+        "check valve: pressure-differential valve C -> TI",
+        ("cv_crack_pressure", "Pa", 1e5, 0.0, 1e7, "check valve cracking pressure differential", "4.7"),
+        ("cv_open_pressure", "Pa", 3e5, 1.0, 1e7, "check valve fully-open pressure differential", "4.7"),
+        ("cv_area_max", "m^2", 1e-4, 1e-7, 1e-3, "check valve open area", "4.7"),
+        ("cv_leak_area", "m^2", 1e-10, 1e-14, 1e-5, "check valve closed area", "4.7"),
+        ("cv_smoothing", "1", 0.01, 0.0, 1.0, "check valve opening smoothing factor", "4.2"),
+    ),
+    _group(
+        "tank",
+        "combustion chamber tank with hydrostatic head",
+        ("chamber_pressure", "Pa", 1.27502e6, 2e5, 5e6, "combustion tank pressure (absolute)", "4.9", "model", True),
+        ("tank_area", "m^2", 1.0, 1e-3, 100.0, "tank cross-section", "4.9"),
+        ("tank_inlet_height", "m", 0.1, 0.0, 10.0, "tank inlet height above the bottom", "4.9"),
+        ("tank_level_initial", "m", 5.0, 0.2, 10.0, "initial liquid level (sets V(0))", "4.9"),
+    ),
+    _group(
+        "reservoir",
+        "boost reservoir: ideal pressure source at node T",
+        ("boost_pressure", "Pa", 2e5, 1.1e5, 2e6, "boost reservoir pressure (absolute)", "4.8"),
+    ),
+    _group(
+        "motor",
+        "motor speed command and its band-limited noise (inputs, not in p)",
+        ("motor_ramp_start", "s", 5.0, 0.0, 30.0, "motor ramp start time", "5.2", "input"),
+        ("motor_ramp_rate", "rad/s^2", 500.0, 1.0, 1e5, "motor ramp rate", "5.2", "input"),
+        ("motor_speed_max", "rad/s", 628.32, 0.0, 2000.0, "motor speed saturation", "5.2", "input"),
+        ("noise_start", "s", 5.01, 0.0, 30.0, "noise switch-on time", "5.2", "input"),
+        ("noise_power", "(rad/s)^2*s", 0.05, 0.0, 10.0, "band-limited white noise power", "5.2", "input"),
+    ),
 )
+PARAMETERS: tuple[Parameter, ...] = tuple(p for group in GROUPS for p in group.parameters)
 
 BY_NAME: Mapping[str, Parameter] = MappingProxyType({p.name: p for p in PARAMETERS})
 MODEL_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.role == "model")

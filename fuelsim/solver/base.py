@@ -1,64 +1,123 @@
-"""What every solver back-end shares: the interval input, the consistent restart and the result type.
+"""What every solver back-end shares: the base class, its options, the interval input and the result.
 
-Every back-end walks the 5 ms grid the same way (docs/model.md section 6.4): at each interval start it
-solves the network for pressures consistent with the post-jump input, samples the signals there
-(right-continuous), then advances the tank volume to the interval end.
+A back-end is a `Solver` subclass that declares its name, a version (raised whenever its numerics
+change, and recorded in every dataset), its capabilities and its own options dataclass, and
+implements `simulate`. `register` adds it to `BACKENDS`; nothing else in fuelsim names back-ends
+(PyBaMM's `BaseSolver` in miniature). Every back-end walks the 5 ms grid the same way (docs/model.md
+section 6.4): each sample is the network solved consistently with the post-jump input
+(right-continuous), and the tank volume is carried from one sample to the next.
 """
 
 from __future__ import annotations
 
+import abc
+import dataclasses
 from dataclasses import dataclass
-from typing import Protocol
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
 
+from fuelsim.checks import check_choice
 from fuelsim.errors import ParameterError
-from fuelsim.model.circuit import Circuit
+from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import InputTrajectory
 from fuelsim.solver.newton import plain_newton, robust_newton
 
 # Newton tolerance on the residuals g: g/s for the mass balances, bar for the orifice drops.
 NEWTON_ABSTOL = 1e-9
 CONSISTENCY_MAX_ITER = 50
-
-SOLVERS = ("idas", "trapezoid")
 NEWTON_SOLVES = {"plain": plain_newton, "robust": robust_newton}
 
 
 @dataclass(frozen=True)
-class SolverOptions:
-    """Which back-end and its tolerances. rtol/atol are IDAS's (atol in the units of the unknowns: m^3
-    for the tank volume, bar for the drops, g/s for the chain flow); the fixed-grid trapezoid is set by
-    its Newton tolerance and the 5 ms grid."""
+class Capabilities:
+    """What a back-end can do, for callers that need more than `simulate`."""
 
-    method: str = "trapezoid"
-    rtol: float = 1e-4
-    atol: float = 1e-6
+    compiled: bool  # runs as generated, compiled C when a compiler is present
+    differentiable: bool  # gives the Jacobian of the signals wrt parameters
+    time_varying_parameters: bool  # accepts parameters that change from one interval to the next
 
-    def __post_init__(self):
-        if self.method not in SOLVERS:
-            raise ParameterError(f"solver {self.method!r} is not one of: {', '.join(SOLVERS)}")
-        for name, value, lower, upper in (("rtol", self.rtol, 1e-12, 1e-2), ("atol", self.atol, 1e-14, 1e-2)):
-            if not (lower <= value <= upper):
-                raise ParameterError(f"{name}={value:g} is out of range [{lower:g}, {upper:g}]")
+
+@dataclass(frozen=True)
+class Options:
+    """Base of each back-end's options (a frozen dataclass); `backend` names the back-end."""
+
+    backend: ClassVar[str] = ""
+
+    def attributes(self) -> dict[str, object]:
+        """The options as dataset attributes."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 @dataclass(frozen=True)
 class Trajectory:
-    """One run on the output grid: state, algebraic unknowns and the 13 logged signals."""
+    """One run on the output grid: states, algebraic unknowns and the logged signals, one row per sample."""
 
-    state: np.ndarray  # (n_samples, 1), tank volume [m^3]
-    algebraic: np.ndarray  # (n_samples, 5), pressure drops [bar] and chain mass flow [g/s]
-    signals: np.ndarray  # (n_samples, 13), section 7 units
+    state: np.ndarray  # (n_samples, n_x), in the model's declared state units
+    algebraic: np.ndarray  # (n_samples, n_z), in the declared units of the unknowns
+    signals: np.ndarray  # (n_samples, n_signals), the declared output units
 
 
-class Solver(Protocol):
-    """What the run layer needs of a back-end."""
+class Solver(abc.ABC):
+    """A back-end: construct with a model and its options, then `simulate` runs."""
 
-    name: str
+    name: ClassVar[str]
+    version: ClassVar[int]  # raise when the numbers a back-end produces change
+    capabilities: ClassVar[Capabilities]
+    options_class: ClassVar[type[Options]]
 
-    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory: ...
+    def __init__(self, model: Model, options: Options):
+        if not isinstance(options, self.options_class):
+            raise TypeError(f"{self.name} takes {self.options_class.__name__}, not {type(options).__name__}")
+        self.model = model
+        self.options = options
+
+    @abc.abstractmethod
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
+        """One run: parameter vector p (the model's order) and its inputs; SolverError if it fails."""
+
+    @classmethod
+    def attributes(cls, options: Options) -> dict[str, object]:
+        """What a dataset records about the back-end that produced it."""
+        return {"solver": cls.name, "solver_version": cls.version, **options.attributes()}
+
+    @classmethod
+    def describe(cls, attrs: dict) -> str:
+        """One line about the back-end from a dataset's attributes (for `fuelsim info`)."""
+        fields = [f.name for f in dataclasses.fields(cls.options_class)]
+        settings = ", ".join(f"{name} {attrs[name]:g}" for name in fields if name in attrs)
+        version = f" v{attrs['solver_version']}" if "solver_version" in attrs else ""
+        return f"{cls.name}{version}" + (f", {settings}" if settings else "")
+
+
+BACKENDS: dict[str, type[Solver]] = {}
+
+
+def register(cls: type[Solver]) -> type[Solver]:
+    """Class decorator: make a back-end available by its name."""
+    if cls.name in BACKENDS:
+        raise ValueError(f"a back-end named {cls.name!r} is registered already")
+    if cls.options_class.backend != cls.name:
+        raise ValueError(f"{cls.options_class.__name__}.backend must be {cls.name!r}")
+    BACKENDS[cls.name] = cls
+    return cls
+
+
+def backend(name: str) -> type[Solver]:
+    """The registered back-end `name`, or ParameterError listing them."""
+    return BACKENDS[check_choice("solver", name, BACKENDS)]
+
+
+def options_for(name: str, **values) -> Options:
+    """The options of back-end `name` with `values` set; ParameterError for an option it does not have."""
+    cls = backend(name).options_class
+    known = [f.name for f in dataclasses.fields(cls)]
+    for key in values:
+        if key not in known:
+            have = f"its options are {', '.join(known)}" if known else "it takes no options"
+            raise ParameterError(f"--{key.replace('_', '-')} is not an option of solver {name} ({have})")
+    return cls(**values)
 
 
 def interval_input(w, t):
@@ -66,23 +125,23 @@ def interval_input(w, t):
     return ca.vertcat(w[0] + w[1] * t, w[2] + w[3] * t)
 
 
-def consistent_pressures(circuit: Circuit, plugin: str) -> ca.Function:
+def consistent_pressures(model: Model, plugin: str) -> ca.Function:
     """Newton on g(x, z, u, p) = 0 for z: (z_guess, [x; u; p]) -> z.
 
     'newton' is CasADi's (interpreted, errors on failure); 'plain' and 'robust' are the
     code-generatable solves of fuelsim.solver.newton.
     """
-    residual = ca.Function("consistent", [circuit.z, ca.vertcat(circuit.x, circuit.u, circuit.p)], [circuit.alg])
+    residual = ca.Function("consistent", [model.z, ca.vertcat(model.x, model.u, model.p)], [model.alg])
     if plugin in NEWTON_SOLVES:
         return NEWTON_SOLVES[plugin](residual, NEWTON_ABSTOL, CONSISTENCY_MAX_ITER)
     options = {"abstol": NEWTON_ABSTOL, "max_iter": CONSISTENCY_MAX_ITER, "error_on_fail": True}
     return ca.rootfinder("consistent", plugin, residual, options)
 
 
-def initial_guess(circuit: Circuit, p: np.ndarray) -> np.ndarray:
-    """x(0) from the parameters and pressures all at the boost node (pump at rest)."""
-    x0 = np.asarray(circuit.initial_state(p)).ravel()
-    return np.concatenate([x0, np.zeros(circuit.z.numel())])
+def initial_guess(model: Model, p: np.ndarray) -> np.ndarray:
+    """[x(0); z guess] from the parameters, with z = 0 (every pressure at the boost node, no flow)."""
+    x0 = np.asarray(model.initial_state(p)).ravel()
+    return np.concatenate([x0, np.zeros(model.z.numel())])
 
 
 def map_over_intervals(step: ca.Function, name: str, n: int) -> ca.Function:
@@ -99,3 +158,9 @@ def map_over_intervals(step: ca.Function, name: str, n: int) -> ca.Function:
     return ca.Function(
         name, [xz0, w, p], [outputs[0][:, -1], *outputs[1:]], ["xz0", "W", "p"], ["xz_last", *step.name_out()[1:]]
     )
+
+
+def split_samples(model: Model, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(states, unknowns) from samples whose rows are [x; z]."""
+    nx = model.x.numel()
+    return samples[:, :nx], samples[:, nx:]

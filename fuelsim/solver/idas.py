@@ -12,23 +12,34 @@ are built once per option set and reused for every run.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import sys
+from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
 
+from fuelsim.checks import check_number
 from fuelsim.errors import SolverError
-from fuelsim.model.circuit import Circuit
+from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver.base import (
-    SolverOptions,
+    Capabilities,
+    Options,
+    Solver,
     Trajectory,
     consistent_pressures,
     initial_guess,
     interval_input,
     map_over_intervals,
+    register,
+    split_samples,
 )
+from fuelsim.solver.compiler import jit_options, jit_workspace
+
+log = logging.getLogger(__name__)
 
 # First IDAS step of the fast path: a fifth of the interval. The restart is consistent, so IDAS need
 # not creep up from its tiny default estimate on each of the 6001 intervals (halves the run time).
@@ -36,7 +47,22 @@ FIRST_STEP_S = SAMPLE_TIME_S / 5
 BLOCK_INTERVALS = 353  # 6001 = 17 x 353 intervals; a failed block is redone on the careful path
 
 
-class IdasSolver:
+@dataclass(frozen=True)
+class IdasOptions(Options):
+    """IDAS tolerances. atol is in the units of the unknowns: m^3 for the tank volume, bar for the drops,
+    g/s for the chain flow (docs/model.md section 6.4)."""
+
+    backend: ClassVar[str] = "idas"
+    rtol: float = 1e-4
+    atol: float = 1e-6
+
+    def __post_init__(self):
+        object.__setattr__(self, "rtol", check_number("rtol", self.rtol, 1e-12, 1e-2))
+        object.__setattr__(self, "atol", check_number("atol", self.atol, 1e-14, 1e-2))
+
+
+@register
+class IdasSolver(Solver):
     """A reusable IDAS simulation of the circuit over the reference grid.
 
     The run is cut into blocks of intervals. Each block first runs with a bold first step; if IDAS's
@@ -46,25 +72,33 @@ class IdasSolver:
     """
 
     name = "idas"
+    version = 1
+    capabilities = Capabilities(compiled=False, differentiable=False, time_varying_parameters=False)
+    options_class = IdasOptions
 
-    def __init__(self, circuit: Circuit, options: SolverOptions, jit_options: dict | None = None):
-        self.circuit = circuit
-        self.options = options
-        # IDAS cannot be generated as a whole; with a compiler its model functions are JIT-compiled.
-        self.jit_options = jit_options
-        fast = self._interval_step(options, FIRST_STEP_S)
-        careful = self._interval_step(options, None)
+    def __init__(self, model: Model, options: IdasOptions | None = None, jit: bool = True):
+        super().__init__(model, options or IdasOptions())
+        # IDAS cannot be generated as a whole; with a compiler its model functions are JIT-compiled
+        # (inside a private folder, as CasADi writes the generated C to the working directory).
+        self.jit_options = jit_options() if jit else None
+        with jit_workspace() if self.jit_options else contextlib.nullcontext():
+            fast = self._interval_step(self.options, FIRST_STEP_S)
+            careful = self._interval_step(self.options, None)
         self.step = careful
         self.fast_block = map_over_intervals(fast, "fast_block", BLOCK_INTERVALS)
         self.careful_block = map_over_intervals(careful, "careful_block", BLOCK_INTERVALS)
 
-    def _interval_step(self, options: SolverOptions, first_step_s: float | None) -> ca.Function:
+    @classmethod
+    def attributes(cls, options: IdasOptions) -> dict[str, object]:
+        return {**super().attributes(options), "solver_step_s": float("nan")}
+
+    def _interval_step(self, options: IdasOptions, first_step_s: float | None) -> ca.Function:
         """One interval: Newton-consistent restart, IDAS over 5 ms, the right-continuous sample."""
-        circuit = self.circuit
+        model = self.model
         t = ca.SX.sym("t")
         w = ca.SX.sym("w", 4)  # speed, speed slope, throttle, throttle slope of the interval
-        ode, alg = circuit.dae(circuit.x, circuit.z, interval_input(w, t), circuit.p)
-        dae = {"x": circuit.x, "z": circuit.z, "p": ca.vertcat(w, circuit.p), "t": t, "ode": ode, "alg": alg}
+        ode, alg = model.dae(model.x, model.z, interval_input(w, t), model.p)
+        dae = {"x": model.x, "z": model.z, "p": ca.vertcat(w, model.p), "t": t, "ode": ode, "alg": alg}
         idas_options = {
             "calc_ic": True,
             "reltol": options.rtol,
@@ -79,11 +113,12 @@ class IdasSolver:
         if self.jit_options:
             idas_options.update(self.jit_options)
         integrator = ca.integrator("interval", "idas", dae, 0.0, [0.0, SAMPLE_TIME_S], idas_options)
-        consistent = consistent_pressures(circuit, "newton")
-        xz = ca.MX.sym("xz", 1 + circuit.z.numel())
+        consistent = consistent_pressures(model, "newton")
+        nx = model.x.numel()
+        xz = ca.MX.sym("xz", nx + model.z.numel())
         wk = ca.MX.sym("w", 4)
-        p = ca.MX.sym("p", circuit.p.numel())
-        x0, z_guess = xz[0], xz[1:]
+        p = ca.MX.sym("p", model.p.numel())
+        x0, z_guess = xz[:nx], xz[nx:]
         u0 = wk[[0, 2]]
         z_start = consistent(z_guess, ca.vertcat(x0, u0, p))
         r = integrator(x0=x0, z0=z_start, p=ca.vertcat(wk, p))
@@ -91,7 +126,7 @@ class IdasSolver:
         return ca.Function(
             "step",
             [xz, wk, p],
-            [ca.vertcat(r["xf"][:, 1], r["zf"][:, 1]), ca.vertcat(x0, z0), circuit.signals(x0, z0, u0, p)],
+            [ca.vertcat(r["xf"][:, 1], r["zf"][:, 1]), ca.vertcat(x0, z0), model.signals(x0, z0, u0, p)],
             ["xz", "w", "p"],
             ["xz_end", "xz_sample", "y"],
         )
@@ -100,7 +135,7 @@ class IdasSolver:
         """Integrate one run; SolverError names the time reached if IDAS or the Newton solve fails."""
         p = np.asarray(p, dtype=float)
         w = inputs.as_matrix()
-        xz = initial_guess(self.circuit, p)
+        xz = initial_guess(self.model, p)
         samples, signals = [], []
         for start in range(0, N_SAMPLES, BLOCK_INTERVALS):
             block = w[:, start : start + BLOCK_INTERVALS]
@@ -108,6 +143,7 @@ class IdasSolver:
                 with _quiet_stderr():  # CasADi dumps every failed call's inputs to stderr
                     xz_end, xz_samples, y = self.fast_block(xz, block, p)
             except RuntimeError:
+                log.info("idas: block from t = %.3f s redone with IDAS's own initial step", start * SAMPLE_TIME_S)
                 try:
                     with _quiet_stderr():
                         xz_end, xz_samples, y = self.careful_block(xz, block, p)
@@ -117,8 +153,8 @@ class IdasSolver:
             xz = np.asarray(xz_end).ravel()
             samples.append(np.asarray(xz_samples))
             signals.append(np.asarray(y))
-        samples = np.hstack(samples).T
-        return Trajectory(state=samples[:, :1], algebraic=samples[:, 1:], signals=np.hstack(signals).T)
+        states, unknowns = split_samples(self.model, np.hstack(samples).T)
+        return Trajectory(state=states, algebraic=unknowns, signals=np.hstack(signals).T)
 
     def _failing_interval(self, xz: np.ndarray, block: np.ndarray, p: np.ndarray) -> int:
         """Replay a failed block interval by interval to find where it fails (only after a failure)."""

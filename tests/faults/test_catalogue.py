@@ -11,7 +11,7 @@ from fuelsim.faults.catalogue import COMPONENTS, FAULTS, HEALTHY, get_fault
 from fuelsim.model.circuit import SIGNAL_NAMES
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.model.parameters import DEFAULTS
-from fuelsim.runs import plan_run
+from fuelsim.pipeline.runs import plan_run
 
 PLATEAU = slice(1800, 2400)  # 9 to 12 s, throttle 0.2, running
 
@@ -123,8 +123,8 @@ def test_applying_a_fault_leaves_the_defaults_alone():
 
 @pytest.mark.parametrize(("fault", "signal"), DROPS)
 def test_sensor_drop_run_differs_from_the_healthy_run_only_in_its_signal(fault, signal):
-    from fuelsim.runs import simulate_run
-    from fuelsim.solver.registry import get_solver
+    from fuelsim.pipeline.runs import simulate_run
+    from fuelsim.solver.backends import get_solver
 
     dropped = simulate_run(plan_run(0, 9, get_fault(fault), 0, {}, NoiseMode.independent), get_solver())
     healthy = simulate_run(plan_run(0, 9, HEALTHY, 0, {}, NoiseMode.independent), get_solver())

@@ -42,7 +42,7 @@ def test_parameter_sets_are_immutable_and_copy_on_change():
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ({"pump_eta_vol": 1.5}, r"pump_eta_vol=1.5 1 is out of range \[0.5, 1\]"),
+        ({"pump_eta_vol": 1.5}, r"pump_eta_vol=1.5 is out of range \[0.5, 1\]$"),
         ({"boost_pressure": -1}, r"boost_pressure=-1 Pa is out of range"),
         ({"injector_area": float("nan")}, r"injector_area=nan"),
         ({"no_such": 1.0}, r"unknown parameter 'no_such'"),

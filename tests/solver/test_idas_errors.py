@@ -8,9 +8,9 @@ import pytest
 from fuelsim.errors import SolverError
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.inputs import NoiseMode
-from fuelsim.runs import plan_run, simulate_run
-from fuelsim.solver.base import SolverOptions
-from fuelsim.solver.registry import get_solver
+from fuelsim.pipeline.runs import plan_run, simulate_run
+from fuelsim.solver.backends import get_solver
+from fuelsim.solver.idas import IdasOptions
 
 
 class FailingFrom:
@@ -27,7 +27,7 @@ class FailingFrom:
 
 
 def test_failure_reports_run_parameters_and_time(monkeypatch):
-    solver = get_solver(SolverOptions("idas", rtol=2e-4))  # a solver of its own, patched below
+    solver = get_solver(IdasOptions(rtol=2e-4))  # a solver of its own, patched below
     monkeypatch.setattr(solver, "fast_block", FailingFrom(0))
     monkeypatch.setattr(solver, "careful_block", FailingFrom(0))
     monkeypatch.setattr(solver, "step", FailingFrom(3))
@@ -41,7 +41,7 @@ def test_failure_reports_run_parameters_and_time(monkeypatch):
 
 
 def test_bold_path_failure_falls_back_to_the_careful_path(monkeypatch):
-    solver = get_solver(SolverOptions("idas", rtol=3e-4))
+    solver = get_solver(IdasOptions(rtol=3e-4))
     reference = solver.simulate(*_healthy_inputs())
     monkeypatch.setattr(solver, "fast_block", FailingFrom(0))
     again = solver.simulate(*_healthy_inputs())
@@ -49,21 +49,21 @@ def test_bold_path_failure_falls_back_to_the_careful_path(monkeypatch):
 
 
 def _healthy_inputs():
-    from fuelsim.runs import run_inputs
+    from fuelsim.pipeline.runs import run_inputs
 
     plan = plan_run(0, 1, get_fault("healthy"), 0, {}, NoiseMode.independent)
     return np.array(plan.parameters.model_vector()), run_inputs(plan)
 
 
 def test_jit_compiled_idas_equals_the_interpreted_one():
-    from fuelsim.codegen.compiler import jit_options
     from fuelsim.model.circuit import build_circuit
+    from fuelsim.solver.compiler import jit_options
     from fuelsim.solver.idas import IdasSolver
 
     options = jit_options()
     if options is None:
         pytest.skip("no C compiler")
     p, inputs = _healthy_inputs()
-    compiled = IdasSolver(build_circuit(), SolverOptions("idas"), options).simulate(p, inputs)
-    interpreted = IdasSolver(build_circuit(), SolverOptions("idas")).simulate(p, inputs)
+    compiled = IdasSolver(build_circuit(), IdasOptions(), jit=True).simulate(p, inputs)
+    interpreted = IdasSolver(build_circuit(), IdasOptions(), jit=False).simulate(p, inputs)
     np.testing.assert_allclose(compiled.signals, interpreted.signals, rtol=1e-9, atol=1e-15)

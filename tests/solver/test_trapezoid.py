@@ -10,15 +10,15 @@ from fuelsim.errors import SolverError
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.model.circuit import build_circuit
 from fuelsim.model.inputs import InputTrajectory
-from fuelsim.solver.base import SolverOptions
-from fuelsim.solver.fixed_grid import TrapezoidSolver, trapezoid_run_function
-from fuelsim.solver.registry import get_solver
+from fuelsim.solver.backends import get_solver
+from fuelsim.solver.idas import IdasOptions
+from fuelsim.solver.trapezoid import TrapezoidOptions, TrapezoidSolver
 
 
 @pytest.mark.parametrize("fault", [f.name for f in FAULTS])
 def test_agrees_with_idas_at_rtol_1e8_on_every_signal(fault):
     plan, inputs, p, reference = simulate_case(fault, noise="independent", seed=21, rtol=1e-8, atol=1e-10)
-    fast = get_solver(SolverOptions("trapezoid")).simulate(p, inputs)
+    fast = get_solver(TrapezoidOptions()).simulate(p, inputs)
     y, y_ref = plan.fault.apply_to_signals(fast.signals), plan.fault.apply_to_signals(reference.signals)
     # Relative to each sample, with a floor of 1e-6 of the signal's range for values crossing zero.
     floor = 1e-6 * np.maximum(np.abs(y_ref).max(axis=0), 1e-300)
@@ -28,9 +28,9 @@ def test_agrees_with_idas_at_rtol_1e8_on_every_signal(fault):
 
 def test_compiled_equals_the_virtual_machine_bit_for_bit():
     _, inputs, p, _ = simulate_case("pump_leakage", noise="independent", seed=2)
-    compiled = get_solver(SolverOptions("trapezoid")).simulate(p, inputs)
+    compiled = get_solver(TrapezoidOptions()).simulate(p, inputs)
     circuit = build_circuit()
-    interpreted = TrapezoidSolver(circuit, trapezoid_run_function(circuit)).simulate(p, inputs)
+    interpreted = TrapezoidSolver(circuit, compile=False).simulate(p, inputs)
     assert np.array_equal(compiled.signals, interpreted.signals)
 
 
@@ -40,14 +40,14 @@ def test_a_run_that_newton_cannot_solve_is_reported_not_written():
     w[0, 3000:] = np.nan  # a broken input: no pressure solves the network
     broken = InputTrajectory(*w)
     with pytest.raises(SolverError, match=r"Newton did not converge at t = 15.000 s"):
-        get_solver(SolverOptions("trapezoid")).simulate(p, broken)
+        get_solver(TrapezoidOptions()).simulate(p, broken)
 
 
 def test_plain_newton_2_cycle_at_the_check_valve_is_caught_and_solved():
     # Run 287 of seed 0 (healthy, independent noise): a +13 rad/s noise jump at 5.08 s opens the check
     # valve from a closed-valve guess, where plain Newton cycles between closed and wide open.
     _, inputs, p, reference = simulate_case_of_run(287)
-    solver = get_solver(SolverOptions("trapezoid"))
+    solver = get_solver(TrapezoidOptions())
     plain = solver._run(solver.run, p, inputs.as_matrix())
     assert plain[3].size and plain[3][0] == 1016  # the plain solve misses the tolerance there
     fast = solver.simulate(p, inputs)  # ... and the damped fallback solves it
@@ -57,8 +57,8 @@ def test_plain_newton_2_cycle_at_the_check_valve_is_caught_and_solved():
 def simulate_case_of_run(index):
     from fuelsim.faults.catalogue import get_fault
     from fuelsim.model.inputs import NoiseMode
-    from fuelsim.runs import plan_run, run_inputs
+    from fuelsim.pipeline.runs import plan_run, run_inputs
 
     plan = plan_run(index, 0, get_fault("healthy"), 0, {}, NoiseMode.independent)
     p, inputs = np.array(plan.parameters.model_vector()), run_inputs(plan)
-    return plan, inputs, p, get_solver(SolverOptions("idas", rtol=1e-8, atol=1e-10)).simulate(p, inputs)
+    return plan, inputs, p, get_solver(IdasOptions(rtol=1e-8, atol=1e-10)).simulate(p, inputs)

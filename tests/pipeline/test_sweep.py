@@ -6,9 +6,9 @@ import h5py
 import pytest
 
 from fuelsim import api
-from fuelsim.data_schema import v1
 from fuelsim.errors import ParameterError
 from fuelsim.faults.catalogue import get_fault
+from fuelsim.io import schema as v1
 from fuelsim.model.inputs import NoiseMode
 
 KEYS = v1.REQUIRED_DATASETS

@@ -1,4 +1,4 @@
-"""HDF5 dataset layout, version 1 (docs/data_schema.md).
+"""The HDF5 dataset layout, version 1 (docs/data_schema.md): writer, structural check and opener.
 
 The writer streams runs into a file under a temporary name beside the target and renames it only when
 every run is written and the root attribute `complete` is set, so an interrupted run never leaves a
@@ -18,10 +18,11 @@ import numpy as np
 from isal import isal_zlib
 
 from fuelsim.errors import OutputError, SchemaError
+from fuelsim.files import check_output_file
+from fuelsim.io.attrs import decode_strings, plain
 
 SCHEMA_NAME = "fuelsim-dataset"
 SCHEMA_VERSION = 1
-N_HEALTH = 7
 _STR = h5py.string_dtype("utf-8")
 # Signals: byte shuffle then deflate level 1, one run per chunk (readable by any HDF5 tool).
 _DEFLATE_LEVEL = 1
@@ -77,20 +78,6 @@ def temporary_path(path: Path) -> Path:
     return path.with_name(f".{path.name}.partial")
 
 
-def check_output_path(path: Path, overwrite: bool) -> None:
-    """Raise OutputError if `path` exists (without overwrite) or its folder cannot hold a new file."""
-    if path.exists() and not overwrite:
-        raise OutputError(f"{path} exists; pass --overwrite to replace it")
-    if path.is_dir():
-        raise OutputError(f"{path} is a directory")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"cannot create folder {path.parent}: {exc.strerror or exc}") from None
-    if not os.access(path.parent, os.W_OK):
-        raise OutputError(f"folder {path.parent} is not writable")
-
-
 class DatasetWriter:
     """Write one dataset run by run into a hidden temporary file; `commit()` makes it visible.
 
@@ -110,7 +97,7 @@ class DatasetWriter:
         resume: bool = False,
     ):
         self.path = Path(path)
-        check_output_path(self.path, overwrite)
+        check_output_file(self.path, overwrite)
         self._tmp = temporary_path(self.path)
         self.n_runs = n_runs
         self.committed = 0
@@ -138,11 +125,11 @@ class DatasetWriter:
         for key, value in attrs.items():
             if key in VOLATILE_ATTRS:
                 continue
-            if key not in stored or str(_plain(stored[key])) != str(_plain(value)):
-                old = _plain(stored.get(key))
+            if key not in stored or str(plain(stored[key])) != str(plain(value)):
+                old = plain(stored.get(key))
                 self._file.close()
                 raise OutputError(
-                    f"{self._tmp} was written for another request ({key}: {old!r}, now {_plain(value)!r}); "
+                    f"{self._tmp} was written for another request ({key}: {old!r}, now {plain(value)!r}); "
                     "delete it or rerun without --resume"
                 )
         held = self._file["signals"].shape[0]
@@ -173,7 +160,7 @@ class DatasetWriter:
         labels = f.create_group("labels", track_order=True)
         labels.create_dataset("fault_id", shape=(n_runs,), dtype=np.int16, track_times=False)
         labels.create_dataset("fault_name", shape=(n_runs,), dtype=_STR, track_times=False)
-        h = labels.create_dataset("health", shape=(n_runs, N_HEALTH), dtype=bool, track_times=False)
+        h = labels.create_dataset("health", shape=(n_runs, len(layout.health_names)), dtype=bool, track_times=False)
         h.attrs["components"] = np.array(layout.health_names, dtype=object).astype(_STR)
         h.attrs["meaning"] = "True = nominal component"
         labels.create_dataset("UID1", data=np.asarray(layout.uid1, dtype=object), dtype=_STR, track_times=False)
@@ -234,20 +221,9 @@ class DatasetWriter:
             self.abort()
 
 
-def _plain(value):
-    """An attribute as a plain Python value (numpy scalars and bytes unwrapped) for messages."""
-    if isinstance(value, np.generic):
-        value = value.item()
-    return value.decode() if isinstance(value, bytes) else value
-
-
 def _require(condition: bool, message: str) -> None:
     if not condition:
         raise SchemaError(message)
-
-
-def decode_strings(values) -> list[str]:
-    return [v.decode() if isinstance(v, bytes) else str(v) for v in np.asarray(values).ravel()]
 
 
 def names_and_units(dataset: h5py.Dataset) -> list[tuple[str, str]]:
@@ -258,9 +234,9 @@ def names_and_units(dataset: h5py.Dataset) -> list[tuple[str, str]]:
 def validate(f: h5py.File) -> None:
     """Raise SchemaError unless `f` is a complete fuelsim dataset of this schema version."""
     name = f.filename
-    schema = _plain(f.attrs.get("schema"))
+    schema = plain(f.attrs.get("schema"))
     _require(schema == SCHEMA_NAME, f"{name}: not a fuelsim dataset (schema attribute {schema!r})")
-    version = _plain(f.attrs.get("schema_version"))
+    version = plain(f.attrs.get("schema_version"))
     _require(version == SCHEMA_VERSION, f"{name}: schema version {version!r}, this fuelsim reads {SCHEMA_VERSION}")
     _require(bool(f.attrs.get("complete")), f"{name}: incomplete dataset (the run that wrote it did not finish)")
     for key in REQUIRED_DATASETS:
@@ -274,10 +250,11 @@ def validate(f: h5py.File) -> None:
     _require(len(sig.attrs.get("names", ())) == n_sig, f"{name}: /signals attribute names does not match")
     _require(len(sig.attrs.get("units", ())) == n_sig, f"{name}: /signals attribute units does not match")
     _require(f.attrs.get("n_runs") == n_runs, f"{name}: attribute n_runs does not match /signals")
+    _require("components" in f["labels/health"].attrs, f"{name}: /labels/health has no components attribute")
     for key, shape in (
         ("labels/fault_id", (n_runs,)),
         ("labels/fault_name", (n_runs,)),
-        ("labels/health", (n_runs, N_HEALTH)),
+        ("labels/health", (n_runs, len(f["labels/health"].attrs.get("components", ())))),
         ("labels/UID1", (n_samples,)),
         ("labels/UID2", (n_samples,)),
         ("runs/seed", (n_runs,)),
@@ -288,26 +265,6 @@ def validate(f: h5py.File) -> None:
     prm = f["params"]
     _require(prm.ndim == 2 and prm.shape[0] == n_runs, f"{name}: /params must be (runs, parameters)")
     _require(len(prm.attrs.get("names", ())) == prm.shape[1], f"{name}: /params attribute names does not match")
-
-
-@dataclass(frozen=True)
-class DatasetContents:
-    """A whole dataset in memory (small datasets, tests and round trips)."""
-
-    attrs: dict
-    time_s: np.ndarray
-    signals: np.ndarray
-    signal_names: list[str]
-    signal_units: list[str]
-    fault_id: np.ndarray
-    fault_name: list[str]
-    health: np.ndarray
-    uid1: list[str]
-    uid2: list[str]
-    params: np.ndarray
-    param_names: list[str]
-    param_units: list[str]
-    seeds: np.ndarray
 
 
 def open_dataset(path: str | os.PathLike) -> h5py.File:
@@ -328,27 +285,3 @@ def open_dataset(path: str | os.PathLike) -> h5py.File:
         f.close()
         raise SchemaError(f"{path}: damaged dataset ({exc})") from None
     return f
-
-
-def read_dataset(path: str | os.PathLike) -> DatasetContents:
-    """Read a whole validated dataset into memory."""
-    with open_dataset(path) as f:
-        try:
-            return DatasetContents(
-                attrs=dict(f.attrs),
-                time_s=f["time"][()],
-                signals=f["signals"][()],
-                signal_names=decode_strings(f["signals"].attrs["names"]),
-                signal_units=decode_strings(f["signals"].attrs["units"]),
-                fault_id=f["labels/fault_id"][()],
-                fault_name=decode_strings(f["labels/fault_name"][()]),
-                health=f["labels/health"][()],
-                uid1=decode_strings(f["labels/UID1"][()]),
-                uid2=decode_strings(f["labels/UID2"][()]),
-                params=f["params"][()],
-                param_names=decode_strings(f["params"].attrs["names"]),
-                param_units=decode_strings(f["params"].attrs["units"]),
-                seeds=f["runs/seed"][()],
-            )
-        except (OSError, KeyError) as exc:
-            raise SchemaError(f"{path}: damaged dataset ({exc})") from None

@@ -11,9 +11,9 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import read_stored, small_dataset
 
-from fuelsim import dataset as fd
-from fuelsim import export
 from fuelsim.errors import OutputError, ParameterError, SchemaError
+from fuelsim.io import export
+from fuelsim.io import reader as fd
 
 HEADER = (
     "t,p_Pump,p_FMU,p_Shut,p_Combustion,Flow_PRV,Flow_Bypass,Flow_Pump,Flow_Engine1,Flow_Engine2,Flow_Engine3,"
@@ -74,7 +74,7 @@ def test_csv_header_rows_and_formatting(csv_lines, stored):
 
 
 def test_csv_number_format_matches_matlab_examples():
-    template = export._csv_template(np.array(["ramp up"]), np.array(["fast"]))
+    template = export._csv_template(13, np.array(["ramp up"]), np.array(["fast"]))
     row = export.format_csv_run(template, np.array([0.0]), np.array([[6.73560e06, -397.94] + [1e-9] * 11]))
     assert row == "0.00000e+00,6.73560e+06,-3.97940e+02" + ",1.00000e-09" * 11 + ",ramp up,fast\n"
     row = export.format_csv_run(template, np.array([1.5]), np.array([[np.nan, np.inf, -np.inf] + [1e-300] * 10]))
@@ -220,7 +220,7 @@ def test_existing_output_needs_overwrite(fn, path, tmp_path):
     assert out.stat().st_size > 1000 and sorted(tmp_path.iterdir()) == [out]
     with pytest.raises(OutputError, match="is the dataset being exported"):
         fn(path, path, overwrite=True)
-    with pytest.raises(OutputError, match="directory"):
+    with pytest.raises(OutputError, match="is a folder"):
         fn(path, tmp_path, overwrite=True)
 
 

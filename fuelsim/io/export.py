@@ -16,14 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from fuelsim.data_schema import v1
-from fuelsim.dataset import Dataset
 from fuelsim.errors import OutputError, ParameterError, SchemaError
-from fuelsim.model.circuit import SIGNAL_NAMES
+from fuelsim.files import atomic_output, check_output_file
+from fuelsim.io.reader import Dataset
 
-# The reference CSV (specification section 7, "CSV layout"): time, the 13 logged signals, two phase labels.
-CSV_SIGNALS = SIGNAL_NAMES  # the model logs exactly the reference signals, in its order
-CSV_COLUMNS = ("t", *CSV_SIGNALS, "UID1", "UID2")
+# The reference CSV (docs/data_schema.md section 6): time, the logged signals in the dataset's order
+# (the reference's 13), then the two phase labels.
 CSV_NUMBER_FORMAT = "%.5e"  # MATLAB sprintf('%.5e'): 6 significant digits, two-digit exponent at least
 # MATLAB spells the non-finite values NaN, Inf and -Inf where C and Python write nan, inf and -inf.
 _MATLAB_NONFINITE = {"nan": "NaN", "inf": "Inf", "-inf": "-Inf"}
@@ -63,32 +61,15 @@ def _selected_runs(ds: Dataset, runs) -> list[int]:
 def _check_target(source: Path, out: Path, overwrite: bool) -> None:
     if out.exists() and source.exists() and os.path.samefile(source, out):
         raise OutputError(f"{out} is the dataset being exported; choose another output")
-    v1.check_output_path(out, overwrite)
+    check_output_file(out, overwrite)
 
 
-def _write_atomically(out: Path, write: Callable[[Path], None]) -> Path:
-    """Run `write(temporary path)`, then rename the result onto `out`; the temporary never survives."""
-    tmp = v1.temporary_path(out)
-    try:
-        write(tmp)
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        if isinstance(exc, OutputError):
-            raise
-        raise OutputError(f"cannot write {out}: {exc.strerror or exc}") from None
-    except BaseException:  # including Ctrl-C
-        tmp.unlink(missing_ok=True)
-        raise
-    return out
-
-
-def _csv_template(uid1: np.ndarray, uid2: np.ndarray) -> str:
-    """One run's CSV text as a %-template: 14 number fields per row, the unquoted UID labels literal."""
+def _csv_template(n_signals: int, uid1: np.ndarray, uid2: np.ndarray) -> str:
+    """One run's CSV text as a %-template: t and the signals per row, the unquoted UID labels literal."""
     for label in {*uid1.tolist(), *uid2.tolist()}:
         if any(c in label for c in ',"\r\n'):
             raise SchemaError(f"phase label {label!r} cannot be written unquoted to CSV")
-    numbers = ",".join([CSV_NUMBER_FORMAT] * (1 + len(CSV_SIGNALS)))
+    numbers = ",".join([CSV_NUMBER_FORMAT] * (1 + n_signals))
     return "".join(
         f"{numbers},{a.replace('%', '%%')},{b.replace('%', '%%')}\n" for a, b in zip(uid1, uid2, strict=True)
     )
@@ -122,21 +103,16 @@ def export_csv(
     path, out = Path(path), Path(out)
     with Dataset(path) as ds:
         selected = _selected_runs(ds, runs)
-        if ds.signal_names != CSV_SIGNALS:
-            raise SchemaError(f"{path}: signals {list(ds.signal_names)} differ from the reference CSV columns")
         _check_target(path, out, overwrite)
-        template = _csv_template(ds.uid1, ds.uid2)
-        time_s = ds.time_s
-
-        def write(tmp: Path) -> None:
-            with open(tmp, "wb") as fh:
-                fh.write((",".join(CSV_COLUMNS) + "\n").encode("ascii"))
-                for r in selected:
-                    fh.write(format_csv_run(template, time_s, ds.run_signals(r)).encode("utf-8"))
-                    if progress is not None:
-                        progress(1)
-
-        return _write_atomically(out, write)
+        template = _csv_template(ds.n_signals, ds.uid1, ds.uid2)
+        header = ",".join(("t", *ds.signal_names, "UID1", "UID2")) + "\n"
+        with atomic_output(out) as tmp, open(tmp, "wb") as fh:
+            fh.write(header.encode("utf-8"))
+            for r in selected:
+                fh.write(format_csv_run(template, ds.time_s, ds.run_signals(r)).encode("utf-8"))
+                if progress is not None:
+                    progress(1)
+        return out
 
 
 def _json_value(value):
@@ -184,28 +160,29 @@ def export_parquet(
         time_s = pa.array(ds.time_s, pa.float64())
         uid1, uid2 = pa.array(ds.uid1.tolist(), pa.string()), pa.array(ds.uid2.tolist(), pa.string())
 
-        def write(tmp: Path) -> None:
-            # Byte-stream split + zstd for the floats (a third smaller than dictionary encoding, and faster),
-            # dictionary encoding for the repeated integers, booleans and labels.
-            with pq.ParquetWriter(
+        # Byte-stream split + zstd for the floats (a third smaller than dictionary encoding, and faster),
+        # dictionary encoding for the repeated integers, booleans and labels.
+        with (
+            atomic_output(out) as tmp,
+            pq.ParquetWriter(
                 tmp,
                 schema,
                 compression="zstd",
                 use_dictionary=[f.name for f in fields if f.type != pa.float64()],
                 use_byte_stream_split=[f.name for f in fields if f.type == pa.float64()],
-            ) as writer:
-                for r in selected:
-                    signals = ds.run_signals(r)
-                    columns = [pa.array(np.full(n, r, np.int32)), time_s]
-                    columns += [pa.array(signals[:, j]) for j in range(len(names))]
-                    columns += [
-                        pa.array(np.full(n, ds.fault_ids[r], np.int16)),
-                        pa.repeat(pa.scalar(str(ds.fault_names[r]), pa.string()), n),
-                    ]
-                    columns += [pa.repeat(pa.scalar(bool(h)), n) for h in ds.health[r]]
-                    columns += [uid1, uid2]
-                    writer.write_table(pa.Table.from_arrays(columns, schema=schema), row_group_size=n)
-                    if progress is not None:
-                        progress(1)
-
-        return _write_atomically(out, write)
+            ) as writer,
+        ):
+            for r in selected:
+                signals = ds.run_signals(r)
+                columns = [pa.array(np.full(n, r, np.int32)), time_s]
+                columns += [pa.array(signals[:, j]) for j in range(len(names))]
+                columns += [
+                    pa.array(np.full(n, ds.fault_ids[r], np.int16)),
+                    pa.repeat(pa.scalar(str(ds.fault_names[r]), pa.string()), n),
+                ]
+                columns += [pa.repeat(pa.scalar(bool(h)), n) for h in ds.health[r]]
+                columns += [uid1, uid2]
+                writer.write_table(pa.Table.from_arrays(columns, schema=schema), row_group_size=n)
+                if progress is not None:
+                    progress(1)
+        return out

@@ -16,9 +16,9 @@ from hypothesis import strategies as st
 
 from fuelsim import api
 from fuelsim.faults.catalogue import get_fault
+from fuelsim.io.validate import CONSERVATION_RTOL, Check, ValidationReport, sha256_file, validate_dataset
 from fuelsim.model.circuit import SIGNAL_NAMES
-from fuelsim.suite import generate_suite
-from fuelsim.validate import CONSERVATION_RTOL, Check, ValidationReport, sha256_file, validate_dataset
+from fuelsim.pipeline.suite import generate_suite
 
 CONTENT_CHECKS = ["schema", "dtypes", "finite", "time_grid", "labels", "conservation"]
 
@@ -100,8 +100,20 @@ def test_a_good_dataset_passes_every_check(datasets):
 @pytest.mark.parametrize(
     ("fault", "skipped"),
     [
-        ("sensor_drop_p_fmu", ["skipped 'FMU", "skipped 'shut-off valve", "(p_FMU logged as 0) in 2 runs"]),
-        ("sensor_drop_flow_engine1", ["read with Flow_Engine2 'node P", "skipped 'FMU", "(Flow_Engine1 logged as 0)"]),
+        (
+            "sensor_drop_p_fmu",
+            [
+                "read 'node F+S: fmu = injector' with Flow_Engine1, Flow_Engine3 (p_FMU logged as 0) in 2 runs",
+                "skipped 'fmu: Flow_Engine1 at P = Flow_Engine2 at F' (p_FMU logged as 0) in 2 runs",
+            ],
+        ),
+        (
+            "sensor_drop_flow_engine1",
+            [
+                "read 'node P: pump = bypass + prv + fmu' with Flow_Pump, Flow_Bypass, Flow_PRV, Flow_Engine2",
+                "skipped 'fmu: Flow_Engine1 at P = Flow_Engine2 at F' (Flow_Engine1 logged as 0) in 2 runs",
+            ],
+        ),
     ],
 )
 def test_a_sensor_drop_dataset_passes_and_says_what_it_skipped(datasets, fault, skipped):
@@ -127,7 +139,7 @@ def test_a_sensor_drop_run_must_have_its_signal_zeroed(datasets, tmp_path):
     [
         ("Flow_Bypass", lambda v: v + 1e-6, "node P"),  # 0.8 g/s; the bypass is shut in pump_leakage runs
         ("Flow_Engine4", lambda v: v * (1 + 1e-4), "injector"),
-        ("p_FMU", lambda v: v + 1e5, "FMU"),  # 1 bar on p_F shifts rho_F, so Flow_Engine2 x rho_F
+        ("p_FMU", lambda v: v + 1e5, "fmu"),  # 1 bar on p_F shifts rho_F, so Flow_Engine2 x rho_F
         ("Flow_Pump", lambda v: v * (1 + 1e-5), "node P"),
     ],
 )

@@ -9,11 +9,7 @@ stratified by fault. Every problem raises a typed fuelsim error; h5py errors nev
 from __future__ import annotations
 
 import functools
-import json
-import math
-import operator
 import os
-import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,18 +18,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from fuelsim.data_schema import v1
-from fuelsim.errors import OutputError, ParameterError, SchemaError
-from fuelsim.validate import sha256_file
+from fuelsim.checks import check_int
+from fuelsim.errors import ParameterError, SchemaError
+from fuelsim.io.attrs import decode_strings, plain
+from fuelsim.io.schema import open_dataset
+from fuelsim.io.split import Split, check_fractions, check_seed, file_sha256, stratified_split
 
 if TYPE_CHECKING:
     import xarray as xr
-
-SPLIT_FORMAT = "fuelsim-split"
-SPLIT_VERSION = 1
-PARTS = ("train", "val", "test")
-FRACTION_TOLERANCE = 1e-9
-_SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 def load(path: str | os.PathLike) -> Dataset:
@@ -41,15 +33,46 @@ def load(path: str | os.PathLike) -> Dataset:
     return Dataset(path)
 
 
-def _plain(value):
-    """An HDF5 attribute as a plain Python value (numpy scalars, arrays and bytes unwrapped)."""
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.ndarray):
-        return [_plain(v) for v in value.tolist()]
-    if isinstance(value, np.generic):
-        return _plain(value.item())
-    return value
+@dataclass(frozen=True)
+class DatasetContents:
+    """A whole dataset in memory (small datasets, tests and round trips)."""
+
+    attrs: dict
+    time_s: np.ndarray
+    signals: np.ndarray
+    signal_names: list[str]
+    signal_units: list[str]
+    fault_id: np.ndarray
+    fault_name: list[str]
+    health: np.ndarray
+    uid1: list[str]
+    uid2: list[str]
+    params: np.ndarray
+    param_names: list[str]
+    param_units: list[str]
+    seeds: np.ndarray
+
+
+def read_dataset(path: str | os.PathLike) -> DatasetContents:
+    """Read a whole validated dataset into memory."""
+    with Dataset(path) as ds:
+        values, names, units = ds._params
+        return DatasetContents(
+            attrs=ds.attrs,
+            time_s=np.array(ds.time_s),
+            signals=ds._read_signals(()),
+            signal_names=list(ds.signal_names),
+            signal_units=list(ds._signal_units),
+            fault_id=np.array(ds.fault_ids),
+            fault_name=ds.fault_names.tolist(),
+            health=np.array(ds.health),
+            uid1=ds.uid1.tolist(),
+            uid2=ds.uid2.tolist(),
+            params=np.array(values),
+            param_names=list(names),
+            param_units=list(units),
+            seeds=np.array(ds.seeds),
+        )
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -58,22 +81,12 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     return array
 
 
-def _index(name: str, value) -> int:
-    """`value` as a Python int (numpy integers accepted; bool, float and str refused)."""
-    if isinstance(value, bool | np.bool_):
-        raise ParameterError(f"{name} must be an integer, got {value!r}")
-    try:
-        return operator.index(value)
-    except TypeError:
-        raise ParameterError(f"{name} must be an integer, got {value!r}") from None
-
-
 class Dataset:
     """An open, validated dataset; reads lazily. Use as a context manager or call close()."""
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
-        self._file = v1.open_dataset(self.path)
+        self._file = open_dataset(self.path)
         signals = self._file["signals"]
         self.n_runs, self.n_samples, self.n_signals = (int(n) for n in signals.shape)
 
@@ -113,13 +126,13 @@ class Dataset:
         if self.closed:
             raise ValueError(f"{self.path}: dataset is closed")
         try:
-            return v1.decode_strings(self._file[key].attrs[attr])
+            return decode_strings(self._file[key].attrs[attr])
         except (OSError, KeyError) as exc:
             raise SchemaError(f"{self.path}: damaged dataset, cannot read /{key} attribute {attr} ({exc})") from None
 
     def sha256(self) -> str:
         """Hex SHA-256 of the file's bytes, identifying the exact file a split was made from."""
-        return _file_sha256(self.path)
+        return file_sha256(self.path)
 
     # -- metadata ------------------------------------------------------------------------------------
 
@@ -128,7 +141,7 @@ class Dataset:
         """The root attributes (docs/data_schema.md section 2) as plain Python values (a new dict)."""
         if self.closed:
             raise ValueError(f"{self.path}: dataset is closed")
-        return {k: _plain(v) for k, v in self._file.attrs.items()}
+        return {k: plain(v) for k, v in self._file.attrs.items()}
 
     @functools.cached_property
     def time_s(self) -> np.ndarray:
@@ -202,7 +215,7 @@ class Dataset:
     # -- runs ----------------------------------------------------------------------------------------
 
     def _run(self, run) -> int:
-        k = _index("run", run)
+        k = check_int("run", run)
         if not 0 <= k < self.n_runs:
             raise ParameterError(f"run {k} is out of range [0, {self.n_runs - 1}] ({self.n_runs} runs)")
         return k
@@ -306,7 +319,7 @@ class Dataset:
         (sample index), t_start_s, fault_id, fault_name, health (n_windows, 7), and uid1/uid2 at the
         window's last sample. Each run gives floor((n_samples - length) / stride) + 1 windows.
         """
-        length, stride = _index("length", length), _index("stride", stride)
+        length, stride = check_int("length", length), check_int("stride", stride)
         if not 1 <= length <= self.n_samples:
             raise ParameterError(f"length={length} is out of range [1, {self.n_samples}] (samples per run)")
         if stride < 1:
@@ -340,8 +353,8 @@ class Dataset:
         Each fault id keeps its share in every part to within two runs, and each part's total is within
         one run of its fraction. The result records the file's SHA-256 so it can be checked on re-use.
         """
-        fractions = _check_fractions(train, val, test)
-        seed = _check_seed(seed)
+        fractions = check_fractions(train, val, test)
+        seed = check_seed(seed)
         parts = stratified_split(self.fault_ids, fractions, seed)
         return Split(
             *parts,
@@ -391,192 +404,3 @@ def _signals_array_class() -> type:
             return np.take(data, inverse, axis=out_axis)
 
     return SignalsArray
-
-
-def _check_fractions(train, val, test) -> tuple[float, float, float]:
-    fractions = []
-    for name, value in zip(PARTS, (train, val, test), strict=True):
-        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-            raise ParameterError(f"{name} fraction must be a number, got {value!r}")
-        if not (math.isfinite(value) and value >= 0):
-            raise ParameterError(f"{name} fraction {value!r} must be finite and >= 0")
-        fractions.append(float(value))
-    total = math.fsum(fractions)
-    if abs(total - 1.0) > FRACTION_TOLERANCE:
-        raise ParameterError(
-            f"fractions train={train!r}, val={val!r}, test={test!r} sum to {total!r}, not 1 (tolerance 1e-9)"
-        )
-    return tuple(fractions)
-
-
-def _check_seed(seed) -> int:
-    seed = _index("seed", seed)
-    if not 0 <= seed < 2**63:
-        raise ParameterError(f"seed={seed} is out of range [0, 2^63)")
-    return seed
-
-
-def stratified_split(
-    fault_ids: np.ndarray, fractions: Sequence[float], seed: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sorted run indices (int64) of each part, stratified by fault id.
-
-    Runs are shuffled within each fault id (numpy PCG64 from `seed`), the strata are laid end to end
-    in id order, and the positions are dealt to the parts by largest deficit (the part furthest behind
-    its fraction gets the next run). Every prefix then holds each part's share to within one run, so
-    every stratum does to within two and the totals to within one.
-    """
-    fault_ids = np.asarray(fault_ids)
-    rng = np.random.default_rng(seed)
-    order = np.concatenate(
-        [rng.permutation(np.flatnonzero(fault_ids == g)) for g in np.unique(fault_ids)] or [np.empty(0, np.int64)]
-    )
-    counts = [0] * len(fractions)
-    dealt = np.empty(len(order), dtype=np.int64)
-    for i in range(len(order)):
-        deficits = [f * (i + 1) - c for f, c in zip(fractions, counts, strict=True)]
-        part = deficits.index(max(deficits))
-        counts[part] += 1
-        dealt[i] = part
-    return tuple(np.sort(order[dealt == p]).astype(np.int64) for p in range(len(fractions)))
-
-
-def _file_sha256(path: Path) -> str:
-    try:
-        return sha256_file(path)
-    except OSError as exc:
-        raise SchemaError(f"{path}: cannot read ({exc.strerror or exc})") from None
-
-
-@dataclass(frozen=True, eq=False)
-class Split:
-    """A recorded run split: index arrays per part, how it was made, and which exact file it belongs to."""
-
-    train: np.ndarray
-    val: np.ndarray
-    test: np.ndarray
-    fractions: tuple[float, float, float]
-    seed: int
-    n_runs: int
-    dataset_path: str
-    dataset_sha256: str
-
-    def __post_init__(self):
-        """Validate: disjoint parts covering range(n_runs) exactly, valid fractions, seed and digest."""
-        n_runs = _index("n_runs", self.n_runs)
-        if n_runs < 1:
-            raise ParameterError(f"n_runs={n_runs} must be >= 1")
-        object.__setattr__(self, "n_runs", n_runs)
-        object.__setattr__(self, "fractions", _check_fractions(*self.fractions))
-        object.__setattr__(self, "seed", _check_seed(self.seed))
-        if not isinstance(self.dataset_path, str):
-            raise ParameterError(f"dataset_path must be a string, got {self.dataset_path!r}")
-        if not (isinstance(self.dataset_sha256, str) and _SHA256.fullmatch(self.dataset_sha256)):
-            raise ParameterError(f"dataset_sha256 must be 64 lowercase hex digits, got {self.dataset_sha256!r}")
-        seen = np.zeros(n_runs, dtype=np.int64)
-        for name in PARTS:
-            values = getattr(self, name)
-            if isinstance(values, np.ndarray):
-                if values.ndim != 1 or (values.size and values.dtype.kind not in "iu"):
-                    raise ParameterError(f"{name} must be a 1-D array of run indices")
-                index = values.astype(np.int64)
-            else:
-                index = np.array([_index(f"{name} index", v) for v in values], dtype=np.int64)
-            bad = index[(index < 0) | (index >= n_runs)]
-            if bad.size:
-                raise ParameterError(f"{name} index {bad[0]} is out of range [0, {n_runs - 1}]")
-            np.add.at(seen, index, 1)
-            object.__setattr__(self, name, _frozen(index))
-        if (seen != 1).any():
-            twice, missing = np.flatnonzero(seen > 1), np.flatnonzero(seen == 0)
-            raise ParameterError(
-                f"the parts must hold every run exactly once: {twice.size} runs repeated "
-                f"{twice[:5].tolist()}, {missing.size} missing {missing[:5].tolist()}"
-            )
-
-    def __eq__(self, other) -> bool:
-        if not isinstance(other, Split):
-            return NotImplemented
-        return all(np.array_equal(getattr(self, p), getattr(other, p)) for p in PARTS) and (
-            self.fractions,
-            self.seed,
-            self.n_runs,
-            self.dataset_path,
-            self.dataset_sha256,
-        ) == (other.fractions, other.seed, other.n_runs, other.dataset_path, other.dataset_sha256)
-
-    def to_dict(self) -> dict:
-        """The split as plain JSON-ready data."""
-        return {
-            "format": SPLIT_FORMAT,
-            "version": SPLIT_VERSION,
-            "dataset": {"path": self.dataset_path, "sha256": self.dataset_sha256, "n_runs": self.n_runs},
-            "stratify": "fault_id",
-            "seed": self.seed,
-            "fractions": dict(zip(PARTS, self.fractions, strict=True)),
-            **{p: getattr(self, p).tolist() for p in PARTS},
-        }
-
-    def to_json(self, path: str | os.PathLike) -> Path:
-        """Write the split as plain JSON (replacing the file); returns the path."""
-        path = Path(path)
-        try:
-            path.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
-        except OSError as exc:
-            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
-        return path
-
-    @classmethod
-    def from_json(cls, path: str | os.PathLike) -> Split:
-        """Read a split written by `to_json`; SchemaError naming the file if anything is off."""
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise SchemaError(f"{path}: cannot read split file ({exc})") from None
-        try:
-            doc = json.loads(text, parse_constant=_reject_constant)
-            return cls._from_dict(doc)
-        except (ValueError, TypeError, KeyError) as exc:  # ParameterError is a ValueError
-            raise SchemaError(f"{path}: not a valid fuelsim split ({exc})") from None
-
-    @classmethod
-    def _from_dict(cls, doc) -> Split:
-        expected = {"format", "version", "dataset", "stratify", "seed", "fractions", *PARTS}
-        if not isinstance(doc, dict) or set(doc) != expected:
-            keys = sorted(doc) if isinstance(doc, dict) else type(doc).__name__
-            raise ValueError(f"expected keys {sorted(expected)}, got {keys}")
-        if doc["format"] != SPLIT_FORMAT or doc["version"] != SPLIT_VERSION:
-            raise ValueError(f"format {doc['format']!r} version {doc['version']!r}, expected {SPLIT_FORMAT!r} 1")
-        if doc["stratify"] != "fault_id":
-            raise ValueError(f"stratify {doc['stratify']!r}, expected 'fault_id'")
-        dataset, fractions = doc["dataset"], doc["fractions"]
-        if not isinstance(dataset, dict) or set(dataset) != {"path", "sha256", "n_runs"}:
-            raise ValueError("dataset must hold exactly path, sha256 and n_runs")
-        if not isinstance(fractions, dict) or set(fractions) != set(PARTS):
-            raise ValueError("fractions must hold exactly train, val and test")
-        for p in PARTS:
-            if not isinstance(doc[p], list):
-                raise ValueError(f"{p} must be a list of run indices")
-        return cls(
-            *(doc[p] for p in PARTS),
-            fractions=tuple(fractions[p] for p in PARTS),
-            seed=doc["seed"],
-            n_runs=dataset["n_runs"],
-            dataset_path=dataset["path"],
-            dataset_sha256=dataset["sha256"],
-        )
-
-    def verify(self, dataset: Dataset | str | os.PathLike) -> None:
-        """Raise SchemaError unless `dataset` is the very file (same SHA-256) this split was made from."""
-        path = dataset.path if isinstance(dataset, Dataset) else Path(dataset)
-        digest = _file_sha256(path)
-        if digest != self.dataset_sha256:
-            raise SchemaError(
-                f"{path}: SHA-256 {digest[:12]}... differs from the split's {self.dataset_sha256[:12]}... "
-                f"(split made from {self.dataset_path})"
-            )
-
-
-def _reject_constant(name: str):
-    raise ValueError(f"non-standard JSON constant {name}")

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import read_stored, small_dataset
 
-from fuelsim import dataset as fd
 from fuelsim.errors import ParameterError, SchemaError
+from fuelsim.io import reader as fd
 
 N_RUNS = 4
 COMPONENTS = ["motor", "sensor", "pump", "prv", "fmu", "bypass_valve", "reservoir"]

@@ -10,7 +10,6 @@ matches and continues incomplete ones from their last checkpoint.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Callable
@@ -18,12 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from fuelsim import __version__, api
-from fuelsim.data_schema import v1
+from fuelsim import __version__
 from fuelsim.errors import OutputError
 from fuelsim.faults.catalogue import FAULTS, Fault
-from fuelsim.runs import DEFAULT_HEALTHY_RUNS
-from fuelsim.validate import MANIFEST_NAME, MANIFEST_SCHEMA, MANIFEST_VERSION, load_manifest, sha256_file
+from fuelsim.files import sha256_file
+from fuelsim.io import schema
+from fuelsim.io.manifest import MANIFEST_NAME, empty_manifest, read_manifest, write_manifest
+from fuelsim.pipeline.generate import DatasetRequest, Execution, generate_dataset
+from fuelsim.pipeline.runs import DEFAULT_HEALTHY_RUNS
 
 REFERENCE_RUNS = 1000
 
@@ -39,27 +40,13 @@ def healthy_runs(fault: Fault, runs: int) -> int | None:
     return None if fault.id == 0 else round(runs * DEFAULT_HEALTHY_RUNS / REFERENCE_RUNS)
 
 
-def read_manifest(folder: Path) -> dict:
-    """The suite manifest in `folder` (an empty one if there is none); SchemaError if malformed."""
-    path = folder / MANIFEST_NAME
-    if not path.is_file():
-        return {"schema": MANIFEST_SCHEMA, "version": MANIFEST_VERSION, "datasets": []}
-    return load_manifest(path)
-
-
-def _write_manifest(folder: Path, manifest: dict) -> None:
-    tmp = folder / f".{MANIFEST_NAME}.partial"
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(tmp, folder / MANIFEST_NAME)
-
-
 def generate_suite(
     folder: str | os.PathLike,
     runs: int = 1000,
     seed: int = 0,
     resume: bool = False,
     overwrite: bool = False,
-    execution: api.Execution | None = None,
+    execution: Execution | None = None,
     progress: Callable[[Fault, int, int], None] | None = None,
     cancelled: Callable[[], bool] | None = None,
 ) -> dict:
@@ -69,7 +56,7 @@ def generate_suite(
     """
     folder = Path(folder)
     requests = [
-        api.DatasetRequest(fault=f, runs=runs, seed=dataset_seed(seed, f), healthy_runs=healthy_runs(f, runs))
+        DatasetRequest(fault=f, runs=runs, seed=dataset_seed(seed, f), healthy_runs=healthy_runs(f, runs))
         for f in FAULTS
     ]
     targets = [folder / f"{f.name}.h5" for f in FAULTS]
@@ -77,7 +64,8 @@ def generate_suite(
     if existing and not (resume or overwrite):
         raise OutputError(f"{folder} already holds {', '.join(existing)}; pass --resume or --overwrite")
     folder.mkdir(parents=True, exist_ok=True)
-    manifest = read_manifest(folder) if resume else {"schema": MANIFEST_SCHEMA, "version": MANIFEST_VERSION}
+    fault_names = [f.name for f in FAULTS]
+    manifest = read_manifest(folder, fault_names) if resume else empty_manifest()
     if resume and (manifest.get("runs", runs) != runs or manifest.get("seed", seed) != seed):
         raise OutputError(
             f"{folder / MANIFEST_NAME} is for --runs {manifest.get('runs')} --seed {manifest.get('seed')}; "
@@ -92,13 +80,13 @@ def generate_suite(
                 progress(request.fault, runs, runs)
             continue
         start = time.perf_counter()
-        api.generate_dataset(
+        generate_dataset(
             request,
             target,
             overwrite=True,
             command_line=f"fuelsim suite --runs {runs} --seed {seed}",
             progress=None if progress is None else (lambda n, f=request.fault: progress(f, n, runs)),
-            execution=execution or api.Execution(),
+            execution=execution or Execution(),
             cancelled=cancelled,
             resume=resume,
         )
@@ -110,10 +98,10 @@ def generate_suite(
             "healthy_runs": request.n_healthy,
             "seed": request.seed,
             "sha256": sha256_file(target),
-            "schema_version": v1.SCHEMA_VERSION,
+            "schema_version": schema.SCHEMA_VERSION,
             "fuelsim_version": __version__,
             "wall_time_s": round(time.perf_counter() - start, 3),
         }
         manifest["datasets"] = [entries[t.name] for t in targets if t.name in entries]
-        _write_manifest(folder, manifest)
+        write_manifest(folder, manifest)
     return manifest

@@ -8,8 +8,8 @@ import numpy as np
 from fuelsim import api
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.inputs import NoiseMode
-from fuelsim.runs import plan_run, simulate_run
-from fuelsim.solver.registry import get_solver
+from fuelsim.pipeline.runs import plan_run, simulate_run
+from fuelsim.solver.backends import get_solver
 
 KEYS = ("time", "signals", "labels/fault_id", "labels/health", "params", "runs/seed")
 
@@ -42,7 +42,7 @@ def test_a_run_alone_equals_the_run_in_its_dataset(tmp_path):
 
 def test_legacy_noise_is_the_same_in_every_run():
     plans = [plan_run(i, 1, get_fault("healthy"), 0, {}, NoiseMode.legacy) for i in range(2)]
-    from fuelsim.runs import run_inputs
+    from fuelsim.pipeline.runs import run_inputs
 
     a, b = (run_inputs(p) for p in plans)
     ramp = run_inputs(plan_run(0, 1, get_fault("healthy"), 0, {}, NoiseMode.off)).speed_rad_s

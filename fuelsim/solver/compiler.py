@@ -17,7 +17,6 @@ import shutil
 import subprocess
 import tempfile
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,11 +83,9 @@ def write_c_source(function: ca.Function, folder: Path) -> Path:
 
 @functools.lru_cache(maxsize=1)
 def _warn_no_compiler() -> None:
-    warnings.warn(
-        "no C compiler found (set CC or install gcc): fuelsim runs its model in CasADi's virtual machine, "
-        "which is correct but much slower",
-        RuntimeWarning,
-        stacklevel=3,
+    log.warning(
+        "warning: no C compiler found (set CC or install gcc); the model runs in CasADi's virtual machine, "
+        "correct but much slower"
     )
 
 
@@ -102,6 +99,7 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = FLAGS) -> C
     folder = cache_dir()
     library = folder / f"{name}-{cache_key(function, compiler, flags)}.so"
     if library.is_file():
+        log.debug("loaded %s from the cache %s", name, library)
         return CompiledFunction(ca.external(name, str(library)), library, True, 0.0)
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()

@@ -19,13 +19,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fuelsim.data_schema.v1 import encode_signal_chunk
+from fuelsim.checks import check_choice, check_int
 from fuelsim.errors import ParameterError
 from fuelsim.faults.catalogue import get_fault
+from fuelsim.io.schema import encode_signal_chunk
 from fuelsim.model.inputs import NoiseMode
-from fuelsim.runs import parameter_row, plan_run, simulate_run
-from fuelsim.solver.base import SolverOptions
-from fuelsim.solver.registry import get_solver
+from fuelsim.pipeline.runs import parameter_row, plan_run, simulate_run
+from fuelsim.solver.backends import get_solver
+from fuelsim.solver.base import Options
 
 EXECUTORS = ("processes", "dask")
 DEFAULT_BATCH_SIZE = 8
@@ -41,7 +42,7 @@ class SweepSpec:
     healthy_runs: int
     fixed: tuple[tuple[str, float], ...]
     noise: str
-    solver: SolverOptions
+    solver: Options
     parameter_names: tuple[str, ...]
 
 
@@ -60,12 +61,9 @@ class BatchResult:
 
 def check_execution(jobs: int, batch_size: int, executor: str, scheduler: str | None) -> None:
     """ParameterError for execution options no sweep can run with."""
-    if not (1 <= jobs <= 1024):
-        raise ParameterError(f"jobs={jobs} is out of range [1, 1024]")
-    if not (1 <= batch_size <= 100_000):
-        raise ParameterError(f"batch-size={batch_size} is out of range [1, 100000]")
-    if executor not in EXECUTORS:
-        raise ParameterError(f"executor {executor!r} is not one of: {', '.join(EXECUTORS)}")
+    check_int("jobs", jobs, 1, 1024)
+    check_int("batch-size", batch_size, 1, 100_000)
+    check_choice("executor", executor, EXECUTORS)
     if scheduler is not None and executor != "dask":
         raise ParameterError("--scheduler needs --executor dask")
 
@@ -94,7 +92,7 @@ def batches(n_runs: int, batch_size: int) -> list[tuple[int, int]]:
     return [(start, min(start + batch_size, n_runs)) for start in range(0, n_runs, batch_size)]
 
 
-def _warm_worker(solver: SolverOptions) -> None:
+def _warm_worker(solver: Options) -> None:
     # Ctrl-C is the parent's to handle (it cancels the sweep and removes the partial file); workers
     # would otherwise each print a traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)

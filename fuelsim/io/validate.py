@@ -3,7 +3,7 @@
 `validate_dataset(path)` runs named checks and returns them as a `ValidationReport`; a bad file is a
 failed check, never an exception. The checks, in report order:
 
-- schema: the v1 reader's validation (`fuelsim.data_schema.v1.validate`: name, version, `complete`,
+- schema: the v1 reader's validation (`fuelsim.io.schema.validate`: name, version, `complete`,
   required datasets, shapes) plus the fuelsim layout: the 13 signals of docs/model.md section 7 with
   their units, and `/params` columns that are registered parameters with their units;
 - dtypes: float64 time, signals and params, integer fault ids, bool health and written flags, uint64
@@ -24,11 +24,8 @@ reported as a failed schema check. The manifest check runs in every case.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import math
+import itertools
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,14 +34,18 @@ import casadi as ca
 import h5py
 import numpy as np
 
-from fuelsim.data_schema import v1
 from fuelsim.errors import SchemaError
-from fuelsim.faults.catalogue import COMPONENTS, FAULTS
-from fuelsim.model.circuit import SIGNAL_NAMES, SIGNAL_UNITS
+from fuelsim.faults.catalogue import FAULTS
+from fuelsim.files import sha256_file
+from fuelsim.io import schema
+from fuelsim.io.attrs import decode_strings, plain
+from fuelsim.io.manifest import MANIFEST_NAME, load_manifest
+from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.fluid import mixture_density
 from fuelsim.model.inputs import DURATION_S, N_SAMPLES, SAMPLE_TIME_S
 from fuelsim.model.parameters import BY_NAME, DEFAULTS
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
+from fuelsim.model.topology import Balance, mass_balances
 
 TIME_TOLERANCE_S = 1e-12
 # Mass balances rebuilt from the logged signals must close within CONSERVATION_RTOL of the run's
@@ -56,11 +57,10 @@ TIME_TOLERANCE_S = 1e-12
 # on their drops allows a flow mismatch of up to ~6e-7 kg/s (5.5e-7 kg/s measured with the trapezoid).
 CONSERVATION_RTOL = 1e-6
 CONSERVATION_ATOL_KG_S = 2e-6
-MANIFEST_NAME = "manifest.json"
-MANIFEST_SCHEMA = "fuelsim-suite-manifest"
-MANIFEST_VERSION = 1
-_SHA256 = re.compile(r"[0-9a-fA-F]{64}")
-_MAX_MANIFEST_BYTES = 1 << 24
+SIGNAL_NAMES = REFERENCE.signal_names
+SIGNAL_UNITS = REFERENCE.signal_units
+FAULT_NAMES = tuple(f.name for f in FAULTS)
+BALANCES = mass_balances(REFERENCE)
 # Errors h5py raises for a file that opens but cannot be read part-way (damaged chunk, bad object).
 _READ_ERRORS = (OSError, KeyError, ValueError, TypeError)
 _MAX_PROBLEMS = 3  # problems quoted in a failed check's detail
@@ -107,15 +107,6 @@ class ValidationReport:
         return "\n".join(lines)
 
 
-def sha256_file(path: str | os.PathLike, chunk_bytes: int = 1 << 20) -> str:
-    """Hex sha256 of a file, read in chunks (datasets are hundreds of MB)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as stream:
-        while block := stream.read(chunk_bytes):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None = None) -> ValidationReport:
     """Check the dataset at `path`; a malformed file or manifest gives failed checks, never an exception.
 
@@ -126,14 +117,14 @@ def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None
     checks: list[Check] = []
     attrs = None
     try:
-        f = v1.open_dataset(path)
+        f = schema.open_dataset(path)
     except SchemaError as exc:
         checks.append(Check("schema", False, str(exc)))
     else:
         with f:
             try:
                 checks.extend(_content_checks(f))
-                attrs = {k: _plain(v) for k, v in f.attrs.items()}
+                attrs = {k: plain(v) for k, v in f.attrs.items()}
             except _READ_ERRORS as exc:
                 checks = [Check("schema", False, f"{path}: damaged dataset ({type(exc).__name__}: {exc})")]
     manifest_check = _manifest_check(path, manifest, attrs)
@@ -158,7 +149,7 @@ def _content_checks(f: h5py.File) -> list[Check]:
     if not dtypes.passed:  # the value checks below would misread wrongly typed data
         return [schema, dtypes]
     params = f["params"][()]
-    param_names = v1.decode_strings(f["params"].attrs["names"])
+    param_names = decode_strings(f["params"].attrs["names"])
     fault_ids = f["labels/fault_id"][()]
     scan = _scan_runs(f, fault_ids, params, param_names)
     return [
@@ -175,7 +166,7 @@ def _schema_check(f: h5py.File) -> Check:
     # v1.validate already passed (open_dataset); what remains is fuelsim's own column layout.
     problems = []
     signals = f["signals"]
-    names, units = v1.decode_strings(signals.attrs["names"]), v1.decode_strings(signals.attrs["units"])
+    names, units = decode_strings(signals.attrs["names"]), decode_strings(signals.attrs["units"])
     if tuple(names) != SIGNAL_NAMES:
         problems.append(f"/signals names {names} are not the 13 signals {list(SIGNAL_NAMES)}")
     elif tuple(units) != SIGNAL_UNITS:
@@ -184,12 +175,12 @@ def _schema_check(f: h5py.File) -> Check:
     if "units" not in prm.attrs:
         problems.append("/params has no units attribute")
     else:
-        for name, unit in v1.names_and_units(prm):
+        for name, unit in schema.names_and_units(prm):
             if name not in BY_NAME:
                 problems.append(f"/params column {name!r} is not a registered parameter")
             elif unit != BY_NAME[name].unit:
                 problems.append(f"/params column {name} has unit {unit!r}, the registry {BY_NAME[name].unit!r}")
-    if len(set(v1.decode_strings(prm.attrs["names"]))) != prm.shape[1]:
+    if len(set(decode_strings(prm.attrs["names"]))) != prm.shape[1]:
         problems.append("/params has repeated column names")
     if problems:
         return _failed("schema", problems)
@@ -197,7 +188,7 @@ def _schema_check(f: h5py.File) -> Check:
     return Check(
         "schema",
         True,
-        f"{v1.SCHEMA_NAME} v{v1.SCHEMA_VERSION}, complete: {n_runs} runs x {n_samples} samples x {n_signals} "
+        f"{schema.SCHEMA_NAME} v{schema.SCHEMA_VERSION}, complete: {n_runs} runs x {n_samples} samples x {n_signals} "
         f"signals, {prm.shape[1]} parameters",
     )
 
@@ -254,7 +245,7 @@ def _time_grid_check(f: h5py.File) -> Check:
             problems.append(f"step not uniform: {float(step.min())!r} ... {float(step.max())!r} s")
         if abs(t[-1] - DURATION_S) > TIME_TOLERANCE_S:
             problems.append(f"ends at {float(t[-1])!r} s, expected {DURATION_S} s")
-    unit = _plain(f["time"].attrs.get("units"))
+    unit = plain(f["time"].attrs.get("units"))
     if unit != "s":
         problems.append(f"/time units {unit!r}, expected 's'")
     if problems:
@@ -264,20 +255,20 @@ def _time_grid_check(f: h5py.File) -> Check:
 
 def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str]) -> Check:
     problems = []
-    components = v1.decode_strings(f["labels/health"].attrs.get("components", []))
-    if tuple(components) != COMPONENTS:
-        problems.append(f"/labels/health components {components}, expected {list(COMPONENTS)}")
+    components = decode_strings(f["labels/health"].attrs.get("components", []))
+    if tuple(components) != REFERENCE.health_names:
+        problems.append(f"/labels/health components {components}, expected {list(REFERENCE.health_names)}")
     # The dataset's own fault and its healthy prefix (root attributes).
-    fault_attr, id_attr = _plain(f.attrs.get("fault")), _plain(f.attrs.get("fault_id"))
+    fault_attr, id_attr = plain(f.attrs.get("fault")), plain(f.attrs.get("fault_id"))
     dataset_fault = _catalogue_fault(id_attr, fault_attr)
     if dataset_fault is None:
         problems.append(f"root attributes fault={fault_attr!r}, fault_id={id_attr!r} are not a catalogue pair")
-    healthy_runs = _plain(f.attrs.get("healthy_runs"))
+    healthy_runs = plain(f.attrs.get("healthy_runs"))
     if not isinstance(healthy_runs, int):
         problems.append(f"root attribute healthy_runs={healthy_runs!r} is not an integer")
         healthy_runs = None
     # Per run: id/name pair, health vector, healthy-then-faulty order.
-    names = v1.decode_strings(f["labels/fault_name"][()])
+    names = decode_strings(f["labels/fault_name"][()])
     health = f["labels/health"][()]
     for r, (fid, name) in enumerate(zip(fault_ids.tolist(), names, strict=True)):
         fault = _catalogue_fault(fid, name)
@@ -294,7 +285,7 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str])
                     f"has {expected.name} there"
                 )
     for key, phases in (("UID1", UID1_PHASES), ("UID2", UID2_PHASES)):
-        got, want = v1.decode_strings(f[f"labels/{key}"][()]), phase_labels(phases).tolist()
+        got, want = decode_strings(f[f"labels/{key}"][()]), phase_labels(phases).tolist()
         if len(got) != len(want):
             problems.append(f"/labels/{key} has {len(got)} labels, expected {len(want)}")
         elif got != want:
@@ -307,7 +298,7 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str])
                 f"/runs/written: {int((~written).sum())} of {written.size} runs not written "
                 f"(first: run {int(np.argmin(written))})"
             )
-    committed = _plain(f.attrs.get("committed_runs", len(names)))
+    committed = plain(f.attrs.get("committed_runs", len(names)))
     if committed != len(names):
         problems.append(f"root attribute committed_runs = {committed!r}, a committed file has {len(names)}")
     problems.extend(drop_problems)
@@ -318,13 +309,6 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str])
 
 def _bits(values: np.ndarray) -> str:
     return "".join("1" if v else "0" for v in values)
-
-
-def _plain(value):
-    """An HDF5 attribute as a plain Python value (numpy scalars and bytes unwrapped)."""
-    if isinstance(value, np.generic):
-        value = value.item()
-    return value.decode(errors="replace") if isinstance(value, bytes) else value
 
 
 def _catalogue_fault(fault_id, name):
@@ -338,72 +322,66 @@ def _catalogue_fault(fault_id, name):
 # --- the run-by-run pass: finite values, mass balances, sensor drops ----------------------------
 
 
-@dataclass(frozen=True)
-class _Balance:
-    """One mass balance between logged flows: `lhs` = sum of `rhs`, each a (flow signal, node) pair."""
-
-    label: str
-    lhs: tuple[str, str]
-    rhs: tuple[tuple[str, str], ...]
-
-    def needs(self) -> set[str]:
-        signals = {self.lhs[0], *(s for s, _ in self.rhs)}
-        return signals | {_NODE_PRESSURE[n] for n in {self.lhs[1], *(n for _, n in self.rhs)} if n in _NODE_PRESSURE}
-
-
-# Node of each logged pressure (docs/model.md section 7): p_X = p_node - p_T. T and ATM are boundaries.
-_NODE_PRESSURE = {"P": "p_Pump", "F": "p_FMU", "S": "p_Shut", "C": "p_Combustion"}
-_NODE_P = _Balance(
-    "node P: pump = bypass + PRV + FMU",
-    ("Flow_Pump", "P"),
-    (("Flow_Bypass", "T"), ("Flow_PRV", "ATM"), ("Flow_Engine1", "P")),
-)
-# Fault 3 zeroes Flow_Engine1: the FMU's mass flow is then read at its outlet (Flow_Engine2 at F).
-_NODE_P_AT_F = _Balance(
-    "node P: pump = bypass + PRV + FMU (FMU read as Flow_Engine2)",
-    ("Flow_Pump", "P"),
-    (("Flow_Bypass", "T"), ("Flow_PRV", "ATM"), ("Flow_Engine2", "F")),
-)
-_CHAIN = (
-    _Balance("FMU: Flow_Engine1 at P = Flow_Engine2 at F", ("Flow_Engine1", "P"), (("Flow_Engine2", "F"),)),
-    _Balance("shut-off valve: Flow_Engine2 at F = Flow_Engine3 at S", ("Flow_Engine2", "F"), (("Flow_Engine3", "S"),)),
-    _Balance("injector: Flow_Engine3 at S = Flow_Engine4 at C", ("Flow_Engine3", "S"), (("Flow_Engine4", "C"),)),
-)
+# Node -> the logged signal of its pressure relative to T, and whether it is logged rectified (|.|).
+_NODE_PRESSURE = {
+    sensor.node: (name, sensor.rectified) for name, sensor in REFERENCE.sensors.items() if sensor.kind == "pressure"
+}
+_BOUNDARY_PRESSURE = {node.name: node.pressure_parameter for node in REFERENCE.nodes if node.pressure_parameter}
 
 
 class _RunBalances:
     """Mass conservation of one run rebuilt from its logged signals (docs/model.md sections 3, 4.10, 7).
 
-    Absolute pressures are p = logged + p_T, with p_T = boost_pressure from /params or the registry
-    default; the densities come from the model's own mixture law with the run's parameters. Each flow
-    sensor reads m / rho(node) (Flow_PRV at ATM, Flow_Bypass at T, Flow_Pump and Flow_Engine1 at P,
-    Flow_Engine2 at F, Flow_Engine3 at S, Flow_Engine4 at C), so flow x rho(node) is the mass flow.
-    `p_Pump` is logged through an Abs block, so p_P = p_T +- p_Pump: each sample takes the sign that
-    balances better (the two differ only while the stopped pump sits a few hundred Pa below p_T).
+    The balances are those the declared topology implies (`fuelsim.model.topology.mass_balances`).
+    Absolute pressures are p = logged + p_T at internal nodes and the parameter value at fixed
+    boundaries (from /params or the registry default); densities come from the model's own mixture
+    law with the run's parameters, and each flow reading times the density at its node is a mass
+    flow. A pressure logged rectified (`p_Pump`, through an Abs block) leaves the sign open: each
+    sample takes the sign that balances better (they differ only while the stopped pump sits a few
+    hundred Pa below p_T).
     """
 
     def __init__(self, y: np.ndarray, prm: Mapping[str, float]):
-        col = {name: y[:, j] for j, name in enumerate(SIGNAL_NAMES)}
-        p_T = prm["boost_pressure"]
-        # Absolute node pressures P (both signs), F, S, C; then one density evaluation for all of them.
-        pressures = p_T + np.stack([col["p_Pump"], -col["p_Pump"], col["p_FMU"], col["p_Shut"], col["p_Combustion"]])
-        rho = _density(np.concatenate([[p_T, prm["atmospheric_pressure"]], pressures.ravel()]), prm)
-        rho_T, rho_atm, nodes = rho[0], rho[1], rho[2:].reshape(pressures.shape)
-        self.rho = {"T": (rho_T, rho_T), "ATM": (rho_atm, rho_atm), "P": (nodes[0], nodes[1])}
-        self.rho |= {n: (nodes[k], nodes[k]) for k, n in ((2, "F"), (3, "S"), (4, "C"))}
-        self.col = col
-        self.scale = float(np.max(np.abs(col["Flow_Pump"] * nodes[0])))  # kg/s, the run's largest pump flow
+        self.col = {name: y[:, j] for j, name in enumerate(SIGNAL_NAMES)}
+        p_T = prm[_BOUNDARY_PRESSURE["T"]]
+        self.rho: dict[str, tuple[np.ndarray, ...]] = {}
+        for node, parameter in _BOUNDARY_PRESSURE.items():
+            self.rho[node] = (_density(np.array([prm[parameter]]), prm),)
+        for node, (signal, rectified) in _NODE_PRESSURE.items():
+            signs = (1, -1) if rectified else (1,)
+            self.rho[node] = tuple(_density(p_T + sign * self.col[signal], prm) for sign in signs)
+        pump = next(t.readings[0] for b in BALANCES for t in b.terms if t.branch == "pump")
+        self.scale = float(np.max(np.abs(self.col[pump.signal] * self.rho[pump.node][0])))  # kg/s
 
-    def mass_flow(self, signal: str, node: str, sign: int) -> np.ndarray:
-        return self.col[signal] * self.rho[node][sign]
+    def residual(self, balance: Balance, readings) -> np.ndarray:
+        """|sum of signed mass flows| [kg/s] per sample, with the better sign of every rectified node."""
+        nodes = sorted({r.node for r in readings if len(self.rho[r.node]) > 1})
+        best = None
+        for choice in itertools.product(*(range(len(self.rho[n])) for n in nodes)):
+            pick = dict(zip(nodes, choice, strict=True))
+            total = sum(
+                t.sign * self.col[r.signal] * self.rho[r.node][pick.get(r.node, 0)]
+                for t, r in zip(balance.terms, readings, strict=True)
+            )
+            best = np.abs(total) if best is None else np.minimum(best, np.abs(total))
+        return best
 
-    def residual(self, balance: _Balance) -> np.ndarray:
-        """|lhs - sum(rhs)| [kg/s] per sample, with the better of the two p_P signs."""
-        candidates = []
-        for sign in (0, 1):
-            r = self.mass_flow(*balance.lhs, sign) - sum(self.mass_flow(s, n, sign) for s, n in balance.rhs)
-            candidates.append(np.abs(r))
-        return np.minimum(*candidates)
+
+def _needs(reading) -> set[str]:
+    """The logged signals a reading depends on: its flow and the pressure that sets its density."""
+    pressure = _NODE_PRESSURE.get(reading.node)
+    return {reading.signal} | ({pressure[0]} if pressure else set())
+
+
+def _usable(balance: Balance, dropped: str | None):
+    """The first reading of each term that does not depend on the dropped signal, or None."""
+    readings = []
+    for term in balance.terms:
+        reading = next((r for r in term.readings if dropped not in _needs(r)), None)
+        if reading is None:
+            return None
+        readings.append(reading)
+    return readings
 
 
 def _density(pressure_pa: np.ndarray, prm: Mapping[str, float]) -> np.ndarray:
@@ -457,10 +435,17 @@ def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_na
         run = _RunBalances(y, {**DEFAULTS, **dict(zip(param_names, params[r].tolist(), strict=True))})
         tolerance = conservation_tolerance_kg_s(run.scale)
         checked_runs += 1
-        balances = _balances_for(dropped, skipped, r)
-        n_balances = max(n_balances, len(balances))
-        for balance in balances:
-            residual = run.residual(balance)
+        checked = 0
+        for balance in BALANCES:
+            readings = _usable(balance, dropped)
+            if readings is None:
+                skipped.setdefault(f"skipped '{balance.label}' ({dropped} logged as 0)", []).append(r)
+                continue
+            if readings != [t.readings[0] for t in balance.terms]:
+                how = ", ".join(r.signal for r in readings)
+                skipped.setdefault(f"read '{balance.label}' with {how} ({dropped} logged as 0)", []).append(r)
+            checked += 1
+            residual = run.residual(balance, readings)
             i = int(np.argmax(residual))
             relative = residual[i] / run.scale if run.scale > 0 else np.inf
             if worst is None or residual[i] / tolerance > worst[0]:
@@ -471,6 +456,7 @@ def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_na
                     f"{residual[i]:.3g} kg/s = {relative:.3g} of the run's max pump mass flow {run.scale:.4g} kg/s "
                     f"(tolerance {tolerance:.3g} kg/s)"
                 )
+        n_balances = max(n_balances, checked)
     nonfinite = []
     if first_nonfinite is not None:
         nonfinite.append(f"/signals {first_nonfinite} ({nonfinite_runs} of {n_runs} runs with non-finite values)")
@@ -493,107 +479,6 @@ def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_na
     return _Scan(nonfinite, drop_problems, conservation)
 
 
-def _balances_for(dropped: str | None, skipped: dict[str, list[int]], run: int) -> list[_Balance]:
-    """The balances a run's logged signals support; a sensor-drop fault's zeroed signal is left out."""
-    if dropped is None:
-        return [_NODE_P, *_CHAIN]
-    usable = [b for b in (_NODE_P, *_CHAIN) if dropped not in b.needs()]
-    if _NODE_P not in usable and dropped not in _NODE_P_AT_F.needs():
-        usable.insert(0, _NODE_P_AT_F)
-    for b in (_NODE_P, *_CHAIN):
-        if b not in usable:
-            how = "read with Flow_Engine2" if b is _NODE_P and _NODE_P_AT_F in usable else "skipped"
-            skipped.setdefault(f"{how} '{b.label}' ({dropped} logged as 0)", []).append(run)
-    return usable
-
-
-# --- manifest -------------------------------------------------------------------------------------
-
-
-def load_manifest(path: str | os.PathLike) -> dict:
-    """Read and check a suite manifest (JSON, schema fuelsim-suite-manifest v1); SchemaError if malformed."""
-    path = Path(path)
-    try:
-        if path.stat().st_size > _MAX_MANIFEST_BYTES:
-            raise ValueError(f"{path.stat().st_size} bytes, a manifest has a few kB")
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError) as exc:
-        raise SchemaError(f"{path}: not a readable JSON manifest ({exc})") from None
-    problems = manifest_problems(data)
-    if problems:
-        more = f" (and {len(problems) - _MAX_PROBLEMS} more)" if len(problems) > _MAX_PROBLEMS else ""
-        raise SchemaError(f"{path}: malformed manifest: {'; '.join(problems[:_MAX_PROBLEMS])}{more}")
-    return data
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value) -> bool:
-    return _is_int(value) or (isinstance(value, float) and math.isfinite(value))
-
-
-_TOP_FIELDS = {"fuelsim_version": str, "seed": _is_int, "runs": _is_int, "datasets": list}
-_ENTRY_FIELDS = {
-    "file": str,
-    "fault": str,
-    "fault_id": _is_int,
-    "runs": _is_int,
-    "seed": _is_int,
-    "sha256": str,
-    "schema_version": _is_int,
-    "fuelsim_version": str,
-    "wall_time_s": _is_number,
-}
-
-
-def _field_problems(obj: dict, fields: dict, where: str) -> list[str]:
-    problems = []
-    for key, kind in fields.items():
-        if key not in obj:
-            problems.append(f"{where}: missing {key!r}")
-        elif not (isinstance(obj[key], kind) if isinstance(kind, type) else kind(obj[key])):
-            problems.append(f"{where}: {key!r} = {obj[key]!r} has the wrong type")
-    return problems
-
-
-def manifest_problems(data) -> list[str]:
-    """What is wrong with a parsed manifest (empty list: well formed)."""
-    if not isinstance(data, dict):
-        return [f"top level is {type(data).__name__}, not an object"]
-    if data.get("schema") != MANIFEST_SCHEMA:
-        return [f"schema {data.get('schema')!r}, expected {MANIFEST_SCHEMA!r}"]
-    if data.get("version") != MANIFEST_VERSION or not _is_int(data.get("version")):
-        return [f"version {data.get('version')!r}, this fuelsim reads {MANIFEST_VERSION}"]
-    problems = _field_problems(data, _TOP_FIELDS, "manifest")
-    seen = set()
-    for k, entry in enumerate(data.get("datasets") if isinstance(data.get("datasets"), list) else []):
-        where = f"datasets[{k}]"
-        if not isinstance(entry, dict):
-            problems.append(f"{where} is {type(entry).__name__}, not an object")
-            continue
-        entry_problems = _field_problems(entry, _ENTRY_FIELDS, where)
-        problems += entry_problems
-        if entry_problems:
-            continue
-        if not entry["file"] or Path(entry["file"]).name != entry["file"]:
-            problems.append(f"{where}: file {entry['file']!r} is not a plain file name")
-        if entry["file"] in seen:
-            problems.append(f"{where}: file {entry['file']!r} is listed twice")
-        seen.add(entry["file"])
-        if not _SHA256.fullmatch(entry["sha256"]):
-            problems.append(f"{where}: sha256 {entry['sha256']!r} is not 64 hex digits")
-        if _catalogue_fault(entry["fault_id"], entry["fault"]) is None:
-            problems.append(f"{where}: fault {entry['fault']!r} / fault_id {entry['fault_id']} is not a catalogue pair")
-        if entry["runs"] < 1 or entry["seed"] < 0 or entry["wall_time_s"] < 0:
-            problems.append(f"{where}: runs, seed or wall_time_s out of range")
-        healthy = entry.get("healthy_runs", 0)  # optional (docs/data_schema.md section 7 lists it)
-        if not _is_int(healthy) or not 0 <= healthy <= entry["runs"]:
-            problems.append(f"{where}: healthy_runs {healthy!r} is not a count of runs 0 ... {entry['runs']}")
-    return problems
-
-
 def _manifest_check(path: Path, manifest: str | os.PathLike | None, attrs: dict | None) -> Check | None:
     if manifest is None:
         beside = path.parent / MANIFEST_NAME
@@ -601,7 +486,7 @@ def _manifest_check(path: Path, manifest: str | os.PathLike | None, attrs: dict 
             return None
         manifest = beside
     try:
-        data = load_manifest(manifest)
+        data = load_manifest(manifest, FAULT_NAMES)
     except SchemaError as exc:
         return Check("manifest", False, str(exc))
     entry = next((e for e in data["datasets"] if e["file"] == path.name), None)

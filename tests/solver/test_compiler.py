@@ -11,9 +11,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from fuelsim.codegen import compiler
-from fuelsim.codegen.export import export_c_sources
 from fuelsim.errors import OutputError
+from fuelsim.solver import compiler
+from fuelsim.solver.c_sources import export_c_sources
 
 
 def small_function(scale=2.0):
@@ -50,12 +50,15 @@ def test_concurrent_first_use_yields_one_good_library(tmp_path):
     assert float(ca.external("small", paths[0])(1.0)[0]) == pytest.approx(5 * np.sin(1.0) + 1.0)
 
 
-def test_without_a_compiler_the_virtual_machine_runs_with_one_warning(tmp_path, monkeypatch):
+def test_without_a_compiler_the_virtual_machine_runs_with_one_warning(tmp_path, monkeypatch, caplog):
     monkeypatch.setenv("FUELSIM_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(compiler, "find_compiler", lambda: None)
     compiler._warn_no_compiler.cache_clear()
-    with pytest.warns(RuntimeWarning, match="no C compiler found"):
+    with caplog.at_level("WARNING", logger="fuelsim"):
         result = compiler.compile_function(small_function())
+        compiler.compile_function(small_function(3.0))
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warnings) == 1 and "no C compiler found" in warnings[0] and "\n" not in warnings[0]
     assert result.library is None and result.function.name() == "small"
     assert list(tmp_path.iterdir()) == []
 
@@ -65,7 +68,7 @@ def test_second_cli_invocation_does_not_recompile(tmp_path):
     exe = os.path.join(os.path.dirname(sys.executable), "fuelsim")
     runs = [
         subprocess.run(
-            [exe, "run", "--runs", "1", "--jobs", "1", "--out", str(tmp_path / f"{k}.h5")],
+            [exe, "-v", "run", "--runs", "1", "--jobs", "1", "--out", str(tmp_path / f"{k}.h5")],
             capture_output=True,
             text=True,
             env=env,
@@ -75,7 +78,7 @@ def test_second_cli_invocation_does_not_recompile(tmp_path):
     ]
     assert all(r.returncode == 0 for r in runs), runs[0].stderr
     assert "compiled trapezoid_run_plain in" in runs[0].stderr
-    assert "compiled" not in runs[1].stderr
+    assert "compiled" not in runs[1].stderr and "loaded trapezoid_run_plain from the cache" in runs[1].stderr
 
 
 def test_export_writes_compilable_sources_and_a_readme(tmp_path):
@@ -85,9 +88,25 @@ def test_export_writes_compilable_sources_and_a_readme(tmp_path):
     assert {"dae.c", "dae.h", "signals.c", "trapezoid_run_robust.c", "README.md"} <= names
     readme = (out / "README.md").read_text()
     assert "pump_eta_vol [1]" in readme and "p_Combustion [Pa]" in readme
-    cc = compiler.find_compiler()
-    if cc:
-        subprocess.run([cc, *compiler.FLAGS, str(out / "dae.c"), "-o", str(tmp_path / "dae.so"), "-lm"], check=True)
     with pytest.raises(OutputError, match="not empty"):
         export_c_sources(out)
     assert len(paths) == 4
+
+
+@pytest.mark.skipif(compiler.find_compiler() is None, reason="needs a C compiler (gcc or $CC)")
+def test_exported_sources_compile(tmp_path):
+    out = tmp_path / "c"
+    export_c_sources(out)
+    for name in ("dae", "signals"):
+        subprocess.run(
+            [
+                compiler.find_compiler(),
+                *compiler.FLAGS,
+                str(out / f"{name}.c"),
+                "-o",
+                str(tmp_path / f"{name}.so"),
+                "-lm",
+            ],
+            check=True,
+        )
+        assert ca.external(name, str(tmp_path / f"{name}.so")).n_in() == 4

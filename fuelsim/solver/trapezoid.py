@@ -12,22 +12,34 @@ integrated.
 
 from __future__ import annotations
 
+import logging
+from dataclasses import dataclass
+from typing import ClassVar
+
 import casadi as ca
 import numpy as np
 
 from fuelsim.errors import SolverError
-from fuelsim.model.circuit import Circuit
+from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver.base import (
     CONSISTENCY_MAX_ITER,
     NEWTON_ABSTOL,
     NEWTON_SOLVES,
+    Capabilities,
+    Options,
+    Solver,
     Trajectory,
     consistent_pressures,
     initial_guess,
     interval_input,
     map_over_intervals,
+    register,
+    split_samples,
 )
+from fuelsim.solver.compiler import compile_function
+
+log = logging.getLogger(__name__)
 
 # Accept a run only if every Newton solve met its tolerance (with margin) and the state's own
 # dynamics stay slow against the step: |lambda| dt below this bound.
@@ -36,22 +48,22 @@ STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
 
 
-def trapezoid_run_function(circuit: Circuit, newton: str = "plain") -> ca.Function:
+def trapezoid_run_function(model: Model, newton: str = "plain") -> ca.Function:
     """run(xz0, W, P) -> (xz_end, samples, signals, residual), mapped over all 6001 intervals."""
-    nx, nz = circuit.x.numel(), circuit.z.numel()
+    nx, nz = model.x.numel(), model.z.numel()
     dt = SAMPLE_TIME_S
-    consistent = consistent_pressures(circuit, newton)
+    consistent = consistent_pressures(model, newton)
 
     # Implicit trapezoidal step: unknowns (x1, z1) at the interval end, with the interval's input.
     x0, z0, x1, z1 = (ca.SX.sym(n, k) for n, k in (("x0", nx), ("z0", nz), ("x1", nx), ("z1", nz)))
-    w, p = ca.SX.sym("w", 4), circuit.p
-    f0, _ = circuit.dae(x0, z0, interval_input(w, 0), p)
-    f1, g1 = circuit.dae(x1, z1, interval_input(w, dt), p)
+    w, p = ca.SX.sym("w", 4), model.p
+    f0, _ = model.dae(x0, z0, interval_input(w, 0), p)
+    f1, g1 = model.dae(x1, z1, interval_input(w, dt), p)
     residual = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1), g1)
     step_eq = ca.Function("trapezoid", [ca.vertcat(x1, z1), ca.vertcat(x0, z0, w, p)], [residual])
     step_solve = NEWTON_SOLVES[newton](step_eq, NEWTON_ABSTOL, CONSISTENCY_MAX_ITER)
 
-    residual_norm = ca.Function("residual_norm", [circuit.x, circuit.z, circuit.u, p], [ca.norm_inf(circuit.alg)])
+    residual_norm = ca.Function("residual_norm", [model.x, model.z, model.u, p], [ca.norm_inf(model.alg)])
 
     xz = ca.MX.sym("xz", nx + nz)
     wk = ca.MX.sym("w", 4)
@@ -65,34 +77,64 @@ def trapezoid_run_function(circuit: Circuit, newton: str = "plain") -> ca.Functi
     step = ca.Function(
         "trapezoid_step",
         [xz, wk, pm],
-        [end, ca.vertcat(x_start, z_start), circuit.signals(x_start, z_start, u0, pm), diagnostics],
+        [end, ca.vertcat(x_start, z_start), model.signals(x_start, z_start, u0, pm), diagnostics],
         ["xz", "w", "p"],
         ["xz_end", "xz_sample", "y", "diagnostics"],
     )
     return map_over_intervals(step, f"trapezoid_run_{newton}", N_SAMPLES)
 
 
-def stiffness_function(circuit: Circuit) -> ca.Function:
+def stiffness_function(model: Model) -> ca.Function:
     """|lambda| dt of the reduced ODE x' = f(x, z(x)), lambda = f_x - f_z g_z^-1 g_x, at (x, z, u, p)."""
-    xs, zs, us, p = circuit.x, circuit.z, circuit.u, circuit.p
-    ode, alg = circuit.ode, circuit.alg
+    xs, zs, us, p = model.x, model.z, model.u, model.p
+    ode, alg = model.ode, model.alg
     lam = ca.jacobian(ode, xs) - ca.mtimes(ca.jacobian(ode, zs), ca.solve(ca.jacobian(alg, zs), ca.jacobian(alg, xs)))
     return ca.Function("stiffness", [xs, zs, us, p], [ca.fabs(lam) * SAMPLE_TIME_S])
 
 
-class TrapezoidSolver:
-    """Runs the (compiled, when a C compiler is present) trapezoidal run function."""
+@dataclass(frozen=True)
+class TrapezoidOptions(Options):
+    """The fixed-grid trapezoid has no options: its step is the 5 ms output grid, its Newton tolerance fixed."""
+
+    backend: ClassVar[str] = "trapezoid"
+
+
+@register
+class TrapezoidSolver(Solver):
+    """Runs the (compiled, when a C compiler is present) trapezoidal run function.
+
+    `compile=False` keeps both run functions in CasADi's virtual machine (the same numbers, bit for bit).
+    """
 
     name = "trapezoid"
+    version = 1
+    capabilities = Capabilities(compiled=True, differentiable=False, time_varying_parameters=False)
+    options_class = TrapezoidOptions
 
-    def __init__(self, circuit: Circuit, run: ca.Function, robust_run: ca.Function | None = None):
-        self.circuit = circuit
-        self.run = run
-        self.robust_run = robust_run  # same result where plain Newton converges; damped where it did not
-        self.stiffness = stiffness_function(circuit).map(len(range(0, N_SAMPLES, STIFFNESS_EVERY)))
+    def __init__(self, model: Model, options: TrapezoidOptions | None = None, compile: bool = True):
+        super().__init__(model, options or TrapezoidOptions())
+        functions = [trapezoid_run_function(model, newton) for newton in ("plain", "robust")]
+        if compile:
+            functions = [compile_function(f).function for f in functions]
+        self.run, self.robust_run = functions  # the same result where plain Newton converges
+        self.stiffness = stiffness_function(model).map(len(range(0, N_SAMPLES, STIFFNESS_EVERY)))
+
+    @classmethod
+    def attributes(cls, options: TrapezoidOptions) -> dict[str, object]:
+        return {
+            **super().attributes(options),
+            "solver_step_s": SAMPLE_TIME_S,
+            "newton_abstol": NEWTON_ABSTOL,
+            "newton_abstol_units": "g/s (mass balances), bar (orifice drops)",
+        }
+
+    @classmethod
+    def describe(cls, attrs: dict) -> str:
+        step, tol = attrs.get("solver_step_s"), attrs.get("newton_abstol")
+        return f"{super().describe(attrs)}, fixed step {step} s, Newton abstol {tol}"
 
     def _run(self, run: ca.Function, p: np.ndarray, w: np.ndarray):
-        _, samples, signals, residual = run(initial_guess(self.circuit, p), w, p)
+        _, samples, signals, residual = run(initial_guess(self.model, p), w, p)
         samples, signals, residual = np.asarray(samples).T, np.asarray(signals).T, np.asarray(residual).ravel()
         # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
         converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
@@ -102,7 +144,10 @@ class TrapezoidSolver:
         p = np.asarray(p, dtype=float)
         w = inputs.as_matrix()
         samples, signals, residual, bad = self._run(self.run, p, w)
-        if bad.size and self.robust_run is not None:
+        if bad.size:
+            log.info(
+                "trapezoid: plain Newton missed at t = %.3f s; run redone with damped Newton", bad[0] * SAMPLE_TIME_S
+            )
             samples, signals, residual, bad = self._run(self.robust_run, p, w)
         if bad.size:
             t = bad[0] * SAMPLE_TIME_S
@@ -110,10 +155,9 @@ class TrapezoidSolver:
                 f"trapezoid: Newton did not converge at t = {t:.3f} s (residual {residual[bad[0]]:.3g} in g/s "
                 "or bar); use --solver idas"
             )
+        states, unknowns = split_samples(self.model, samples)
         every = slice(0, None, STIFFNESS_EVERY)
-        stiffness = np.asarray(
-            self.stiffness(samples[every, :1].T, samples[every, 1:].T, w[[0, 2]][:, every], p)
-        ).ravel()
+        stiffness = np.asarray(self.stiffness(states[every].T, unknowns[every].T, w[[0, 2]][:, every], p)).ravel()
         stiff = np.flatnonzero(~(stiffness <= STIFFNESS_LIMIT))
         if stiff.size:
             t = stiff[0] * STIFFNESS_EVERY * SAMPLE_TIME_S
@@ -121,4 +165,4 @@ class TrapezoidSolver:
                 f"trapezoid: dynamics too fast for the 5 ms grid at t = {t:.3f} s "
                 f"(|lambda| dt = {stiffness[stiff[0]]:.3g}); use --solver idas"
             )
-        return Trajectory(state=samples[:, :1], algebraic=samples[:, 1:], signals=signals)
+        return Trajectory(state=states, algebraic=unknowns, signals=signals)

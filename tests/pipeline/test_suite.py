@@ -10,10 +10,10 @@ from typer.testing import CliRunner
 
 from fuelsim import api
 from fuelsim.cli import app
-from fuelsim.data_schema import v1
 from fuelsim.errors import OutputError
 from fuelsim.faults.catalogue import FAULTS
-from fuelsim.suite import MANIFEST_NAME, generate_suite, sha256_file
+from fuelsim.io.reader import read_dataset
+from fuelsim.pipeline.suite import MANIFEST_NAME, generate_suite, sha256_file
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def test_suite_has_the_ten_reference_datasets_and_a_verifying_manifest(suite_dir
     for entry, fault in zip(manifest["datasets"], FAULTS, strict=True):
         path = suite_dir / entry["file"]
         assert sha256_file(path) == entry["sha256"] and entry["wall_time_s"] > 0
-        d = v1.read_dataset(path)
+        d = read_dataset(path)
         expected = [0] * 20 if fault.id == 0 else [0] + [fault.id] * 19  # 50 of 1000 healthy, in proportion
         assert (
             list(d.fault_id) == expected
@@ -45,7 +45,7 @@ def test_suite_has_the_ten_reference_datasets_and_a_verifying_manifest(suite_dir
 
 def test_resume_skips_verified_files_and_redoes_a_damaged_one(suite_dir):
     victim = suite_dir / "prv_leakage.h5"
-    original = v1.read_dataset(victim)
+    original = read_dataset(victim)
     with h5py.File(victim, "r+") as f:
         f["params"][0, 0] = 0.5  # damage a value: the checksum no longer matches
     untouched = {p.name: p.stat().st_mtime_ns for p in suite_dir.glob("*.h5") if p != victim}
@@ -53,7 +53,7 @@ def test_resume_skips_verified_files_and_redoes_a_damaged_one(suite_dir):
     after = json.loads((suite_dir / MANIFEST_NAME).read_text())
     assert {p.name: p.stat().st_mtime_ns for p in suite_dir.glob("*.h5") if p != victim} == untouched
     assert sha256_file(victim) == next(e["sha256"] for e in after["datasets"] if e["file"] == victim.name)
-    redone = v1.read_dataset(victim)  # same data again (only the creation time differs)
+    redone = read_dataset(victim)  # same data again (only the creation time differs)
     assert redone.signals.tobytes() == original.signals.tobytes() and (redone.params == original.params).all()
 
 

@@ -6,8 +6,9 @@ import h5py
 import numpy as np
 import pytest
 
-from fuelsim.data_schema import v1
 from fuelsim.errors import OutputError, SchemaError
+from fuelsim.io import schema as v1
+from fuelsim.io.reader import read_dataset
 
 
 def layout(n_samples=11, params=("pump_eta_vol", "injector_area")):
@@ -40,7 +41,7 @@ def write(path, n_runs=3, commit=True, **kw):
 def test_round_trip(tmp_path):
     path = tmp_path / "d.h5"
     signals = write(path)
-    d = v1.read_dataset(path)
+    d = read_dataset(path)
     assert np.array_equal(d.signals, signals)
     assert d.signal_names == ["a", "b", "c"] and d.signal_units == ["Pa", "m^3/s", "1"]
     assert d.fault_name == ["healthy", "pump_leakage", "pump_leakage"] and list(d.fault_id) == [0, 4, 4]
@@ -78,7 +79,7 @@ def test_existing_output_needs_overwrite(tmp_path):
     with pytest.raises(OutputError, match="exists; pass --overwrite"):
         write(path)
     write(path, overwrite=True)
-    assert v1.read_dataset(path).signals.shape == (3, 11, 3)
+    assert read_dataset(path).signals.shape == (3, 11, 3)
 
 
 def test_unwritable_folder(tmp_path):
@@ -106,7 +107,7 @@ def test_malformed_files_are_rejected(tmp_path, damage, message):
     with h5py.File(path, "r+") as f:
         damage(f)
     with pytest.raises(SchemaError, match=message):
-        v1.read_dataset(path)
+        read_dataset(path)
 
 
 def test_truncated_and_foreign_files_are_rejected(tmp_path):
@@ -115,13 +116,13 @@ def test_truncated_and_foreign_files_are_rejected(tmp_path):
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 3])
     with pytest.raises(SchemaError, match="d.h5"):
-        v1.read_dataset(path)
+        read_dataset(path)
     text = tmp_path / "t.h5"
     text.write_text("t,p_Pump\n0,1\n")
     with pytest.raises(SchemaError, match="not a readable HDF5 file"):
-        v1.read_dataset(text)
+        read_dataset(text)
     with pytest.raises(SchemaError, match="no such file"):
-        v1.read_dataset(tmp_path / "missing.h5")
+        read_dataset(tmp_path / "missing.h5")
 
 
 def test_precompressed_chunks_read_back_exactly(tmp_path):
@@ -134,4 +135,4 @@ def test_precompressed_chunks_read_back_exactly(tmp_path):
             assert len(chunk) < signals[i].nbytes + 64
             w.write_run(i, chunk, 0, "healthy", np.ones(7, bool), [0.9, 2.5e-5], i)
         w.commit()
-    assert np.array_equal(v1.read_dataset(path).signals, signals)
+    assert np.array_equal(read_dataset(path).signals, signals)

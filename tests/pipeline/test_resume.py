@@ -13,8 +13,9 @@ import h5py
 import numpy as np
 import pytest
 
-from fuelsim.data_schema import v1
 from fuelsim.errors import OutputError, SchemaError
+from fuelsim.io import schema as v1
+from fuelsim.io.reader import read_dataset
 
 EXE = os.path.join(os.path.dirname(sys.executable), "fuelsim")
 ARGS = ["run", "--fault", "pump_leakage", "--runs", "120", "--healthy-runs", "10", "--seed", "5",
@@ -59,7 +60,7 @@ def test_interrupt_then_resume_gives_the_uninterrupted_data(tmp_path, uninterrup
         assert code == -signal.SIGKILL
     assert not out.exists() and [p.name for p in tmp_path.iterdir()] == [partial.name]
     with pytest.raises(SchemaError, match="incomplete dataset"):
-        v1.read_dataset(partial)
+        read_dataset(partial)
     rejected = fuelsim("validate", str(partial))
     assert rejected.returncode == 1 and "FAIL  schema" in rejected.stdout and "incomplete" in rejected.stdout
     with h5py.File(partial) as f:
@@ -68,7 +69,7 @@ def test_interrupt_then_resume_gives_the_uninterrupted_data(tmp_path, uninterrup
     result = fuelsim(*ARGS, "--out", str(out), "--resume")
     assert result.returncode == 0, result.stderr
     assert [p.name for p in tmp_path.iterdir()] == ["x.h5"]
-    resumed = v1.read_dataset(out)
+    resumed = read_dataset(out)
     assert resumed.attrs["resumed"] == 1 and resumed.attrs["complete"]
     assert resumed.signals.tobytes() == uninterrupted["signals"].tobytes()
     assert np.array_equal(resumed.params, uninterrupted["params"])
@@ -95,7 +96,7 @@ def test_writer_resume_checks(tmp_path):
     assert resumed.committed == 1
     resumed.write_run(1, np.ones((3, 1)), 0, "healthy", np.ones(7, bool), [1.0], 2)
     resumed.commit()
-    assert v1.read_dataset(tmp_path / "d.h5").signals[:, :, 0].tolist() == [[0, 0, 0], [1, 1, 1]]
+    assert read_dataset(tmp_path / "d.h5").signals[:, :, 0].tolist() == [[0, 0, 0], [1, 1, 1]]
     with pytest.raises(KeyboardInterrupt), v1.DatasetWriter(tmp_path / "e.h5", 3, layout, {"n_runs": 3}):
         raise KeyboardInterrupt
     with pytest.raises(OutputError, match="holds 3 runs, not 2"):

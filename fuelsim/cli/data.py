@@ -1,0 +1,76 @@
+"""`fuelsim info`, `fuelsim validate` and `fuelsim export`: look at, check and convert datasets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fuelsim.cli.app import app, cli_errors, progress_bar
+
+
+@app.command()
+@cli_errors
+def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) -> None:
+    """A summary of a dataset: fault, runs, seed, signals, labels and sizes."""
+    from fuelsim import api
+
+    summary = api.dataset_info(path)
+    attrs = summary["attrs"]
+    n_runs, n_samples, _ = summary["shape"]
+    lines = [
+        f"file        {summary['path']} ({summary['file_size_bytes'] / 1e6:.1f} MB)",
+        f"schema      {attrs['schema']} v{attrs['schema_version']}, fuelsim {attrs['fuelsim_version']}, "
+        f"casadi {attrs['casadi_version']}",
+        f"fault       {attrs['fault']} (id {attrs['fault_id']}), healthy runs first: {attrs['healthy_runs']}",
+        f"runs        {n_runs} x {n_samples} samples at {attrs['sample_rate_hz']:g} Hz, seed {attrs['seed']}, "
+        f"noise {attrs['noise']}",
+        "solver      " + api.describe_solver(attrs),
+        "labels      " + ", ".join(f"{k}: {v}" for k, v in summary["runs_per_label"].items()),
+        "signals     " + ", ".join(f"{n} [{u}]" for n, u in summary["signals"]),
+        "parameters  " + ", ".join(f"{n} [{u}]" for n, u in summary["parameters"]),
+        f"created     {attrs['created_utc']} by: {attrs['command_line']}",
+    ]
+    typer.echo("\n".join(lines))
+
+
+@app.command()
+@cli_errors
+def validate(
+    path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
+    manifest: Annotated[
+        Path | None, typer.Option(help="Suite manifest.json (default: the one beside PATH, if any).")
+    ] = None,
+) -> None:
+    """Check a dataset: schema, dtypes, finite values, time grid, labels, mass conservation, manifest.
+
+    Exit code 0 when every check passes, 1 otherwise; the report names each check.
+    """
+    from fuelsim import api
+
+    report = api.validate_dataset(path, manifest=manifest)
+    typer.echo(report.format())
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+@cli_errors
+def export(
+    path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
+    out_file: Annotated[Path, typer.Option("--out", help="Output file.")],
+    fmt: Annotated[str, typer.Option("--format", help="csv (the reference layout) or parquet (long format).")] = "csv",
+    runs: Annotated[str | None, typer.Option(help="Runs to export, a:b (b exclusive) or k (default: all).")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
+) -> None:
+    """Export runs to CSV exactly as the reference files, or to parquet for dataframe users."""
+    from fuelsim import api
+
+    total = api.count_runs(path, runs)
+    with progress_bar(fmt) as bar:
+        task = bar.add_task(fmt, total=total)
+        written = api.export_dataset(
+            path, out_file, fmt, runs=runs, overwrite=overwrite, progress=lambda n: bar.advance(task, n)
+        )
+    typer.echo(f"wrote {written} ({total} runs, {fmt})")

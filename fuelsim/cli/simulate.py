@@ -1,0 +1,134 @@
+"""`fuelsim run` and `fuelsim suite`: simulate datasets."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fuelsim.cli.app import app, cli_errors, ctrl_c_requests_stop, parse_assignments, progress_bar, warn
+from fuelsim.errors import ParameterError
+
+
+def _noise_mode(noise: str, no_noise: bool):
+    from fuelsim.checks import check_choice
+    from fuelsim.model.inputs import NoiseMode
+
+    check_choice("--noise", noise, [m.value for m in NoiseMode])
+    if no_noise and noise not in ("independent", "off"):
+        raise ParameterError(f"--no-noise conflicts with --noise {noise}")
+    return NoiseMode.off if no_noise else NoiseMode(noise)
+
+
+def _execution(jobs: int | None, batch_size: int = 8, executor: str = "processes", scheduler: str | None = None):
+    from fuelsim import api
+    from fuelsim.pipeline.sweep import default_jobs
+
+    return api.Execution(
+        jobs=default_jobs() if jobs is None else jobs, batch_size=batch_size, executor=executor, scheduler=scheduler
+    )
+
+
+def _command_line() -> str:
+    return shlex.join([os.path.basename(sys.argv[0])] + sys.argv[1:])
+
+
+@app.command()
+@cli_errors
+def run(
+    fault: Annotated[str, typer.Option(help="Fault name or id (see `fuelsim faults`).")] = "healthy",
+    runs: Annotated[int, typer.Option(help="Number of runs.")] = 1000,
+    seed: Annotated[int, typer.Option(help="Dataset seed: the same seed gives the same data.")] = 0,
+    out_path: Annotated[Path | None, typer.Option("--out", help="Output HDF5 file (default: data/FAULT.h5).")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Fix a parameter for every run, NAME=VALUE in SI units (repeatable)."),
+    ] = None,
+    noise: Annotated[str, typer.Option(help="Motor noise: independent, legacy or off.")] = "independent",
+    no_noise: Annotated[bool, typer.Option("--no-noise", help="Alias of --noise off.")] = False,
+    healthy_runs: Annotated[
+        int | None, typer.Option(help="Healthy runs before the fault starts (default: 50; all for healthy).")
+    ] = None,
+    solver: Annotated[
+        str, typer.Option(help="trapezoid (compiled fixed-grid, verified against IDAS) or idas (of record).")
+    ] = "trapezoid",
+    rtol: Annotated[float | None, typer.Option(help="IDAS relative tolerance (default: 1e-4).")] = None,
+    atol: Annotated[
+        float | None, typer.Option(help="IDAS absolute tolerance in m^3, bar and g/s (default: 1e-6).")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes (default: all cores).")] = None,
+    batch_size: Annotated[int, typer.Option(help="Runs per batch sent to a worker.")] = 8,
+    executor: Annotated[str, typer.Option(help="processes (this machine) or dask.")] = "processes",
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address (default: a LocalCluster of --jobs workers).")
+    ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
+    resume: Annotated[bool, typer.Option(help="Continue an interrupted run of the same request.")] = False,
+) -> None:
+    """Simulate a dataset of runs and write it as one HDF5 file."""
+    from fuelsim import api
+    from fuelsim.faults.catalogue import get_fault
+
+    tolerances = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
+    request = api.DatasetRequest(
+        fault=get_fault(fault),
+        runs=runs,
+        seed=seed,
+        fixed=parse_assignments(set_ or []),
+        noise=_noise_mode(noise, no_noise),
+        healthy_runs=healthy_runs,
+        solver=api.options_for(solver, **tolerances),
+    )
+    execution = _execution(jobs, batch_size, executor, scheduler)
+    path = out_path or api.default_output_path(request.fault)
+    if request.fault.id != 0 and request.n_healthy == request.runs:
+        warn(f"all {runs} runs are healthy (the fault starts after run {request.n_healthy}); see --healthy-runs")
+    with ctrl_c_requests_stop() as cancelled, progress_bar(request.fault.name) as bar:
+        task = bar.add_task("runs", total=request.runs)
+        written = api.generate_dataset(
+            request,
+            path,
+            overwrite=overwrite,
+            command_line=_command_line(),
+            progress=lambda n: bar.advance(task, n),
+            execution=execution,
+            cancelled=cancelled,
+            resume=resume,
+        )
+    typer.echo(f"wrote {written} ({request.runs} runs, fault {request.fault.name})")
+
+
+@app.command()
+@cli_errors
+def suite(
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder for the ten datasets and manifest.json.")],
+    runs: Annotated[int, typer.Option(help="Runs per dataset.")] = 1000,
+    seed: Annotated[int, typer.Option(help="Suite seed (each dataset derives its own).")] = 0,
+    resume: Annotated[bool, typer.Option(help="Skip finished files (checksums), continue interrupted ones.")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Regenerate into a folder that already holds a suite.")] = False,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes (default: all cores).")] = None,
+) -> None:
+    """The reference benchmark: healthy + nine fault datasets with the reference composition."""
+    from fuelsim import api
+    from fuelsim.faults.catalogue import FAULTS
+    from fuelsim.io.manifest import MANIFEST_NAME
+
+    execution = _execution(jobs)
+    api.DatasetRequest(fault=FAULTS[0], runs=runs, seed=seed)  # validate the numbers before anything starts
+    with ctrl_c_requests_stop() as cancelled, progress_bar("{task.description:26s}", transient=False) as bar:
+        tasks = {f.name: bar.add_task(f.name, total=runs) for f in FAULTS}
+        manifest = api.generate_suite(
+            out_dir,
+            runs=runs,
+            seed=seed,
+            resume=resume,
+            overwrite=overwrite,
+            execution=execution,
+            progress=lambda fault, n, total: bar.advance(tasks[fault.name], n),
+            cancelled=cancelled,
+        )
+    typer.echo(f"wrote {len(manifest['datasets'])} datasets and {Path(out_dir) / MANIFEST_NAME}")

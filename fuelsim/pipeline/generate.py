@@ -1,0 +1,169 @@
+"""One dataset from a request: plan the runs, sweep them, stream them into the HDF5 writer.
+
+A `DatasetRequest` says what to simulate (fault, runs, seed, fixed parameters, noise, solver); an
+`Execution` how (workers, batches, executor), which never changes the data. `generate_dataset`
+writes the file atomically, checkpointing after every batch so an interrupted run can be resumed.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi
+import numpy as np
+
+from fuelsim import __version__
+from fuelsim.checks import check_int
+from fuelsim.errors import ParameterError
+from fuelsim.faults.catalogue import Fault
+from fuelsim.io import schema
+from fuelsim.model import inputs as inp
+from fuelsim.model.circuit import REFERENCE
+from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
+from fuelsim.pipeline.runs import DEFAULT_HEALTHY_RUNS, check_fixed, parameter_units, recorded_parameter_names
+from fuelsim.pipeline.sweep import DEFAULT_BATCH_SIZE, SweepSpec, check_execution, run_sweep
+from fuelsim.solver.backends import DEFAULT_OPTIONS, backend
+from fuelsim.solver.base import Options
+
+MAX_RUNS = 1_000_000
+
+
+@dataclass(frozen=True)
+class DatasetRequest:
+    """What `fuelsim run` asks for, validated on construction."""
+
+    fault: Fault
+    runs: int
+    seed: int = 0
+    fixed: Mapping[str, float] = field(default_factory=dict)
+    noise: inp.NoiseMode = inp.NoiseMode.independent
+    healthy_runs: int | None = None
+    solver: Options = DEFAULT_OPTIONS
+
+    def __post_init__(self):
+        check_int("runs", self.runs, 1, MAX_RUNS)
+        if not (0 <= check_int("seed", self.seed) < 2**63):
+            raise ParameterError(f"seed={self.seed} is out of range [0, 2^63)")
+        if self.healthy_runs is not None:
+            check_int("healthy-runs", self.healthy_runs, 0, self.runs)
+        backend(self.solver.backend)  # a registered back-end
+        object.__setattr__(self, "fixed", check_fixed(self.fixed))
+
+    @property
+    def n_healthy(self) -> int:
+        """Runs before the fault starts: all for `healthy`, else 50 (the reference) unless set."""
+        if self.fault.id == 0:
+            return self.runs
+        return min(self.runs, DEFAULT_HEALTHY_RUNS) if self.healthy_runs is None else self.healthy_runs
+
+    def sweep_spec(self) -> SweepSpec:
+        """The plain description a worker needs to recompute any run of this dataset."""
+        return SweepSpec(
+            dataset_seed=self.seed,
+            fault=self.fault.name,
+            healthy_runs=self.n_healthy,
+            fixed=tuple(self.fixed.items()),
+            noise=self.noise.value,
+            solver=self.solver,
+            parameter_names=recorded_parameter_names(self.fault, self.fixed),
+        )
+
+
+@dataclass(frozen=True)
+class Execution:
+    """How a sweep is executed; never changes the data (see fuelsim.pipeline.sweep)."""
+
+    jobs: int = 1
+    batch_size: int = DEFAULT_BATCH_SIZE
+    executor: str = "processes"
+    scheduler: str | None = None
+
+    def __post_init__(self):
+        check_execution(self.jobs, self.batch_size, self.executor, self.scheduler)
+
+
+def default_output_path(fault: Fault) -> Path:
+    return Path("data") / f"{fault.name}.h5"
+
+
+def dataset_layout(request: DatasetRequest) -> schema.Layout:
+    """The fixed part of the request's file: time grid, signals, labels, parameter columns."""
+    names = recorded_parameter_names(request.fault, request.fixed)
+    return schema.Layout(
+        time_s=inp.time_grid_s(),
+        signal_names=REFERENCE.signal_names,
+        signal_units=REFERENCE.signal_units,
+        uid1=phase_labels(UID1_PHASES),
+        uid2=phase_labels(UID2_PHASES),
+        parameter_names=names,
+        parameter_units=parameter_units(names),
+        health_names=REFERENCE.health_names,
+    )
+
+
+def dataset_attributes(request: DatasetRequest, command_line: str) -> dict[str, object]:
+    """The root attributes of the request's file (docs/data_schema.md section 2)."""
+    return {
+        "fault": request.fault.name,
+        "fault_id": request.fault.id,
+        "n_runs": request.runs,
+        "healthy_runs": request.n_healthy,
+        "seed": request.seed,
+        "noise": request.noise.value,
+        "sample_rate_hz": 1.0 / inp.SAMPLE_TIME_S,
+        "duration_s": inp.DURATION_S,
+        **backend(request.solver.backend).attributes(request.solver),
+        "fixed_parameters": ", ".join(f"{k}={v!r}" for k, v in request.fixed.items()),
+        "fuelsim_version": __version__,
+        "casadi_version": casadi.__version__,
+        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "command_line": command_line,
+    }
+
+
+def generate_dataset(
+    request: DatasetRequest,
+    out: str | os.PathLike,
+    overwrite: bool = False,
+    command_line: str = "",
+    progress: Callable[[int], None] | None = None,
+    execution: Execution = Execution(),
+    cancelled: Callable[[], bool] | None = None,
+    resume: bool = False,
+) -> Path:
+    """Simulate every run of `request` and write the dataset to `out` atomically; returns the path.
+
+    `cancelled` is polled between batches; when it returns True the sweep stops with
+    KeyboardInterrupt; the checkpointed temporary file stays for `resume=True`, which continues an
+    interrupted run of the same request and ends with the same data as an uninterrupted one.
+    """
+    layout, attrs = dataset_layout(request), dataset_attributes(request, command_line)
+    with schema.DatasetWriter(out, request.runs, layout, attrs, overwrite=overwrite, resume=resume) as writer:
+        if progress is not None and writer.committed:
+            progress(writer.committed)
+        for batch in run_sweep(request.sweep_spec(), request.runs, start=writer.committed, **execution.__dict__):
+            _write_batch(writer, batch)
+            if progress is not None:
+                progress(len(batch.chunks))
+            if cancelled is not None and cancelled():
+                raise KeyboardInterrupt
+        return writer.commit()
+
+
+def _write_batch(writer: schema.DatasetWriter, batch) -> None:
+    """Store a batch's runs, then checkpoint: they are on disk and count for a resume."""
+    for k, chunk in enumerate(batch.chunks):
+        writer.write_run(
+            batch.start + k,
+            chunk,
+            batch.fault_ids[k],
+            batch.fault_names[k],
+            batch.health[k],
+            batch.params[k],
+            np.uint64(batch.seeds[k]),
+        )
+    writer.checkpoint(batch.start + len(batch.chunks))

@@ -1,0 +1,27 @@
+"""The registered back-ends, and one place that turns options into a ready solver, reused per process.
+
+Importing this module registers every back-end of fuelsim (`BACKENDS`); `get_solver(options)` builds
+one for the reference circuit once per process and option set (the trapezoid's run function
+compiled and cached on disk, IDAS with its model functions JIT-compiled; both fall back to CasADi's
+virtual machine without a C compiler).
+"""
+
+from __future__ import annotations
+
+import functools
+
+from fuelsim.model.circuit import build_circuit
+from fuelsim.model.declaration import Model
+from fuelsim.solver import idas, trapezoid  # noqa: F401  (each registers its back-end)
+from fuelsim.solver.base import BACKENDS, Options, Solver, backend, options_for
+from fuelsim.solver.trapezoid import TrapezoidOptions
+
+DEFAULT_OPTIONS: Options = TrapezoidOptions()
+
+__all__ = ["BACKENDS", "DEFAULT_OPTIONS", "backend", "get_solver", "options_for"]
+
+
+@functools.lru_cache(maxsize=8)
+def get_solver(options: Options = DEFAULT_OPTIONS, model: Model | None = None) -> Solver:
+    """The back-end `options` configure, for `model` (default: the reference circuit), built once."""
+    return backend(options.backend)(model or build_circuit(), options)
