@@ -1,4 +1,4 @@
-"""Shared fixtures: one IDAS solver per session and a cache of simulated reference cases."""
+"""Shared fixtures: every registered back-end, and a cache of simulated reference cases per back-end."""
 
 from __future__ import annotations
 
@@ -17,8 +17,11 @@ from fuelsim.faults.catalogue import get_fault  # noqa: E402
 from fuelsim.model.circuit import SIGNAL_NAMES  # noqa: E402
 from fuelsim.model.inputs import NoiseMode  # noqa: E402
 from fuelsim.pipeline.runs import plan_run, run_inputs  # noqa: E402
-from fuelsim.solver.backends import get_solver  # noqa: E402
-from fuelsim.solver.idas import IdasOptions
+from fuelsim.solver.backends import (
+    BACKENDS,
+    get_solver,  # noqa: E402
+)
+from fuelsim.solver.base import options_for
 
 # The reference's parameter faults with the values their table uses (F4 at eta_vol = 0.80).
 PARAMETER_FAULTS = {
@@ -31,20 +34,34 @@ PARAMETER_FAULTS = {
 }
 
 
-@functools.lru_cache(maxsize=64)
-def _simulate(fault: str, fixed: tuple, noise: str, seed: int, rtol: float, atol: float):
+BACKEND_NAMES = tuple(BACKENDS)  # every registered back-end: the physics tests run on each
+
+
+@pytest.fixture(params=BACKEND_NAMES)
+def backend(request) -> str:
+    """The name of a registered back-end; tests that take it run once per back-end."""
+    return request.param
+
+
+@functools.lru_cache(maxsize=128)
+def _simulate(fault: str, fixed: tuple, noise: str, seed: int, backend: str, options: tuple):
     plan = plan_run(0, seed, get_fault(fault), 0, dict(fixed), NoiseMode(noise))
-    solver = get_solver(IdasOptions(rtol=rtol, atol=atol))
+    solver = get_solver(options_for(backend, **dict(options)))
     inputs = run_inputs(plan)
     p = np.array(plan.parameters.model_vector())
     trajectory = solver.simulate(p, inputs)
     return plan, inputs, p, trajectory
 
 
-def simulate_case(fault: str = "healthy", noise: str = "off", seed: int = 0, rtol=1e-4, atol=1e-6, **fixed):
-    """(plan, inputs, p, trajectory) of one faulty run with the spec's saved parameters unless overridden."""
+def simulate_case(fault: str = "healthy", noise: str = "off", seed: int = 0, backend: str = "idas", rtol=None,
+                  atol=None, **fixed):  # fmt: skip
+    """(plan, inputs, p, trajectory) of one run of `fault` with the spec's saved parameters unless overridden.
+
+    `backend` picks the back-end (IDAS, the integrator of record, by default); rtol/atol are IDAS options.
+    """
     values = {**SAVED_PARAMETERS, **PARAMETER_FAULTS.get(fault, {}), **fixed}
-    return _simulate(fault, tuple(sorted(values.items())), noise, seed, rtol, atol)
+    options = tuple((k, v) for k, v in (("rtol", rtol), ("atol", atol)) if v is not None)
+    return _simulate(fault, tuple(sorted(values.items())), noise, seed, backend, options)
 
 
 def small_dataset(path, fault="pump_leakage", runs=2, seed=5, healthy_runs=1, jobs=1):
@@ -76,6 +93,6 @@ def column(signals: np.ndarray, name: str) -> np.ndarray:
     return signals[:, SIGNAL_NAMES.index(name)]
 
 
-@pytest.fixture(scope="session")
-def healthy_case():
-    return simulate_case("healthy")
+@pytest.fixture
+def healthy_case(backend):
+    return simulate_case("healthy", backend=backend)

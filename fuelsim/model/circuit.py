@@ -62,6 +62,8 @@ def declare_circuit(b: ModelBuilder) -> None:
     pressure = {"T": p_T, "ATM": p_atm, "P": p_P, "F": p_F, "S": p_S, "C": p_C, "TI": p_TI}
     # One density per node (section 3), shared by every law and sensor that needs it.
     rho = {node: mixture_density(value, prm) for node, value in pressure.items()}
+    for node, value in pressure.items():
+        b.quantity("pressures", node, value)
     for node in ("T", "ATM", "P", "F", "S", "C"):
         b.quantity("densities", node, rho[node])
 

@@ -230,7 +230,13 @@ class ModelBuilder:
     def output(
         self, name: str, unit: str, expression: ca.SX, description: str, sensor: Sensor, section: str = ""
     ) -> None:
-        """Declare a logged output signal and what it measures."""
+        """Declare a logged output signal and what it measures (its nodes and branch declared before it)."""
+        for node in (sensor.node, sensor.reference):
+            if node is not None and node not in self._nodes:
+                raise DeclarationError(f"{self.name}: output {name!r} measures undeclared node {node!r}")
+        if sensor.branch is not None and sensor.branch not in self._branches:
+            raise DeclarationError(f"{self.name}: output {name!r} measures undeclared branch {sensor.branch!r}")
+        self._check_health(f"output {name!r}", sensor.health)
         entry = self._declare("output", Declared(name, unit, description, 1.0, section))
         entry.expression = expression
         self._sensors[name] = sensor
@@ -241,6 +247,22 @@ class ModelBuilder:
         if name in entries:
             raise DeclarationError(f"{self.name}: quantity {group}/{name} declared twice")
         entries[name] = expression
+
+    def expression(self, group: str, name: str) -> ca.SX:
+        """A quantity declared earlier (e.g. `expression("pressures", "TI")`), for extensions to build on."""
+        try:
+            return self._quantities[group][name]
+        except KeyError:
+            known = ", ".join(f"{g}/{n}" for g, entries in self._quantities.items() for n in entries)
+            raise DeclarationError(f"{self.name}: no quantity {group}/{name}; known: {known}") from None
+
+    def variable(self, name: str) -> ca.SX:
+        """The SI expression of a declared state, algebraic unknown or input."""
+        for role in ("state", "algebraic", "input"):
+            if name in self._entries[role]:
+                entry = self._entries[role][name]
+                return entry.symbol * entry.declared.scale if entry.declared.scale != 1.0 else entry.symbol
+        raise DeclarationError(f"{self.name}: no variable {name!r}")
 
     # -- topology -------------------------------------------------------------------------------
 
@@ -305,13 +327,6 @@ class ModelBuilder:
                 f"{self.name}: {len(equations)} algebraic equations for {len(unknowns)} unknowns "
                 f"({', '.join(equations)} / {', '.join(unknowns)})"
             )
-        for name, sensor in self._sensors.items():
-            for node in (sensor.node, sensor.reference):
-                if node is not None and node not in self._nodes:
-                    raise DeclarationError(f"{self.name}: output {name!r} measures undeclared node {node!r}")
-            if sensor.branch is not None and sensor.branch not in self._branches:
-                raise DeclarationError(f"{self.name}: output {name!r} measures undeclared branch {sensor.branch!r}")
-            self._check_health(f"output {name!r}", sensor.health)
 
     def build(self) -> Model:
         """Check the declaration and freeze it into a `Model` (DeclarationError if it is inconsistent)."""

@@ -205,3 +205,23 @@ class ParameterSet(Mapping[str, float]):
 
 
 DEFAULTS = ParameterSet()
+
+
+def markdown_table() -> str:
+    """The registry as the Markdown table of docs/model.md section 4, one block of rows per group.
+
+    The docs carry this table verbatim (a test holds them equal); `python -m fuelsim.model.parameters`
+    prints it after a registry change.
+    """
+    rows = ["| group | name | unit | default | range | drawn | meaning | § |", "|---|---|---|---|---|---|---|---|"]
+    for group in GROUPS:
+        for p in group.parameters:
+            rows.append(
+                f"| {group.name} | `{p.name}` | {p.unit} | {p.default:g} | {p.lower:g} … {p.upper:g} | "
+                f"{'yes' if p.drawn else ''} | {p.description} | {p.section} |"
+            )
+    return "\n".join(rows) + "\n"
+
+
+if __name__ == "__main__":
+    print(markdown_table(), end="")

@@ -30,13 +30,13 @@ SIGNATURES = {
 }  # fmt: skip
 
 
-def plateau_means(fault, noise="off"):
-    return simulate_case(fault, noise=noise)[3].signals[PLATEAU].mean(axis=0)
+def plateau_means(fault, backend, noise="off"):
+    return simulate_case(fault, noise=noise, backend=backend)[3].signals[PLATEAU].mean(axis=0)
 
 
 @pytest.mark.parametrize("fault", sorted(SIGNATURES))
-def test_parameter_fault_signature(fault):
-    healthy, faulty = plateau_means("healthy"), plateau_means(fault)
+def test_parameter_fault_signature(fault, backend):
+    healthy, faulty = plateau_means("healthy", backend), plateau_means(fault, backend)
     shift = dict(zip(SIGNAL_NAMES, faulty / healthy - 1, strict=True))
     for signal, (low, high) in SIGNATURES[fault].items():
         assert low <= shift[signal] <= high, f"{fault}: {signal} shifted by {shift[signal]:+.4f}"

@@ -52,3 +52,14 @@ def test_parameter_sets_are_immutable_and_copy_on_change():
 def test_bad_values_name_the_value_and_range(overrides, message):
     with pytest.raises(ParameterError, match=message):
         ParameterSet(overrides)
+
+
+def test_the_docs_parameter_table_is_the_registry():
+    from pathlib import Path
+
+    from fuelsim.model.parameters import markdown_table
+
+    docs = (Path(__file__).parents[2] / "docs" / "model.md").read_text(encoding="utf-8")
+    start = docs.index("<!-- parameter table:")
+    table = docs[docs.index("\n", start) + 1 : docs.index("<!-- end of parameter table -->")]
+    assert table == markdown_table(), "regenerate with: python -m fuelsim.model.parameters"

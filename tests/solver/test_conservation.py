@@ -1,4 +1,4 @@
-"""Mass conservation at every sample and sensor/density consistency (model.md sections 4.10, 6.2)."""
+"""Mass conservation at every sample and sensor/density consistency, on every back-end (model.md 4.10, 6.2)."""
 
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ def branch_flows(case):
 
 
 @pytest.mark.parametrize(("fault", "noise"), CASES)
-def test_node_mass_balances_hold_at_every_sample(fault, noise):
-    m, _ = branch_flows(simulate_case(fault, noise=noise, seed=3))
+def test_node_mass_balances_hold_at_every_sample(fault, noise, backend):
+    m, _ = branch_flows(simulate_case(fault, noise=noise, seed=3, backend=backend))
     scale = np.max(np.abs(m["pump"]))  # kg/s, ~1.9 when running
     # Node P: the pump feeds bypass, relief valve and FMU.
     np.testing.assert_allclose(m["pump"], m["bypass"] + m["prv"] + m["fmu"], rtol=0, atol=1e-9 * scale)
@@ -33,8 +33,8 @@ def test_node_mass_balances_hold_at_every_sample(fault, noise):
 
 
 @pytest.mark.parametrize(("fault", "noise"), CASES)
-def test_each_flow_sensor_reads_mass_flow_over_its_local_density(fault, noise):
-    case = simulate_case(fault, noise=noise, seed=3)
+def test_each_flow_sensor_reads_mass_flow_over_its_local_density(fault, noise, backend):
+    case = simulate_case(fault, noise=noise, seed=3, backend=backend)
     m, rho = branch_flows(case)
     rho_T, rho_atm, rho_P, rho_F, rho_S, rho_C = rho.T
     y = case[3].signals

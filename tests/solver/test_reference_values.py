@@ -1,4 +1,4 @@
-"""The IDAS-integrated run against the spec's check values (model.md sections 6.3 and 9)."""
+"""Every back-end against the spec's check values (model.md sections 6.3 and 9)."""
 
 from __future__ import annotations
 
@@ -38,8 +38,8 @@ def named(row) -> dict[str, float]:
 
 
 @pytest.mark.parametrize("theta", [0.2, 0.9, 0.3])
-def test_healthy_plateaus_match_table_a(theta):
-    _, _, _, trajectory = simulate_case("healthy")
+def test_healthy_plateaus_match_table_a(theta, backend):
+    _, _, _, trajectory = simulate_case("healthy", backend=backend)
     y = sample(trajectory, PLATEAU_TIMES_S[theta])
     values = dict(zip(COLUMNS, y, strict=False))
     assert_matches(values, named(TABLE_A[theta]))
@@ -48,8 +48,8 @@ def test_healthy_plateaus_match_table_a(theta):
 
 
 @pytest.mark.parametrize("fault", sorted(PARAMETER_FAULTS))
-def test_fault_plateau_at_throttle_02_matches_table_c(fault):
-    _, _, _, trajectory = simulate_case(fault)
+def test_fault_plateau_at_throttle_02_matches_table_c(fault, backend):
+    _, _, _, trajectory = simulate_case(fault, backend=backend)
     values = dict(zip(COLUMNS, sample(trajectory, 10.0), strict=False))
     expected = named(TABLE_C[fault])
     if fault == "pump_leakage":
@@ -59,8 +59,8 @@ def test_fault_plateau_at_throttle_02_matches_table_c(fault):
 
 
 @pytest.mark.parametrize(("fault", "theta"), sorted(TABLE_C_OTHER))
-def test_fault_plateaus_at_other_throttles_match_table_c(fault, theta):
-    _, _, _, trajectory = simulate_case(fault)
+def test_fault_plateaus_at_other_throttles_match_table_c(fault, theta, backend):
+    _, _, _, trajectory = simulate_case(fault, backend=backend)
     values = dict(zip(COLUMNS, sample(trajectory, PLATEAU_TIMES_S[theta]), strict=False))
     expected = dict(zip(TABLE_C_OTHER_COLUMNS, TABLE_C_OTHER[(fault, theta)], strict=True))
     if fault == "pump_leakage":
