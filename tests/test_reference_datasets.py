@@ -1,10 +1,12 @@
 """The reference datasets keep their contents: checksums of /signals, /params, the labels and the seeds.
 
-The checksums (tests/data/reference_checksums.json) were recorded before the restructuring of issue 7:
-the ten suite files of suite seed 0 at 20 runs with the default back-end, and two IDAS runs per
-fault with the same dataset seeds. Moving code around must not change a single bit of the data; a
-change of the numerics comes with a new solver version, new checksums here, and stays within the
-accuracy bound of tests/solver/test_trapezoid.py.
+tests/data/reference_checksums.json holds, per back-end and solver version, the digests of the ten
+suite files of suite seed 0 at 20 runs with the default back-end, and of two IDAS runs per fault with
+the same dataset seeds. The version-1 digests were recorded before the restructuring of issue 7,
+which changed no bit of them; version 2 (one Newton solve per interval, the density law through
+exp/log) changed the numbers, and the tests below hold version 2 within 1e-6 (trapezoid) and 1e-12
+(IDAS) of version 1's values. Any further change of the numerics needs a new solver version, new
+digests here, and the accuracy bound of tests/solver/test_trapezoid.py.
 """
 
 from __future__ import annotations
@@ -20,9 +22,13 @@ import pytest
 from fuelsim import api
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.pipeline.suite import dataset_seed, generate_suite
+from fuelsim.solver.backends import backend
 from fuelsim.solver.idas import IdasOptions
 
-RECORDED = json.loads((Path(__file__).parent / "data" / "reference_checksums.json").read_text())
+DATA = Path(__file__).parent / "data"
+RECORDED = json.loads((DATA / "reference_checksums.json").read_text())
+PREVIOUS = json.loads((DATA / "trapezoid_v1_samples.json").read_text())
+PREVIOUS_IDAS = json.loads((DATA / "idas_v1_samples.json").read_text())
 CONTENT = ("signals", "params", "labels/fault_id", "labels/fault_name", "labels/health", "labels/UID1", "labels/UID2",
            "runs/seed")  # fmt: skip
 
@@ -47,9 +53,13 @@ def trapezoid_suite(tmp_path_factory):
     return folder
 
 
+def recorded(name: str, fault: str) -> dict:
+    return RECORDED[name][f"v{backend(name).version}"][fault]
+
+
 @pytest.mark.parametrize("fault", [f.name for f in FAULTS])
 def test_default_back_end_reproduces_the_recorded_suite(trapezoid_suite, fault):
-    assert digests(trapezoid_suite / f"{fault}.h5") == RECORDED["trapezoid"][fault]
+    assert digests(trapezoid_suite / f"{fault}.h5") == recorded("trapezoid", fault)
 
 
 @pytest.mark.parametrize("fault", FAULTS, ids=[f.name for f in FAULTS])
@@ -62,10 +72,17 @@ def test_idas_reproduces_the_recorded_runs(tmp_path, fault):
         solver=IdasOptions(),
     )
     path = api.generate_dataset(request, tmp_path / f"{fault.name}.h5")
-    assert digests(path) == RECORDED["idas"][fault.name]
+    assert digests(path) == recorded("idas", fault.name)
+    with h5py.File(path) as f:
+        y = f["signals"][PREVIOUS_IDAS["run"]][PREVIOUS_IDAS["sample_index"]]
+    assert worst_relative(y, PREVIOUS_IDAS["values"][fault.name]) <= 1e-12
 
 
-PREVIOUS = json.loads((Path(__file__).parent / "data" / "trapezoid_v1_samples.json").read_text())
+def worst_relative(y: np.ndarray, before) -> float:
+    """Largest relative difference per sample, with a floor of 1e-6 of each signal's range (zero crossings)."""
+    before = np.array(before)
+    floor = 1e-6 * np.maximum(np.abs(before).max(axis=0), 1e-300)
+    return float((np.abs(y - before) / np.maximum(np.abs(before), floor)).max())
 
 
 @pytest.mark.parametrize("fault", [f.name for f in FAULTS])
@@ -73,7 +90,4 @@ def test_default_back_end_stays_within_1e6_of_its_first_version(trapezoid_suite,
     # Run 1 (faulty) of each suite file, sampled as the first trapezoid version wrote it.
     with h5py.File(trapezoid_suite / f"{fault}.h5") as f:
         y = f["signals"][PREVIOUS["run"]][PREVIOUS["sample_index"]]
-    before = np.array(PREVIOUS["values"][fault])
-    floor = 1e-6 * np.maximum(np.abs(before).max(axis=0), 1e-300)  # signals that cross zero
-    relative = np.abs(y - before) / np.maximum(np.abs(before), floor)
-    assert relative.max() <= 1e-6, f"worst {relative.max():.2e} at signal {relative.max(axis=0).argmax()}"
+    assert worst_relative(y, PREVIOUS["values"][fault]) <= 1e-6

@@ -16,5 +16,7 @@ def mixture_density(pressure_pa, prm):
     a = prm["air_fraction"] / (1 - prm["air_fraction"])
     numerator = prm["liquid_density"] + a * prm["air_density"]
     liquid = ca.exp(-(p - p0) / prm["bulk_modulus"])
-    air = a * (p0 / p) ** (1 / prm["air_polytropic_index"])
+    # (p0/p)^(1/n) as exp(ln(p0/p)/n): its derivative reuses the exponential, where pow's needs a
+    # second pow; the density is the costliest part of every Newton iteration.
+    air = a * ca.exp(ca.log(p0 / p) / prm["air_polytropic_index"])
     return numerator / (liquid + air)

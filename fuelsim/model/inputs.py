@@ -122,8 +122,15 @@ class InputTrajectory:
     throttle_slope_1_s: np.ndarray
 
     def as_matrix(self) -> np.ndarray:
-        """(4, n_samples) matrix: the rows the solver's interval map consumes."""
+        """(4, n_samples) matrix: value and slope of each input per interval (IDAS's interval map)."""
         return np.vstack([self.speed_rad_s, self.speed_slope_rad_s2, self.throttle, self.throttle_slope_1_s])
+
+    def at_samples(self) -> np.ndarray:
+        """(n_samples, 4) C-ordered: at each grid point the model's inputs (motor speed, throttle) just
+        after it, then their jump there: the value just before minus the value just after (0 at t = 0)."""
+        after = np.column_stack([self.speed_rad_s, self.throttle])
+        before = after[:-1] + SAMPLE_TIME_S * np.column_stack([self.speed_slope_rad_s2, self.throttle_slope_1_s])[:-1]
+        return np.column_stack([after, np.vstack([np.zeros((1, 2)), before - after[1:]])])
 
 
 def _secant_slopes(values: np.ndarray) -> np.ndarray:

@@ -72,7 +72,7 @@ class IdasSolver(Solver):
     """
 
     name = "idas"
-    version = 1
+    version = 2  # 2: the mixture density through exp/log (rounding-level changes, below 1e-12)
     capabilities = Capabilities(compiled=False, differentiable=False, time_varying_parameters=False)
     options_class = IdasOptions
 

@@ -1,13 +1,17 @@
-"""Code-generatable Newton solves: plain `fast_newton`, or the same with a damped fallback.
+"""Code-generatable Newton solves (docs/model.md section 6.4).
 
-CasADi's `fast_newton` is plain Newton. Across a check-valve opening from a closed-valve guess it can
-fall into a 2-cycle (the closed-side tangent overshoots to a wide-open state and back; seen once in
-~300 noisy runs). The robust solve runs `fast_newton` first and, only where its result misses the
-tolerance, redoes it from the same guess with damped Newton: each iteration takes the largest of the
-steps 1, 1/2, ..., 1/32 that lowers the residual's infinity norm, which breaks such cycles. Where
-`fast_newton` converges both give the same bits. The fallback is a CasADi conditional (it generates
-to C), but the conditional doubles the cost of every call, so solvers use the plain solve and redo
-a run with the robust one only when a sample did not converge.
+`newton_chain` is the fast path of the trapezoid: a few Newton steps from a predicted guess, each
+with its linear solve generated for the Jacobian's sparsity and each followed by a check that also
+yields what the caller needs at the solution. Only when those steps do not converge does a
+rootfinder take over: `plain_newton` (CasADi's `fast_newton`) or `robust_newton`.
+
+Plain Newton has no globalisation. Across a check-valve opening from a closed-valve guess it can fall
+into a 2-cycle (the closed-side tangent overshoots to a wide-open state and back; in about 2 % of
+noisy runs, at one or two samples). The robust solve runs `fast_newton` first and, only where its
+result misses the tolerance, redoes it from the same guess with damped Newton: each iteration takes
+the largest of the steps 1, 1/2, ..., 1/32 that lowers the residual's infinity norm, which breaks
+such cycles. Where `fast_newton` converges both give the same bits. Both are CasADi conditionals,
+so nothing of a fallback is evaluated where the fast path converges.
 """
 
 from __future__ import annotations
@@ -34,7 +38,8 @@ def damped_newton_step(residual: ca.Function) -> ca.Function:
 
 def plain_newton(residual: ca.Function, abstol: float, max_iter: int) -> ca.Function:
     """(z_guess, par) -> z by CasADi's fast_newton (no convergence guarantee: check the residual)."""
-    return ca.rootfinder(f"{residual.name()}_newton", "fast_newton", residual, {"abstol": abstol, "max_iter": max_iter})
+    options = {"abstol": abstol, "max_iter": max_iter, "error_on_fail": False}  # the caller checks the residual
+    return ca.rootfinder(f"{residual.name()}_newton", "fast_newton", residual, options)
 
 
 def robust_newton(residual: ca.Function, abstol: float, max_iter: int) -> ca.Function:
@@ -55,3 +60,34 @@ def robust_newton(residual: ca.Function, abstol: float, max_iter: int) -> ca.Fun
     converged = norm(z_fast, par) <= abstol
     z = ca.if_else(converged, z_fast, damped(guess, par), True)  # short-circuit: fallback only if needed
     return ca.Function(f"{residual.name()}_solve", [guess, par], [z])
+
+
+def newton_chain(step: ca.Function, check: ca.Function, fallback: ca.Function, levels: int) -> ca.Function:
+    """(v_guess, q, jump, c0, e) -> (v, P, outputs of check...): Newton steps, each followed by a check.
+
+    `step(v, q, jump, e)` -> (next iterate, P, c) and `check(v, q, c, e)` -> (converged, outputs...)
+    are SX functions: the linear solve inside `step` is generated for the Jacobian's sparsity
+    (straight-line code, no sparse QR at run time), `c` is a term of the residual that `step` sets
+    and `check` holds fixed, and `check` evaluates the residual together with what the caller needs
+    at the solution (derivative, signals), so a converged iterate costs no extra evaluation. After
+    `levels` steps without convergence, `fallback(v, [q; c; e])` (a rootfinder) takes over from the
+    last iterate with the last c (`c0` if no step was taken). At least one step is always taken.
+    Each level is a CasADi conditional whose untaken branch is never evaluated.
+    """
+    v, q, jump, e = (ca.MX.sym(n, step.sparsity_in(i)) for i, n in enumerate(("v", "q", "jump", "e")))
+    c = ca.MX.sym("c", step.sparsity_out(2))
+    p_sym = ca.MX.sym("P", step.sparsity_out(1))
+    outs = [ca.MX.sym(f"o{i}", check.sparsity_out(i + 1)) for i in range(check.n_out() - 1)]
+    args = [v, q, jump, c, e]
+
+    v_root = fallback(v, ca.vertcat(q, c, e))
+    p_root = step(v_root, q, jump, e)[1]
+    chain = ca.Function("newton_fallback", args, [v_root, p_root, *check(v_root, q, c, e)[1:]])
+    keep = ca.Function("newton_keep", [*args, p_sym, *outs], [v, p_sym, *outs])
+    for k in reversed(range(levels)):
+        go_on = ca.Function(f"newton_on{k}", [*args, p_sym, *outs], chain(*args))
+        switch = ca.Function.if_else(f"newton_switch{k}", keep, go_on)
+        v_new, p_new, c_new = step(v, q, jump, e)
+        done, *checked = check(v_new, q, c_new, e)
+        chain = ca.Function(f"newton_level{k}", args, switch(done, v_new, q, jump, c_new, e, p_new, *checked))
+    return chain

@@ -30,14 +30,12 @@ from fuelsim.solver.base import (
     Options,
     Solver,
     Trajectory,
-    consistent_pressures,
     initial_guess,
-    interval_input,
-    map_over_intervals,
     register,
     split_samples,
 )
 from fuelsim.solver.compiler import compile_function
+from fuelsim.solver.newton import newton_chain
 
 log = logging.getLogger(__name__)
 
@@ -46,50 +44,95 @@ log = logging.getLogger(__name__)
 RESIDUAL_LIMIT = 1e3 * NEWTON_ABSTOL
 STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
+NEWTON_LEVELS = 6  # Newton steps tried before the general solve takes over (one suffices in almost every interval)
 
 
-def trapezoid_run_function(model: Model, newton: str = "plain") -> ca.Function:
-    """run(xz0, W, P) -> (xz_end, samples, signals, residual), mapped over all 6001 intervals."""
-    nx, nz = model.x.numel(), model.z.numel()
+def _hoisted(model: Model, expressions: list[ca.SX]) -> tuple[list[ca.SX], ca.SX, ca.Function]:
+    """`expressions` with every subexpression that depends on p alone replaced by a symbol of e, and
+    pre(p) -> e that computes them once per run instead of at every Newton iteration."""
+    rewritten, symbols, parametric = ca.extract_parametric(ca.cse(expressions), model.p, {"extract_trivial": True})
+    e = ca.vertcat(*symbols)
+    return rewritten, e, ca.Function("parametric", [model.p], [ca.vertcat(*parametric)], ["p"], ["e"])
+
+
+def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES) -> ca.Function:
+    """run(xz0, U, P) -> (samples, y, residual) over `n_samples` grid points, as one CasADi function.
+
+    xz0 = [x(0); z guess]; U = per grid point the inputs just after it and their jump there (one
+    column per sample, `InputTrajectory.at_samples`); P = p. Sample 0 is the network solved for z at
+    x(0); each later sample k+1 is one Newton solve, in v = (x_k+1, z_k+1), of the network with the
+    input just after t_k+1 together with the trapezoidal rule for x, whose end derivative is taken
+    just before the input's jump (docs/model.md section 6.4). residual is max|g| of each sample.
+    """
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     dt = SAMPLE_TIME_S
-    consistent = consistent_pressures(model, newton)
-
-    # Implicit trapezoidal step: unknowns (x1, z1) at the interval end, with the interval's input.
-    x0, z0, x1, z1 = (ca.SX.sym(n, k) for n, k in (("x0", nx), ("z0", nz), ("x1", nx), ("z1", nz)))
-    w, p = ca.SX.sym("w", 4), model.p
-    f0, _ = model.dae(x0, z0, interval_input(w, 0), p)
-    f1, g1 = model.dae(x1, z1, interval_input(w, dt), p)
-    residual = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1), g1)
-    step_eq = ca.Function("trapezoid", [ca.vertcat(x1, z1), ca.vertcat(x0, z0, w, p)], [residual])
-    step_solve = NEWTON_SOLVES[newton](step_eq, NEWTON_ABSTOL, CONSISTENCY_MAX_ITER)
-
-    residual_norm = ca.Function("residual_norm", [model.x, model.z, model.u, p], [ca.norm_inf(model.alg)])
-
-    xz = ca.MX.sym("xz", nx + nz)
-    wk = ca.MX.sym("w", 4)
-    pm = ca.MX.sym("p", p.numel())
-    x_start, z_guess = xz[:nx], xz[nx:]
-    u0 = wk[[0, 2]]
-    z_start = consistent(z_guess, ca.vertcat(x_start, u0, pm))
-    guess = ca.vertcat(x_start, z_start)
-    end = step_solve(guess, ca.vertcat(x_start, z_start, wk, pm))
-    diagnostics = residual_norm(x_start, z_start, u0, pm)
-    step = ca.Function(
-        "trapezoid_step",
-        [xz, wk, pm],
-        [end, ca.vertcat(x_start, z_start), model.signals(x_start, z_start, u0, pm), diagnostics],
-        ["xz", "w", "p"],
-        ["xz_end", "xz_sample", "y", "diagnostics"],
+    x0, f0, c = ca.SX.sym("x0", nx), ca.SX.sym("f0", nx), ca.SX.sym("c", nx)
+    x1, z1, u1, jump = ca.SX.sym("x1", nx), ca.SX.sym("z1", nz), ca.SX.sym("u1", nu), ca.SX.sym("jump", nu)
+    f1, g1 = model.dae(x1, z1, u1, model.p)
+    # c: f just before the jump minus f just after it, to first order (set by `step`, frozen in the residual).
+    trap = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1 + c), g1)
+    y1 = model.signals(x1, z1, u1, model.p)
+    (trap, g, f1e, y1e, gnorm), e, parametric = _hoisted(model, [trap, g1, f1, y1, ca.norm_inf(g1)])
+    v, q = ca.vertcat(x1, z1), ca.vertcat(x0, f0, u1)  # the unknowns, and what changes between intervals
+    jac_v, jac_u = ca.jacobian(trap, v), ca.jacobian(trap, u1)
+    predictor = ca.solve(jac_v, jac_u)  # P: v moves by -P du when the input does
+    # The x-row of the Jacobians holds f's derivatives: d(x-row)/dv = [1 0 ...] - dt/2 f_v, d/du1 = -dt/2 f_u.
+    f_v, f_u = -2 / dt * (jac_v[:nx, :] - ca.DM.eye(nx + nz)[:nx, :]), -2 / dt * jac_u[:nx, :]
+    jump_term = ca.mtimes(f_u - ca.mtimes(f_v, predictor), jump)  # total df/du along the network
+    trap_c = ca.substitute(trap, c, jump_term)
+    step = ca.Function("trapezoid_step", [v, q, jump, e], ca.cse([v - ca.solve(jac_v, trap_c), predictor, jump_term]))
+    # At an iterate: converged?, and the derivative, signals and residual max|g| of the sample.
+    check = ca.Function("trapezoid_check", [v, q, c, e], ca.cse([ca.norm_inf(trap) <= NEWTON_ABSTOL, f1e, y1e, gnorm]))
+    equations = ca.Function("trapezoid", [v, ca.vertcat(q, c, e)], [trap])
+    fallback = NEWTON_SOLVES[newton_name](equations, NEWTON_ABSTOL, CONSISTENCY_MAX_ITER)
+    solve = newton_chain(step, check, fallback, NEWTON_LEVELS)
+    first = NEWTON_SOLVES[newton_name](
+        ca.Function("consistent", [z1, ca.vertcat(x1, u1, e)], [g]), NEWTON_ABSTOL, CONSISTENCY_MAX_ITER
     )
-    return map_over_intervals(step, f"trapezoid_run_{newton}", N_SAMPLES)
+    sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
+
+    # One interval: predict v from the last sample's P and the input change, solve, return the sample
+    # and the new state [v; f; u; P] (x moves by dt f, which the first Newton step takes exactly).
+    nv = nx + nz
+    state = ca.MX.sym("state", nv + nx + nu + nv * nu)
+    uk, em = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", e.numel())
+    v_k, f_k = state[:nv], state[nv : nv + nx]
+    u_k, p_k = state[nv + nx : nv + nx + nu], ca.reshape(state[nv + nx + nu :], nv, nu)
+    v_guess = v_k - ca.mtimes(p_k, uk[:nu] - u_k)
+    v_next, p_next, f_next, y_next, r_next = solve(
+        v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu]), uk[nu:], ca.DM.zeros(nx), em
+    )
+    interval = ca.Function(
+        "interval", [state, uk, em], [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next)), v_next, y_next, r_next]
+    )
+    chained = interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
+
+    xz0, u_all, p = ca.MX.sym("xz0", nv), ca.MX.sym("U", 2 * nu, n_samples), ca.MX.sym("p", model.p.numel())
+    ev = parametric(p)
+    u_first = u_all[:nu, 0]
+    z_first = first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
+    f_first, y_first, r_first = sample(xz0[:nx], z_first, u_first, ev)
+    start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(nv * nu))
+    _, samples, y, r = chained(start, u_all[:, 1:], ca.repmat(ev, 1, n_samples - 1))
+    return ca.Function(
+        f"trapezoid_run_{newton_name}",
+        [xz0, u_all, p],
+        [ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples), ca.horzcat(y_first, y), ca.horzcat(r_first, r)],
+        ["xz0", "U", "p"],
+        ["samples", "y", "residual"],
+    )
 
 
-def stiffness_function(model: Model) -> ca.Function:
-    """|lambda| dt of the reduced ODE x' = f(x, z(x)), lambda = f_x - f_z g_z^-1 g_x, at (x, z, u, p)."""
+def stiffness_function(model: Model, n_points: int) -> ca.Function:
+    """|lambda| dt of the reduced ODE x' = f(x, z(x)) at n_points samples: (X, Z, U, p) -> 1 x n_points.
+
+    lambda = f_x - f_z g_z^-1 g_x; for several states the row-sum norm, which bounds every eigenvalue.
+    """
     xs, zs, us, p = model.x, model.z, model.u, model.p
     ode, alg = model.ode, model.alg
     lam = ca.jacobian(ode, xs) - ca.mtimes(ca.jacobian(ode, zs), ca.solve(ca.jacobian(alg, zs), ca.jacobian(alg, xs)))
-    return ca.Function("stiffness", [xs, zs, us, p], [ca.fabs(lam) * SAMPLE_TIME_S])
+    one = ca.Function("stiffness", [xs, zs, us, p], [ca.mmax(ca.sum2(ca.fabs(lam))) * SAMPLE_TIME_S])
+    return one.map("stiffness_map", "serial", n_points, [3], [])
 
 
 @dataclass(frozen=True)
@@ -99,25 +142,53 @@ class TrapezoidOptions(Options):
     backend: ClassVar[str] = "trapezoid"
 
 
+def evaluate(function: ca.Function, *args: np.ndarray) -> list[np.ndarray]:
+    """Call `function` on float64 arrays through CasADi's buffer interface (no DM conversions).
+
+    Each argument and result is dense; a (rows x columns) CasADi matrix is a C-ordered numpy array of
+    shape (columns, rows), i.e. one row per sample, and a row or column vector a flat array. A new
+    buffer per call keeps this thread-safe.
+    """
+    buffer, call = function.buffer()
+    inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in args]
+    for i, a in enumerate(inputs):
+        if a.size != function.nnz_in(i):
+            expected = function.nnz_in(i)
+            raise ValueError(f"{function.name()} input {function.name_in(i)}: {a.size} values, expected {expected}")
+        buffer.set_arg(i, memoryview(a))
+    outputs = []
+    for i in range(function.n_out()):
+        rows, columns = function.size_out(i)
+        out = np.empty((columns, rows) if min(rows, columns) > 1 else rows * columns)
+        buffer.set_res(i, memoryview(out))
+        outputs.append(out)
+    call()
+    if buffer.ret() != 0:
+        raise SolverError(f"{function.name()} failed (CasADi returned {buffer.ret()})")
+    return outputs
+
+
 @register
 class TrapezoidSolver(Solver):
     """Runs the (compiled, when a C compiler is present) trapezoidal run function.
 
-    `compile=False` keeps both run functions in CasADi's virtual machine (the same numbers, bit for bit).
+    `compile=False` keeps every function in CasADi's virtual machine (the same numbers, bit for bit).
     """
 
     name = "trapezoid"
-    version = 1
+    version = 2  # 2: one Newton solve per interval, parametric terms hoisted (docs/model.md 6.4)
     capabilities = Capabilities(compiled=True, differentiable=False, time_varying_parameters=False)
     options_class = TrapezoidOptions
 
     def __init__(self, model: Model, options: TrapezoidOptions | None = None, compile: bool = True):
         super().__init__(model, options or TrapezoidOptions())
-        functions = [trapezoid_run_function(model, newton) for newton in ("plain", "robust")]
+        functions = [
+            trapezoid_run_function(model),
+            stiffness_function(model, len(range(0, N_SAMPLES, STIFFNESS_EVERY))),
+        ]
         if compile:
             functions = [compile_function(f).function for f in functions]
-        self.run, self.robust_run = functions  # the same result where plain Newton converges
-        self.stiffness = stiffness_function(model).map(len(range(0, N_SAMPLES, STIFFNESS_EVERY)))
+        self.run, self.stiffness = functions
 
     @classmethod
     def attributes(cls, options: TrapezoidOptions) -> dict[str, object]:
@@ -133,22 +204,16 @@ class TrapezoidSolver(Solver):
         step, tol = attrs.get("solver_step_s"), attrs.get("newton_abstol")
         return f"{super().describe(attrs)}, fixed step {step} s, Newton abstol {tol}"
 
-    def _run(self, run: ca.Function, p: np.ndarray, w: np.ndarray):
-        _, samples, signals, residual = run(initial_guess(self.model, p), w, p)
-        samples, signals, residual = np.asarray(samples).T, np.asarray(signals).T, np.asarray(residual).ravel()
+    def _run(self, run: ca.Function, p: np.ndarray, u: np.ndarray):
+        samples, signals, residual = evaluate(run, initial_guess(self.model, p), u, p)
         # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
         converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
         return samples, signals, residual, np.flatnonzero(~converged)
 
     def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
         p = np.asarray(p, dtype=float)
-        w = inputs.as_matrix()
-        samples, signals, residual, bad = self._run(self.run, p, w)
-        if bad.size:
-            log.info(
-                "trapezoid: plain Newton missed at t = %.3f s; run redone with damped Newton", bad[0] * SAMPLE_TIME_S
-            )
-            samples, signals, residual, bad = self._run(self.robust_run, p, w)
+        u = inputs.at_samples()
+        samples, signals, residual, bad = self._run(self.run, p, u)
         if bad.size:
             t = bad[0] * SAMPLE_TIME_S
             raise SolverError(
@@ -157,12 +222,12 @@ class TrapezoidSolver(Solver):
             )
         states, unknowns = split_samples(self.model, samples)
         every = slice(0, None, STIFFNESS_EVERY)
-        stiffness = np.asarray(self.stiffness(states[every].T, unknowns[every].T, w[[0, 2]][:, every], p)).ravel()
-        stiff = np.flatnonzero(~(stiffness <= STIFFNESS_LIMIT))
+        (stiffness,) = evaluate(self.stiffness, states[every], unknowns[every], u[every, : self.model.u.numel()], p)
+        stiff = np.flatnonzero(~(stiffness.ravel() <= STIFFNESS_LIMIT))
         if stiff.size:
             t = stiff[0] * STIFFNESS_EVERY * SAMPLE_TIME_S
             raise SolverError(
                 f"trapezoid: dynamics too fast for the 5 ms grid at t = {t:.3f} s "
-                f"(|lambda| dt = {stiffness[stiff[0]]:.3g}); use --solver idas"
+                f"(|lambda| dt = {stiffness.ravel()[stiff[0]]:.3g}); use --solver idas"
             )
         return Trajectory(state=states, algebraic=unknowns, signals=signals)

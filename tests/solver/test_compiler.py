@@ -77,8 +77,8 @@ def test_second_cli_invocation_does_not_recompile(tmp_path):
         for k in range(2)
     ]
     assert all(r.returncode == 0 for r in runs), runs[0].stderr
-    assert "compiled trapezoid_run_plain in" in runs[0].stderr
-    assert "compiled" not in runs[1].stderr and "loaded trapezoid_run_plain from the cache" in runs[1].stderr
+    assert "compiled trapezoid_run_robust in" in runs[0].stderr
+    assert "compiled" not in runs[1].stderr and "loaded trapezoid_run_robust from the cache" in runs[1].stderr
 
 
 def test_export_writes_compilable_sources_and_a_readme(tmp_path):

@@ -11,8 +11,15 @@ from fuelsim.faults.catalogue import FAULTS
 from fuelsim.model.circuit import build_circuit
 from fuelsim.model.inputs import InputTrajectory
 from fuelsim.solver.backends import get_solver
+from fuelsim.solver.base import initial_guess
 from fuelsim.solver.idas import IdasOptions
-from fuelsim.solver.trapezoid import TrapezoidOptions, TrapezoidSolver
+from fuelsim.solver.trapezoid import (
+    RESIDUAL_LIMIT,
+    TrapezoidOptions,
+    TrapezoidSolver,
+    evaluate,
+    trapezoid_run_function,
+)
 
 
 @pytest.mark.parametrize("fault", [f.name for f in FAULTS])
@@ -23,7 +30,7 @@ def test_agrees_with_idas_at_rtol_1e8_on_every_signal(fault):
     # Relative to each sample, with a floor of 1e-6 of the signal's range for values crossing zero.
     floor = 1e-6 * np.maximum(np.abs(y_ref).max(axis=0), 1e-300)
     relative = np.abs(y - y_ref) / np.maximum(np.abs(y_ref), floor)
-    assert relative.max() < 1e-4, f"{fault}: worst {relative.max():.2e} on signal {relative.max(axis=0).argmax()}"
+    assert relative.max() < 1e-6, f"{fault}: worst {relative.max():.2e} on signal {relative.max(axis=0).argmax()}"
 
 
 def test_compiled_equals_the_virtual_machine_bit_for_bit():
@@ -43,14 +50,15 @@ def test_a_run_that_newton_cannot_solve_is_reported_not_written():
         get_solver(TrapezoidOptions()).simulate(p, broken)
 
 
-def test_plain_newton_2_cycle_at_the_check_valve_is_caught_and_solved():
-    # Run 287 of seed 0 (healthy, independent noise): a +13 rad/s noise jump at 5.08 s opens the check
-    # valve from a closed-valve guess, where plain Newton cycles between closed and wide open.
+def test_newton_2_cycle_at_the_check_valve_is_caught_and_solved_by_the_damped_fallback():
+    # Run 287 of seed 0 (healthy, independent noise): a noise jump at 5.08 s opens the check valve
+    # from a closed-valve guess, where plain Newton cycles between closed and wide open.
     _, inputs, p, reference = simulate_case_of_run(287)
-    solver = get_solver(TrapezoidOptions())
-    plain = solver._run(solver.run, p, inputs.as_matrix())
-    assert plain[3].size and plain[3][0] == 1016  # the plain solve misses the tolerance there
-    fast = solver.simulate(p, inputs)  # ... and the damped fallback solves it
+    model = build_circuit()
+    plain = trapezoid_run_function(model, "plain")  # the same run with fast_newton as its only fallback
+    _, _, residual = evaluate(plain, initial_guess(model, p), inputs.at_samples(), p)
+    assert residual[1016] > RESIDUAL_LIMIT  # the plain solve misses the tolerance there
+    fast = get_solver(TrapezoidOptions()).simulate(p, inputs)  # ... and the damped fallback solves it
     np.testing.assert_allclose(fast.signals, reference.signals, rtol=1e-4, atol=1e-12)
 
 
