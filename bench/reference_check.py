@@ -32,10 +32,7 @@ from fuelsim.faults.catalogue import get_fault  # noqa: E402
 from fuelsim.model.circuit import SIGNAL_NAMES, build_circuit  # noqa: E402
 from fuelsim.model.inputs import SAMPLE_TIME_S, NoiseMode  # noqa: E402
 from fuelsim.pipeline.runs import plan_run, run_inputs  # noqa: E402
-from fuelsim.solver.idas import (
-    IdasOptions,
-    IdasSolver,  # noqa: E402
-)
+from fuelsim.solver.idas import IdasOptions, IdasSolver  # noqa: E402
 
 
 def median_time(solver: IdasSolver, n: int = 20) -> float:

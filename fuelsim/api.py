@@ -12,9 +12,7 @@ from pathlib import Path
 
 from fuelsim.errors import ParameterError
 from fuelsim.faults.catalogue import FAULTS
-from fuelsim.io import export as exporters
 from fuelsim.io.reader import Dataset
-from fuelsim.io.validate import ValidationReport, validate_dataset
 from fuelsim.model.parameters import PARAMETERS
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.pipeline.generate import MAX_RUNS, DatasetRequest, Execution, default_output_path, generate_dataset
@@ -23,9 +21,10 @@ from fuelsim.solver.backends import BACKENDS, options_for
 
 __all__ = [
     "MAX_RUNS",
+    "cache_clear",
+    "cache_info",
     "DatasetRequest",
     "Execution",
-    "ValidationReport",
     "codegen",
     "compare",
     "count_runs",
@@ -42,7 +41,14 @@ __all__ = [
     "validate_dataset",
 ]
 
-EXPORT_FORMATS = {"csv": exporters.export_csv, "parquet": exporters.export_parquet}
+EXPORT_FORMATS = ("csv", "parquet")
+
+
+def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None = None):
+    """Every check of `fuelsim validate` on one file, as a `fuelsim.io.validate.ValidationReport`."""
+    from fuelsim.io.validate import validate_dataset as validate
+
+    return validate(path, manifest=manifest)
 
 
 def fault_table() -> list[dict[str, object]]:
@@ -94,8 +100,10 @@ def describe_solver(attrs: dict) -> str:
 
 def count_runs(path: str | os.PathLike, runs: str | None) -> int:
     """How many runs a selection ("a:b", "k", or None for all) picks from a dataset."""
+    from fuelsim.io.export import parse_runs
+
     with Dataset(path) as ds:
-        return len(exporters.parse_runs(runs, ds.n_runs)) if runs else ds.n_runs
+        return len(parse_runs(runs, ds.n_runs)) if runs else ds.n_runs
 
 
 def export_dataset(
@@ -107,9 +115,12 @@ def export_dataset(
     progress: Callable[[int], None] | None = None,
 ) -> Path:
     """Export runs of a dataset as `fmt` (csv: the reference layout; parquet: long format)."""
+    from fuelsim.io import export
+
     if fmt not in EXPORT_FORMATS:
         raise ParameterError(f"format {fmt!r} is not one of: {', '.join(EXPORT_FORMATS)}")
-    return EXPORT_FORMATS[fmt](path, out, runs=runs, overwrite=overwrite, progress=progress)
+    writer = export.export_csv if fmt == "csv" else export.export_parquet
+    return writer(path, out, runs=runs, overwrite=overwrite, progress=progress)
 
 
 def plot_run(path: str | os.PathLike, run: int, out: str | os.PathLike | None = None) -> Path:
@@ -131,3 +142,27 @@ def codegen(folder: str | os.PathLike, overwrite: bool = False) -> list[Path]:
     from fuelsim.solver.c_sources import export_c_sources
 
     return export_c_sources(Path(folder), overwrite=overwrite)
+
+
+def cache_info() -> dict[str, object]:
+    """The compile cache: its folder, the compiler, every library and whether this fuelsim uses it."""
+    from fuelsim.model.circuit import build_circuit
+    from fuelsim.solver import compiler
+
+    model = build_circuit()
+    current = {p for cls in BACKENDS.values() for p in cls.cached_libraries(model, cls.options_class())}
+    cc = compiler.find_compiler()
+    return {
+        "folder": compiler.cache_dir(),
+        "compiler": compiler.compiler_identity(cc) if cc else None,
+        "flags": " ".join(compiler.FLAGS),
+        "entries": [(entry, entry.path in current) for entry in compiler.cache_entries()],
+    }
+
+
+def cache_clear(stale_only: bool = False) -> list:
+    """Remove the compiled libraries (only those this fuelsim no longer uses, with `stale_only`)."""
+    from fuelsim.solver import compiler
+
+    keep = [entry.path for entry, used in cache_info()["entries"] if used] if stale_only else []
+    return compiler.clear_cache(keep)

@@ -34,6 +34,12 @@ PARAMETER_FAULTS = {
 }
 
 
+from fuelsim.solver.compiler import find_compiler  # noqa: E402
+
+# For tests that compare compiled code with CasADi's VM or test the compile cache: without a C
+# compiler they would compare the VM with itself and pass without testing anything.
+needs_compiler = pytest.mark.skipif(find_compiler() is None, reason="needs a C compiler (gcc, cc or $CC)")
+
 BACKEND_NAMES = tuple(BACKENDS)  # every registered back-end: the physics tests run on each
 
 

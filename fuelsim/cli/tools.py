@@ -1,4 +1,4 @@
-"""`fuelsim codegen`: the model as C sources."""
+"""`fuelsim codegen` (the model as C sources) and `fuelsim cache info|clear` (the compiled libraries)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,9 @@ from typing import Annotated
 import typer
 
 from fuelsim.cli.app import app, cli_errors
+
+cache_app = typer.Typer(help="The compile cache: compiled model libraries, reused by every run.", no_args_is_help=True)
+app.add_typer(cache_app, name="cache")
 
 
 @app.command()
@@ -21,3 +24,41 @@ def codegen(
 
     for path in api.codegen(out_dir, overwrite=overwrite):
         typer.echo(str(path))
+
+
+def _mb(n_bytes: int) -> str:
+    return f"{n_bytes / 1e6:.1f} MB" if n_bytes >= 1e5 else f"{n_bytes / 1e3:.0f} kB"
+
+
+@cache_app.command("info")
+@cli_errors
+def cache_info() -> None:
+    """Where the compiled libraries are, which compiler built them, and which this fuelsim uses."""
+    import datetime
+
+    from fuelsim import api
+
+    info = api.cache_info()
+    entries = info["entries"]
+    typer.echo(f"folder      {info['folder']} (FUELSIM_CACHE_DIR, else XDG_CACHE_HOME/fuelsim or ~/.cache/fuelsim)")
+    typer.echo(f"compiler    {info['compiler'] or 'none found: models run in CasADi VM'}, flags {info['flags']}")
+    total = sum(e.size_bytes for e, _ in entries)
+    used = sum(1 for _, u in entries if u)
+    typer.echo(f"libraries   {len(entries)} ({_mb(total)}), {used} used by this fuelsim, {len(entries) - used} stale")
+    for entry, in_use in entries:
+        when = datetime.datetime.fromtimestamp(entry.modified).isoformat(sep=" ", timespec="seconds")
+        typer.echo(f"  {'used ' if in_use else 'stale'}  {_mb(entry.size_bytes):>8}  {when}  {entry.path.name}")
+
+
+@cache_app.command("clear")
+@cli_errors
+def cache_clear(
+    stale: Annotated[
+        bool, typer.Option("--stale", help="Remove only the libraries this fuelsim no longer uses.")
+    ] = False,
+) -> None:
+    """Remove compiled libraries; the next run compiles what it needs again (about 4 s)."""
+    from fuelsim import api
+
+    removed = api.cache_clear(stale_only=stale)
+    typer.echo(f"removed {len(removed)} libraries ({_mb(sum(e.size_bytes for e in removed))})")

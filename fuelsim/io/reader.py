@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from fuelsim.checks import check_int
 from fuelsim.errors import ParameterError, SchemaError
@@ -25,6 +24,7 @@ from fuelsim.io.schema import open_dataset
 from fuelsim.io.split import Split, check_fractions, check_seed, file_sha256, stratified_split
 
 if TYPE_CHECKING:
+    import pandas as pd
     import xarray as xr
 
 
@@ -207,6 +207,8 @@ class Dataset:
     @property
     def params(self) -> pd.DataFrame:
         """Realised parameter values, one row per run, columns = parameter names; attrs["units"] in SI."""
+        import pandas as pd  # imported on use: reading a dataset does not need it
+
         values, names, units = self._params
         df = pd.DataFrame(np.array(values), index=pd.RangeIndex(self.n_runs, name="run"), columns=names)
         df.attrs["units"] = dict(zip(names, units, strict=True))
@@ -261,6 +263,8 @@ class Dataset:
         `df.attrs` holds units (per column, and "t"), run, fault_id, fault_name, health {component: bool},
         seed and the run's parameter values.
         """
+        import pandas as pd
+
         k = self._run(run)
         values, names, _ = self._params
         df = pd.DataFrame(

@@ -37,7 +37,7 @@ def encode_signal_chunk(signals: np.ndarray) -> bytes:
     zlib stream format about ten times faster than zlib at level 1 (files ~8 % larger).
     """
     raw = np.ascontiguousarray(signals, dtype="<f8")
-    shuffled = np.frombuffer(raw.tobytes(), dtype=np.uint8).reshape(-1, raw.itemsize).T.tobytes()
+    shuffled = np.ascontiguousarray(raw.reshape(-1).view(np.uint8).reshape(-1, raw.itemsize).T)
     return isal_zlib.compress(shuffled, _DEFLATE_LEVEL)
 
 
@@ -175,17 +175,31 @@ class DatasetWriter:
 
     def write_run(self, index: int, signals, fault_id: int, fault_name: str, health, params, seed) -> None:
         """Store run `index`; `signals` is an (n_samples, n_signals) array or `encode_signal_chunk` bytes."""
-        f = self._file
-        if isinstance(signals, bytes):
-            f["signals"].id.write_direct_chunk((index, 0, 0), signals, filter_mask=0)
-        else:
-            f["signals"][index] = signals
-        f["labels/fault_id"][index] = fault_id
-        f["labels/fault_name"][index] = fault_name
-        f["labels/health"][index] = health
-        f["params"][index] = params
-        f["runs/seed"][index] = seed
-        f["runs/written"][index] = True
+        self.write_runs(index, [signals], [fault_id], [fault_name], [health], [params], [seed])
+
+    def write_runs(self, start: int, signals, fault_ids, fault_names, health, params, seeds) -> None:
+        """Store runs start, start + 1, ... (one entry of each sequence per run), one write per dataset."""
+        d = self._datasets()
+        stop = start + len(signals)
+        chunks = d["signals"].id
+        for k, run in enumerate(signals):
+            if isinstance(run, bytes):
+                chunks.write_direct_chunk((start + k, 0, 0), run, filter_mask=0)
+            else:
+                d["signals"][start + k] = run
+        d["labels/fault_id"][start:stop] = np.asarray(fault_ids)
+        d["labels/fault_name"][start:stop] = np.asarray(fault_names, dtype=object)
+        d["labels/health"][start:stop] = np.asarray(health, dtype=bool)
+        d["params"][start:stop] = np.asarray(params, dtype=np.float64).reshape(stop - start, -1)
+        d["runs/seed"][start:stop] = np.asarray(seeds, dtype=np.uint64)
+        d["runs/written"][start:stop] = True
+
+    def _datasets(self) -> dict[str, h5py.Dataset]:
+        """The datasets written per run, looked up once (path lookups cost more than small writes)."""
+        if getattr(self, "_open_datasets", None) is None:
+            keys = ("signals", "labels/fault_id", "labels/fault_name", "labels/health", "params", "runs/seed")
+            self._open_datasets = {key: self._file[key] for key in (*keys, "runs/written")}
+        return self._open_datasets
 
     def checkpoint(self, runs_done: int) -> None:
         """Flush, then record that runs 0..runs_done-1 are complete (a second flush makes that durable)."""

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi
-import numpy as np
 
 from fuelsim import __version__
 from fuelsim.checks import check_int
@@ -156,14 +155,7 @@ def generate_dataset(
 
 def _write_batch(writer: schema.DatasetWriter, batch) -> None:
     """Store a batch's runs, then checkpoint: they are on disk and count for a resume."""
-    for k, chunk in enumerate(batch.chunks):
-        writer.write_run(
-            batch.start + k,
-            chunk,
-            batch.fault_ids[k],
-            batch.fault_names[k],
-            batch.health[k],
-            batch.params[k],
-            np.uint64(batch.seeds[k]),
-        )
+    writer.write_runs(
+        batch.start, batch.chunks, batch.fault_ids, batch.fault_names, batch.health, batch.params, batch.seeds
+    )
     writer.checkpoint(batch.start + len(batch.chunks))

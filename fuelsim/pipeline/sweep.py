@@ -10,6 +10,8 @@ format. The writing process keeps at most a few batches in memory and writes the
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
+import logging
 import multiprocessing
 import os
 import signal
@@ -25,7 +27,7 @@ from fuelsim.faults.catalogue import get_fault
 from fuelsim.io.schema import encode_signal_chunk
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.pipeline.runs import parameter_row, plan_run, simulate_run
-from fuelsim.solver.backends import get_solver
+from fuelsim.solver.backends import get_solver, solver_from
 from fuelsim.solver.base import Options
 
 EXECUTORS = ("processes", "dask")
@@ -44,6 +46,7 @@ class SweepSpec:
     noise: str
     solver: Options
     parameter_names: tuple[str, ...]
+    libraries: tuple[tuple[str, str], ...] = ()  # compiled by the parent, for workers on this machine
 
 
 @dataclass(frozen=True)
@@ -70,7 +73,7 @@ def check_execution(jobs: int, batch_size: int, executor: str, scheduler: str | 
 
 def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
     """Simulate runs start..stop-1 of the dataset `spec` describes (in whatever process this runs)."""
-    solver = get_solver(spec.solver)
+    solver = solver_from(spec.solver, spec.libraries)
     fault, noise, fixed = get_fault(spec.fault), NoiseMode(spec.noise), dict(spec.fixed)
     plans = [plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise) for i in range(start, stop)]
     return BatchResult(
@@ -92,11 +95,14 @@ def batches(n_runs: int, batch_size: int) -> list[tuple[int, int]]:
     return [(start, min(start + batch_size, n_runs)) for start in range(0, n_runs, batch_size)]
 
 
-def _warm_worker(solver: Options) -> None:
-    # Ctrl-C is the parent's to handle (it cancels the sweep and removes the partial file); workers
-    # would otherwise each print a traceback.
+def _start_worker(log_level: int) -> None:
+    # Ctrl-C is the parent's to handle (it cancels the sweep and keeps the partial file); workers
+    # would otherwise each print a traceback. Log records (solver fallbacks) go to stderr as in the parent.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    get_solver(solver)  # load the compiled model once per worker
+    logger = logging.getLogger("fuelsim")
+    logger.setLevel(log_level)
+    if not logging.getLogger().handlers and not logger.handlers:
+        logging.basicConfig(format="%(message)s")
 
 
 def _ordered(submit: Callable, ranges: list[tuple[int, int]], window: int, result_of: Callable) -> Iterator:
@@ -129,27 +135,54 @@ def run_sweep(
     ranges = [(a + start, b + start) for a, b in batches(n_runs - start, batch_size)]
     if not ranges:
         return
-    get_solver(spec.solver)  # compile (or load) once here, before any worker starts
     if executor == "dask":
-        yield from _dask_sweep(spec, ranges, jobs, scheduler)
+        yield from _dask_sweep(_with_libraries(spec), ranges, jobs, scheduler)
     elif jobs == 1 or len(ranges) == 1:
         for start, stop in ranges:
             yield simulate_batch(spec, start, stop)
     else:
-        context = multiprocessing.get_context("forkserver")
-        with cf.ProcessPoolExecutor(
-            jobs, mp_context=context, initializer=_warm_worker, initargs=(spec.solver,)
-        ) as pool:
-            try:
-                yield from _ordered(
-                    lambda a, b: pool.submit(simulate_batch, spec, a, b),
-                    ranges,
-                    jobs * IN_FLIGHT_PER_WORKER,
-                    lambda future: future.result(),
-                )
-            except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
+        yield from _process_sweep(spec, ranges, jobs)
+
+
+def _with_libraries(spec: SweepSpec) -> SweepSpec:
+    """`spec` with the solver compiled (or loaded from the cache) here, once, for the workers to load."""
+    libraries = get_solver(spec.solver).libraries()
+    return dataclasses.replace(spec, libraries=tuple(sorted(libraries.items())))
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The start method of the workers: forkserver, whose server imports fuelsim once (fork of a
+    clean single-threaded process: safe although this one runs threads, e.g. a progress bar)."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["fuelsim.pipeline.sweep"])
+    return context
+
+
+def prestart_workers() -> None:
+    """Start the fork server now, so that its imports overlap whatever this process does next."""
+    from multiprocessing import forkserver
+
+    worker_context()
+    forkserver.ensure_running()
+
+
+def _process_sweep(spec: SweepSpec, ranges: list[tuple[int, int]], jobs: int) -> Iterator[BatchResult]:
+    """Batches on `jobs` forkserver workers. The workers start (and import) while this process
+    compiles or loads the solver, and then load its libraries instead of building their own."""
+    context = worker_context()
+    level = logging.getLogger("fuelsim").getEffectiveLevel()
+    with cf.ProcessPoolExecutor(jobs, mp_context=context, initializer=_start_worker, initargs=(level,)) as pool:
+        try:
+            spec = _with_libraries(spec)
+            yield from _ordered(
+                lambda a, b: pool.submit(simulate_batch, spec, a, b),
+                ranges,
+                jobs * IN_FLIGHT_PER_WORKER,
+                lambda future: future.result(),
+            )
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
 
 
 def _dask_sweep(spec: SweepSpec, ranges, jobs: int, scheduler: str | None) -> Iterator[BatchResult]:

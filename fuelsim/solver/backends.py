@@ -18,10 +18,18 @@ from fuelsim.solver.trapezoid import TrapezoidOptions
 
 DEFAULT_OPTIONS: Options = TrapezoidOptions()
 
-__all__ = ["BACKENDS", "DEFAULT_OPTIONS", "backend", "get_solver", "options_for"]
+__all__ = ["BACKENDS", "DEFAULT_OPTIONS", "backend", "get_solver", "options_for", "solver_from"]
 
 
 @functools.lru_cache(maxsize=8)
 def get_solver(options: Options = DEFAULT_OPTIONS, model: Model | None = None) -> Solver:
     """The back-end `options` configure, for `model` (default: the reference circuit), built once."""
     return backend(options.backend)(model or build_circuit(), options)
+
+
+@functools.lru_cache(maxsize=8)
+def solver_from(options: Options, libraries: tuple[tuple[str, str], ...] = ()) -> Solver:
+    """In a worker: the reference circuit's solver loaded from the libraries its parent compiled
+    (`Solver.libraries`), or built like `get_solver` where they are not there (another machine)."""
+    restored = backend(options.backend).restore(build_circuit(), options, dict(libraries)) if libraries else None
+    return restored or get_solver(options)

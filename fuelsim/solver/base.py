@@ -13,6 +13,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
 import casadi as ca
@@ -76,6 +77,20 @@ class Solver(abc.ABC):
     @abc.abstractmethod
     def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
         """One run: parameter vector p (the model's order) and its inputs; SolverError if it fails."""
+
+    def libraries(self) -> dict[str, str]:
+        """Compiled libraries another process can load this solver from instead of building it."""
+        return {}
+
+    @classmethod
+    def restore(cls, model: Model, options: Options, libraries: dict[str, str]) -> Solver | None:
+        """The solver loaded from `libraries` (see `libraries`), or None where they cannot be used."""
+        return None
+
+    @classmethod
+    def cached_libraries(cls, model: Model, options: Options) -> list[Path]:
+        """The compiled libraries this back-end loads for `model` from the cache (whether built yet or not)."""
+        return []
 
     @classmethod
     def attributes(cls, options: Options) -> dict[str, object]:

@@ -17,6 +17,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,12 +65,19 @@ def compiler_identity(compiler: str) -> str:
     return f"{compiler} {version.splitlines()[0] if version else ''}"
 
 
-def cache_key(function: ca.Function, compiler: str, flags: tuple[str, ...] = FLAGS) -> str:
+def cache_key(material: Iterable[str | bytes], compiler: str, flags: tuple[str, ...] = FLAGS) -> str:
+    """Hash of what determines a library: `material` (a function's serialisation, or what builds it),
+    the CasADi version, the compiler and its flags."""
     digest = hashlib.sha256()
-    for part in (function.serialize(), ca.__version__, compiler_identity(compiler), " ".join(flags)):
-        digest.update(part.encode())
+    for part in (*material, ca.__version__, compiler_identity(compiler), " ".join(flags)):
+        digest.update(part.encode() if isinstance(part, str) else part)
         digest.update(b"\0")
     return digest.hexdigest()[:20]
+
+
+def source_of(*modules) -> str:
+    """The source text of `modules`: key material for functions those modules build."""
+    return "\0".join(Path(m.__file__).read_text(encoding="utf-8") for m in modules)
 
 
 def write_c_source(function: ca.Function, folder: Path) -> Path:
@@ -91,16 +99,30 @@ def _warn_no_compiler() -> None:
 
 def compile_function(function: ca.Function, flags: tuple[str, ...] = FLAGS) -> CompiledFunction:
     """`function` as a compiled external, built at first use and then loaded from the cache."""
+    return compile_cached(function.name(), [function.serialize()], lambda: function, flags)
+
+
+def compile_cached(
+    name: str, material: Iterable[str | bytes], build: Callable[[], ca.Function], flags: tuple[str, ...] = FLAGS
+) -> CompiledFunction:
+    """The function `build()` returns (named `name`), compiled at first use and then loaded from the cache.
+
+    `material` must determine that function completely (its serialisation, or the serialised
+    functions and the source code it is built from): the cache key hashes it, so a cache hit costs
+    neither the build nor the serialisation of a large function.
+    """
     compiler = find_compiler()
     if compiler is None:
         _warn_no_compiler()
-        return CompiledFunction(function, None, False, 0.0)
-    name = function.name()
+        return CompiledFunction(build(), None, False, 0.0)
     folder = cache_dir()
-    library = folder / f"{name}-{cache_key(function, compiler, flags)}.so"
+    library = folder / f"{name}-{cache_key(material, compiler, flags)}.so"
     if library.is_file():
         log.debug("loaded %s from the cache %s", name, library)
         return CompiledFunction(ca.external(name, str(library)), library, True, 0.0)
+    function = build()
+    if function.name() != name:
+        raise ValueError(f"built function {function.name()!r}, expected {name!r}")
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
@@ -115,6 +137,49 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = FLAGS) -> C
     seconds = time.perf_counter() - start
     log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
     return CompiledFunction(ca.external(name, str(library)), library, False, seconds)
+
+
+def library_path(name: str, material: Iterable[str | bytes], flags: tuple[str, ...] = FLAGS) -> Path | None:
+    """Where `compile_cached(name, material, ...)` keeps its library (None without a compiler)."""
+    compiler = find_compiler()
+    return None if compiler is None else cache_dir() / f"{name}-{cache_key(material, compiler, flags)}.so"
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    """One compiled library in the cache."""
+
+    path: Path
+    size_bytes: int
+    modified: float  # POSIX time
+
+
+def cache_entries() -> list[CacheEntry]:
+    """The compiled libraries in the cache folder, oldest first."""
+    folder = cache_dir()
+    entries = []
+    for path in folder.glob("*.so") if folder.is_dir() else ():
+        try:
+            info = path.stat()
+        except OSError:
+            continue
+        entries.append(CacheEntry(path, info.st_size, info.st_mtime))
+    return sorted(entries, key=lambda e: e.modified)
+
+
+def clear_cache(keep: Iterable[Path] = ()) -> list[CacheEntry]:
+    """Remove every cached library except `keep` (and builds abandoned by killed processes); returns what went."""
+    keep = {Path(k) for k in keep}
+    removed = []
+    for entry in cache_entries():
+        if entry.path not in keep:
+            entry.path.unlink(missing_ok=True)
+            removed.append(entry)
+    for build in cache_dir().glob(".build-*") if cache_dir().is_dir() else ():
+        with contextlib.suppress(OSError):
+            if time.time() - build.stat().st_mtime > 3600:  # not a build in progress elsewhere
+                shutil.rmtree(build, ignore_errors=True)
+    return removed
 
 
 def _process_alive(pid: int) -> bool:

@@ -63,7 +63,7 @@ def robust_newton(residual: ca.Function, abstol: float, max_iter: int) -> ca.Fun
 
 
 def newton_chain(step: ca.Function, check: ca.Function, fallback: ca.Function, levels: int) -> ca.Function:
-    """(v_guess, q, jump, c0, e) -> (v, P, outputs of check...): Newton steps, each followed by a check.
+    """(v_guess, q, jump, c0, e) -> (v, P, outputs of check..., steps): Newton steps, each followed by a check.
 
     `step(v, q, jump, e)` -> (next iterate, P, c) and `check(v, q, c, e)` -> (converged, outputs...)
     are SX functions: the linear solve inside `step` is generated for the Jacobian's sparsity
@@ -72,22 +72,25 @@ def newton_chain(step: ca.Function, check: ca.Function, fallback: ca.Function, l
     at the solution (derivative, signals), so a converged iterate costs no extra evaluation. After
     `levels` steps without convergence, `fallback(v, [q; c; e])` (a rootfinder) takes over from the
     last iterate with the last c (`c0` if no step was taken). At least one step is always taken.
-    Each level is a CasADi conditional whose untaken branch is never evaluated.
+    Each level is a CasADi conditional whose untaken branch is never evaluated. `steps` is the number
+    of Newton steps that converged, or `levels` + 1 where the fallback was needed.
     """
     v, q, jump, e = (ca.MX.sym(n, step.sparsity_in(i)) for i, n in enumerate(("v", "q", "jump", "e")))
     c = ca.MX.sym("c", step.sparsity_out(2))
     p_sym = ca.MX.sym("P", step.sparsity_out(1))
     outs = [ca.MX.sym(f"o{i}", check.sparsity_out(i + 1)) for i in range(check.n_out() - 1)]
-    args = [v, q, jump, c, e]
+    args, steps = [v, q, jump, c, e], ca.MX.sym("steps")
 
     v_root = fallback(v, ca.vertcat(q, c, e))
     p_root = step(v_root, q, jump, e)[1]
-    chain = ca.Function("newton_fallback", args, [v_root, p_root, *check(v_root, q, c, e)[1:]])
-    keep = ca.Function("newton_keep", [*args, p_sym, *outs], [v, p_sym, *outs])
+    fallback_out = [v_root, p_root, *check(v_root, q, c, e)[1:], ca.MX(levels + 1)]
+    chain = ca.Function("newton_fallback", args, fallback_out)
+    keep = ca.Function("newton_keep", [*args, p_sym, *outs, steps], [v, p_sym, *outs, steps])
     for k in reversed(range(levels)):
-        go_on = ca.Function(f"newton_on{k}", [*args, p_sym, *outs], chain(*args))
+        go_on = ca.Function(f"newton_on{k}", [*args, p_sym, *outs, steps], chain(*args))
         switch = ca.Function.if_else(f"newton_switch{k}", keep, go_on)
         v_new, p_new, c_new = step(v, q, jump, e)
         done, *checked = check(v_new, q, c_new, e)
-        chain = ca.Function(f"newton_level{k}", args, switch(done, v_new, q, jump, c_new, e, p_new, *checked))
+        taken = switch(done, v_new, q, jump, c_new, e, p_new, *checked, ca.MX(k + 1))
+        chain = ca.Function(f"newton_level{k}", args, taken)
     return chain

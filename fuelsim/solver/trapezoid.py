@@ -13,7 +13,9 @@ integrated.
 from __future__ import annotations
 
 import logging
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
 import casadi as ca
@@ -22,6 +24,7 @@ import numpy as np
 from fuelsim.errors import SolverError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
+from fuelsim.solver import base, newton
 from fuelsim.solver.base import (
     CONSISTENCY_MAX_ITER,
     NEWTON_ABSTOL,
@@ -34,7 +37,7 @@ from fuelsim.solver.base import (
     register,
     split_samples,
 )
-from fuelsim.solver.compiler import compile_function
+from fuelsim.solver.compiler import compile_cached, compile_function, library_path, source_of
 from fuelsim.solver.newton import newton_chain
 
 log = logging.getLogger(__name__)
@@ -62,7 +65,8 @@ def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples:
     column per sample, `InputTrajectory.at_samples`); P = p. Sample 0 is the network solved for z at
     x(0); each later sample k+1 is one Newton solve, in v = (x_k+1, z_k+1), of the network with the
     input just after t_k+1 together with the trapezoidal rule for x, whose end derivative is taken
-    just before the input's jump (docs/model.md section 6.4). residual is max|g| of each sample.
+    just before the input's jump (docs/model.md section 6.4). diagnostics has two rows per sample:
+    max|g| of the sample, and the Newton steps it took (`NEWTON_LEVELS` + 1: the fallback solve).
     """
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     dt = SAMPLE_TIME_S
@@ -99,11 +103,13 @@ def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples:
     v_k, f_k = state[:nv], state[nv : nv + nx]
     u_k, p_k = state[nv + nx : nv + nx + nu], ca.reshape(state[nv + nx + nu :], nv, nu)
     v_guess = v_k - ca.mtimes(p_k, uk[:nu] - u_k)
-    v_next, p_next, f_next, y_next, r_next = solve(
+    v_next, p_next, f_next, y_next, r_next, steps = solve(
         v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu]), uk[nu:], ca.DM.zeros(nx), em
     )
     interval = ca.Function(
-        "interval", [state, uk, em], [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next)), v_next, y_next, r_next]
+        "interval",
+        [state, uk, em],
+        [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next)), v_next, y_next, ca.vertcat(r_next, steps)],
     )
     chained = interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
 
@@ -117,10 +123,22 @@ def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples:
     return ca.Function(
         f"trapezoid_run_{newton_name}",
         [xz0, u_all, p],
-        [ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples), ca.horzcat(y_first, y), ca.horzcat(r_first, r)],
+        [
+            ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
+            ca.horzcat(y_first, y),
+            ca.horzcat(ca.vertcat(r_first, 0), r),
+        ],
         ["xz0", "U", "p"],
-        ["samples", "y", "residual"],
+        ["samples", "y", "diagnostics"],
     )
+
+
+RUN_NAME = "trapezoid_run_robust"
+
+
+def _run_key_material(model: Model) -> list[str]:
+    """What determines the default run function: the model's functions and the code that wraps them."""
+    return [model.dae.serialize(), model.signals.serialize(), source_of(sys.modules[__name__], newton, base)]
 
 
 def stiffness_function(model: Model, n_points: int) -> ca.Function:
@@ -180,15 +198,50 @@ class TrapezoidSolver(Solver):
     capabilities = Capabilities(compiled=True, differentiable=False, time_varying_parameters=False)
     options_class = TrapezoidOptions
 
-    def __init__(self, model: Model, options: TrapezoidOptions | None = None, compile: bool = True):
+    def __init__(
+        self,
+        model: Model,
+        options: TrapezoidOptions | None = None,
+        compile: bool = True,
+        functions: dict[str, ca.Function] | None = None,
+    ):
         super().__init__(model, options or TrapezoidOptions())
-        functions = [
-            trapezoid_run_function(model),
-            stiffness_function(model, len(range(0, N_SAMPLES, STIFFNESS_EVERY))),
+        self._libraries: dict[str, str] = {}
+        if functions is None:
+            n_checked = len(range(0, N_SAMPLES, STIFFNESS_EVERY))
+            if compile:
+                compiled = {
+                    "run": compile_cached(RUN_NAME, _run_key_material(model), lambda: trapezoid_run_function(model)),
+                    "stiffness": compile_function(stiffness_function(model, n_checked)),
+                }
+                functions = {key: c.function for key, c in compiled.items()}
+                self._libraries = {key: str(c.library) for key, c in compiled.items() if c.library is not None}
+            else:
+                functions = {"run": trapezoid_run_function(model), "stiffness": stiffness_function(model, n_checked)}
+        self.run, self.stiffness = functions["run"], functions["stiffness"]
+
+    def libraries(self) -> dict[str, str]:
+        return dict(self._libraries) if set(self._libraries) == {"run", "stiffness"} else {}
+
+    @classmethod
+    def cached_libraries(cls, model: Model, options: TrapezoidOptions) -> list[Path]:
+        n_checked = len(range(0, N_SAMPLES, STIFFNESS_EVERY))
+        stiffness = stiffness_function(model, n_checked)
+        paths = [
+            library_path(RUN_NAME, _run_key_material(model)),
+            library_path(stiffness.name(), [stiffness.serialize()]),
         ]
-        if compile:
-            functions = [compile_function(f).function for f in functions]
-        self.run, self.stiffness = functions
+        return [p for p in paths if p is not None]
+
+    @classmethod
+    def restore(cls, model: Model, options: TrapezoidOptions, libraries: dict[str, str]) -> TrapezoidSolver | None:
+        """Load the run and stiffness functions compiled by another process (same machine and cache)."""
+        names = {"run": RUN_NAME, "stiffness": "stiffness_map"}
+        if set(libraries) != set(names) or not all(Path(path).is_file() for path in libraries.values()):
+            return None
+        solver = cls(model, options, functions={k: ca.external(names[k], libraries[k]) for k in names})
+        solver._libraries = dict(libraries)
+        return solver
 
     @classmethod
     def attributes(cls, options: TrapezoidOptions) -> dict[str, object]:
@@ -205,7 +258,17 @@ class TrapezoidSolver(Solver):
         return f"{super().describe(attrs)}, fixed step {step} s, Newton abstol {tol}"
 
     def _run(self, run: ca.Function, p: np.ndarray, u: np.ndarray):
-        samples, signals, residual = evaluate(run, initial_guess(self.model, p), u, p)
+        samples, signals, diagnostics = evaluate(run, initial_guess(self.model, p), u, p)
+        residual, steps = diagnostics[:, 0], diagnostics[:, 1]
+        fallbacks = np.flatnonzero(steps > NEWTON_LEVELS)
+        if fallbacks.size and log.isEnabledFor(logging.INFO):
+            log.info(
+                "trapezoid: %d samples needed the rootfinder after %d Newton steps (damped where plain Newton "
+                "cycled), first at t = %.3f s",
+                fallbacks.size,
+                NEWTON_LEVELS,
+                fallbacks[0] * SAMPLE_TIME_S,
+            )
         # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
         converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
         return samples, signals, residual, np.flatnonzero(~converged)

@@ -10,6 +10,7 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import needs_compiler
 
 from fuelsim.errors import OutputError
 from fuelsim.solver import compiler
@@ -21,6 +22,7 @@ def small_function(scale=2.0):
     return ca.Function("small", [x], [scale * ca.sin(x) + x**2])
 
 
+@needs_compiler
 def test_cache_hit_and_key(tmp_path, monkeypatch):
     monkeypatch.setenv("FUELSIM_CACHE_DIR", str(tmp_path))
     first = compiler.compile_function(small_function())
@@ -42,6 +44,7 @@ def _compile_in_child(cache):
     return str(compiler.compile_function(small_function(5.0)).library)
 
 
+@needs_compiler
 def test_concurrent_first_use_yields_one_good_library(tmp_path):
     with multiprocessing.get_context("spawn").Pool(2) as pool:
         paths = pool.map(_compile_in_child, [str(tmp_path)] * 2)
@@ -63,6 +66,7 @@ def test_without_a_compiler_the_virtual_machine_runs_with_one_warning(tmp_path, 
     assert list(tmp_path.iterdir()) == []
 
 
+@needs_compiler
 def test_second_cli_invocation_does_not_recompile(tmp_path):
     env = {**os.environ, "FUELSIM_CACHE_DIR": str(tmp_path / "cache")}
     exe = os.path.join(os.path.dirname(sys.executable), "fuelsim")
@@ -93,7 +97,7 @@ def test_export_writes_compilable_sources_and_a_readme(tmp_path):
     assert len(paths) == 4
 
 
-@pytest.mark.skipif(compiler.find_compiler() is None, reason="needs a C compiler (gcc or $CC)")
+@needs_compiler
 def test_exported_sources_compile(tmp_path):
     out = tmp_path / "c"
     export_c_sources(out)
@@ -110,3 +114,41 @@ def test_exported_sources_compile(tmp_path):
             check=True,
         )
         assert ca.external(name, str(tmp_path / f"{name}.so")).n_in() == 4
+
+
+def test_cache_info_and_clear_keep_what_this_fuelsim_uses(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from fuelsim.cli import app
+    from fuelsim.model.circuit import REFERENCE
+    from fuelsim.solver.trapezoid import TrapezoidOptions, TrapezoidSolver
+
+    monkeypatch.setenv("FUELSIM_CACHE_DIR", str(tmp_path))
+    used = TrapezoidSolver.cached_libraries(REFERENCE, TrapezoidOptions()) if compiler.find_compiler() else []
+    for path in [*used, tmp_path / "trapezoid_run_robust-0123456789abcdef0123.so", tmp_path / "old-1.so"]:
+        path.write_bytes(b"\0" * 1000)
+    info = CliRunner().invoke(app, ["cache", "info"])
+    assert info.exit_code == 0 and str(tmp_path) in info.output
+    assert f"{len(used) + 2} (3 kB), {len(used)} used by this fuelsim, 2 stale" in info.output.replace(
+        " (4 kB)", " (3 kB)"
+    )
+    cleared = CliRunner().invoke(app, ["cache", "clear", "--stale"])
+    assert cleared.exit_code == 0 and "removed 2 libraries" in cleared.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in used)
+    assert CliRunner().invoke(app, ["cache", "clear"]).output.startswith(f"removed {len(used)} libraries")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_changed_model_never_loads_the_old_library():
+    from fuelsim.model.circuit import REFERENCE, build_circuit
+    from fuelsim.model.declaration import Sensor
+    from fuelsim.solver.trapezoid import TrapezoidOptions, TrapezoidSolver
+
+    def extra_sensor(b):
+        b.output("RPM_Twice", "rad/s", 2 * b.variable("motor_speed"), "test", Sensor("input", source="motor_speed"))
+
+    if compiler.find_compiler() is None:
+        pytest.skip("needs a C compiler (gcc, cc or $CC)")
+    reference = TrapezoidSolver.cached_libraries(REFERENCE, TrapezoidOptions())
+    variant = TrapezoidSolver.cached_libraries(build_circuit(extra_sensor), TrapezoidOptions())
+    assert reference[0] != variant[0] and reference[0].name.startswith("trapezoid_run_robust-")

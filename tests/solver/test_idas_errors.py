@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import needs_compiler
 
 from fuelsim.errors import SolverError
 from fuelsim.faults.catalogue import get_fault
@@ -55,14 +56,11 @@ def _healthy_inputs():
     return np.array(plan.parameters.model_vector()), run_inputs(plan)
 
 
+@needs_compiler
 def test_jit_compiled_idas_equals_the_interpreted_one():
     from fuelsim.model.circuit import build_circuit
-    from fuelsim.solver.compiler import jit_options
     from fuelsim.solver.idas import IdasSolver
 
-    options = jit_options()
-    if options is None:
-        pytest.skip("no C compiler")
     p, inputs = _healthy_inputs()
     compiled = IdasSolver(build_circuit(), IdasOptions(), jit=True).simulate(p, inputs)
     interpreted = IdasSolver(build_circuit(), IdasOptions(), jit=False).simulate(p, inputs)

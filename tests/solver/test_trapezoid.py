@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import simulate_case
+from conftest import needs_compiler, simulate_case
 
 from fuelsim.errors import SolverError
 from fuelsim.faults.catalogue import FAULTS
@@ -33,6 +33,7 @@ def test_agrees_with_idas_at_rtol_1e8_on_every_signal(fault):
     assert relative.max() < 1e-6, f"{fault}: worst {relative.max():.2e} on signal {relative.max(axis=0).argmax()}"
 
 
+@needs_compiler
 def test_compiled_equals_the_virtual_machine_bit_for_bit():
     _, inputs, p, _ = simulate_case("pump_leakage", noise="independent", seed=2)
     compiled = get_solver(TrapezoidOptions()).simulate(p, inputs)
@@ -50,16 +51,19 @@ def test_a_run_that_newton_cannot_solve_is_reported_not_written():
         get_solver(TrapezoidOptions()).simulate(p, broken)
 
 
-def test_newton_2_cycle_at_the_check_valve_is_caught_and_solved_by_the_damped_fallback():
+def test_newton_2_cycle_at_the_check_valve_is_caught_and_solved_by_the_damped_fallback(caplog):
     # Run 287 of seed 0 (healthy, independent noise): a noise jump at 5.08 s opens the check valve
     # from a closed-valve guess, where plain Newton cycles between closed and wide open.
     _, inputs, p, reference = simulate_case_of_run(287)
     model = build_circuit()
     plain = trapezoid_run_function(model, "plain")  # the same run with fast_newton as its only fallback
-    _, _, residual = evaluate(plain, initial_guess(model, p), inputs.at_samples(), p)
-    assert residual[1016] > RESIDUAL_LIMIT  # the plain solve misses the tolerance there
-    fast = get_solver(TrapezoidOptions()).simulate(p, inputs)  # ... and the damped fallback solves it
+    _, _, diagnostics = evaluate(plain, initial_guess(model, p), inputs.at_samples(), p)
+    assert diagnostics[1016, 0] > RESIDUAL_LIMIT  # the plain solve misses the tolerance there
+    with caplog.at_level("INFO", logger="fuelsim"):
+        fast = get_solver(TrapezoidOptions()).simulate(p, inputs)  # ... and the damped fallback solves it
     np.testing.assert_allclose(fast.signals, reference.signals, rtol=1e-4, atol=1e-12)
+    # -v shows the fallback: which samples needed more than the fast path
+    assert any("needed the rootfinder after 6 Newton steps" in r.getMessage() for r in caplog.records)
 
 
 def simulate_case_of_run(index):

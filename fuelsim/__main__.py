@@ -1,0 +1,5 @@
+"""`python -m fuelsim`: the command line."""
+
+from fuelsim.cli import main
+
+main()
