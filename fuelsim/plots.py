@@ -309,43 +309,54 @@ def compare(
     if not np.array_equal(a.time, b.time):
         raise ParameterError(f"{path_a.name} and {path_b.name} have different time grids (same length, other times)")
     out = _check_out(out, path_a.with_name(f"{path_a.stem}_vs_{path_b.stem}.png"))
+    return _save(_compare_figure(a, b), out, dpi)
 
+
+def _compare_panels(fig: Figure, grid, column: int, signals: Sequence[str], a: _Runs, b: _Runs, phases, strip):
+    """One column of `compare`: per signal an overlay panel and a B - A panel; returns the legend handles."""
+    alpha = 0.9 if len(a.runs) == 1 else 0.55
+    handles = []
+    for k, name in enumerate(signals):
+        top = fig.add_subplot(grid[1 + 2 * k, column], sharex=strip)
+        diff = fig.add_subplot(grid[2 + 2 * k, column], sharex=strip)
+        ya, unit = _display(a.signals[name], a.units[name])
+        yb, _ = _display(b.signals[name], b.units[name])
+        for ax in (top, diff):
+            _shade(ax, phases)
+            ax.grid(True, color="#cccccc", lw=0.5, alpha=0.7)
+        lines_a = top.plot(a.time, ya.T, color=_COLOUR_A, lw=1.0, alpha=alpha)
+        lines_b = top.plot(b.time, yb.T, color=_COLOUR_B, lw=1.0, alpha=alpha)
+        handles = [lines_a[0], lines_b[0]]
+        top.set_title(name, loc="left", fontsize=10)
+        top.set_ylabel(f"{_QUANTITY.get(unit, name)} [{unit}]")
+        top.tick_params(axis="x", labelbottom=False)
+        diff.axhline(0.0, color="#888888", lw=0.6)
+        diff.plot(a.time, yb.mean(axis=0) - ya.mean(axis=0), color=_COLOUR_DIFF, lw=1.0)
+        diff.set_ylabel(f"B - A\n[{unit}]", fontsize=9)
+        if k < len(signals) - 1:
+            diff.tick_params(axis="x", labelbottom=False)
+        else:
+            diff.set_xlabel("time [s]")
+    return handles
+
+
+def _compare_figure(a: _Runs, b: _Runs) -> Figure:
+    """The figure of `compare`: pressures left, flows right, phase strips on top, legend below."""
     fig = _new_figure(COMPARE_FIGSIZE)
-    columns = (COMPARE_SIGNALS[:3], COMPARE_SIGNALS[3:])  # pressures left, flows right
+    columns = (COMPARE_SIGNALS[:3], COMPARE_SIGNALS[3:])
     ratios = [0.45] + [3.0, 1.3] * len(columns[0])
     grid = fig.add_gridspec(len(ratios), len(columns), height_ratios=ratios)
     phases = _phases(a.time, a.uid2)
-    label_a = f"A: {path_a.name}, {_runs_text(a.runs)} ({_faults_text(a)})"
-    label_b = f"B: {path_b.name}, {_runs_text(b.runs)} ({_faults_text(b)})"
-    alpha = 0.9 if len(a.runs) == 1 else 0.55
     handles, strips = [], []
     for c, signals in enumerate(columns):
         strip = fig.add_subplot(grid[0, c])
         strips.append((strip, _phase_strip(strip, phases, a.time), phases))
-        for k, name in enumerate(signals):
-            top = fig.add_subplot(grid[1 + 2 * k, c], sharex=strip)
-            diff = fig.add_subplot(grid[2 + 2 * k, c], sharex=strip)
-            ya, unit = _display(a.signals[name], a.units[name])
-            yb, _ = _display(b.signals[name], b.units[name])
-            for ax in (top, diff):
-                _shade(ax, phases)
-                ax.grid(True, color="#cccccc", lw=0.5, alpha=0.7)
-            lines_a = top.plot(a.time, ya.T, color=_COLOUR_A, lw=1.0, alpha=alpha)
-            lines_b = top.plot(b.time, yb.T, color=_COLOUR_B, lw=1.0, alpha=alpha)
-            handles = [lines_a[0], lines_b[0]]
-            top.set_title(name, loc="left", fontsize=10)
-            top.set_ylabel(f"{_QUANTITY.get(unit, name)} [{unit}]")
-            top.tick_params(axis="x", labelbottom=False)
-            diff.axhline(0.0, color="#888888", lw=0.6)
-            diff.plot(a.time, yb.mean(axis=0) - ya.mean(axis=0), color=_COLOUR_DIFF, lw=1.0)
-            diff.set_ylabel(f"B - A\n[{unit}]", fontsize=9)
-            if k < len(signals) - 1:
-                diff.tick_params(axis="x", labelbottom=False)
-            else:
-                diff.set_xlabel("time [s]")
+        handles = _compare_panels(fig, grid, c, signals, a, b, phases, strip)
         strip.set_xlim(a.time[0], a.time[-1])
+    label_a = f"A: {a.path.name}, {_runs_text(a.runs)} ({_faults_text(a)})"
+    label_b = f"B: {b.path.name}, {_runs_text(b.runs)} ({_faults_text(b)})"
     fig.legend(handles, [label_a, label_b], loc="outside lower center", ncols=2, frameon=False, fontsize=9)
     mean_note = "mean over the selected runs" if len(a.runs) > 1 or len(b.runs) > 1 else "one run each"
-    fig.suptitle(f"{path_b.name} (B) against {path_a.name} (A); difference panels B - A, {mean_note}", fontsize=11)
+    fig.suptitle(f"{b.path.name} (B) against {a.path.name} (A); difference panels B - A, {mean_note}", fontsize=11)
     _fit_phase_names(fig, strips)
-    return _save(fig, out, dpi)
+    return fig

@@ -401,17 +401,68 @@ def conservation_tolerance_kg_s(max_pump_mass_flow_kg_s: float) -> float:
     return CONSERVATION_RTOL * max_pump_mass_flow_kg_s + CONSERVATION_ATOL_KG_S
 
 
+class _Conservation:
+    """The mass balances of every run, tallied into the `conservation` check."""
+
+    def __init__(self):
+        self.failures: list[str] = []
+        self.worst = None  # (residual / tolerance, residual [kg/s], residual / max pump mass flow)
+        self.n_balances = 0
+        self.skipped: dict[str, list[int]] = {}  # reason -> runs
+        self.checked_runs = 0
+
+    def add(self, r: int, y: np.ndarray, prm: Mapping[str, float], dropped: str | None) -> None:
+        run = _RunBalances(y, prm)
+        tolerance = conservation_tolerance_kg_s(run.scale)
+        self.checked_runs += 1
+        checked = 0
+        for balance in BALANCES:
+            readings = _usable(balance, dropped)
+            if readings is None:
+                self.skipped.setdefault(f"skipped '{balance.label}' ({dropped} logged as 0)", []).append(r)
+                continue
+            if readings != [t.readings[0] for t in balance.terms]:
+                how = ", ".join(reading.signal for reading in readings)
+                self.skipped.setdefault(f"read '{balance.label}' with {how} ({dropped} logged as 0)", []).append(r)
+            checked += 1
+            residual = run.residual(balance, readings)
+            i = int(np.argmax(residual))
+            relative = residual[i] / run.scale if run.scale > 0 else np.inf
+            if self.worst is None or residual[i] / tolerance > self.worst[0]:
+                self.worst = (residual[i] / tolerance, residual[i], relative)
+            if not residual[i] <= tolerance:
+                self.failures.append(
+                    f"run {r} sample {i} (t = {i * SAMPLE_TIME_S:g} s) {balance.label}: residual "
+                    f"{residual[i]:.3g} kg/s = {relative:.3g} of the run's max pump mass flow {run.scale:.4g} kg/s "
+                    f"(tolerance {tolerance:.3g} kg/s)"
+                )
+        self.n_balances = max(self.n_balances, checked)
+
+    def check(self, n_runs: int) -> Check:
+        notes = "".join(f"; {reason} in {len(runs)} runs" for reason, runs in self.skipped.items())
+        if n_runs > self.checked_runs:
+            notes += f"; {n_runs - self.checked_runs} runs with non-finite values not checked"
+        if self.failures:
+            return Check("conservation", False, _failed("conservation", self.failures).detail + notes)
+        if self.checked_runs == 0:
+            return Check("conservation", False, "no run could be checked" + notes)
+        _, residual, relative = self.worst
+        return Check(
+            "conservation",
+            True,
+            f"up to {self.n_balances} mass balances per run in {self.checked_runs} runs, worst residual "
+            f"{residual:.2g} kg/s = {relative:.2g} of the run's max pump mass flow (tolerance "
+            f"{CONSERVATION_RTOL:g} of it + {CONSERVATION_ATOL_KG_S:g} kg/s)" + notes,
+        )
+
+
 def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_names: list[str]) -> _Scan:
     """One pass over the runs (one chunk each): non-finite values, sensor drops and mass balances."""
     signals = f["signals"]
     n_runs = signals.shape[0]
     nonfinite_runs, first_nonfinite = 0, None
     drop_problems: list[str] = []
-    failures: list[str] = []
-    worst = None  # (residual / tolerance, residual [kg/s], residual / max pump mass flow) over all runs
-    n_balances = 0
-    skipped: dict[str, list[int]] = {}  # reason -> runs
-    checked_runs = 0
+    conservation = _Conservation()
     for r in range(n_runs):
         try:
             y = signals[r]
@@ -430,53 +481,13 @@ def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_na
         dropped = FAULTS[fid].dropped_signal if 0 <= fid < len(FAULTS) else None
         if dropped is not None and np.any(y[:, SIGNAL_NAMES.index(dropped)] != 0):
             drop_problems.append(f"run {r} is {FAULTS[fid].name} but its {dropped} is not all zero")
-        if not np.all(np.isfinite(params[r])):
-            continue  # reported by the finite check
-        run = _RunBalances(y, {**DEFAULTS, **dict(zip(param_names, params[r].tolist(), strict=True))})
-        tolerance = conservation_tolerance_kg_s(run.scale)
-        checked_runs += 1
-        checked = 0
-        for balance in BALANCES:
-            readings = _usable(balance, dropped)
-            if readings is None:
-                skipped.setdefault(f"skipped '{balance.label}' ({dropped} logged as 0)", []).append(r)
-                continue
-            if readings != [t.readings[0] for t in balance.terms]:
-                how = ", ".join(r.signal for r in readings)
-                skipped.setdefault(f"read '{balance.label}' with {how} ({dropped} logged as 0)", []).append(r)
-            checked += 1
-            residual = run.residual(balance, readings)
-            i = int(np.argmax(residual))
-            relative = residual[i] / run.scale if run.scale > 0 else np.inf
-            if worst is None or residual[i] / tolerance > worst[0]:
-                worst = (residual[i] / tolerance, residual[i], relative)
-            if not residual[i] <= tolerance:
-                failures.append(
-                    f"run {r} sample {i} (t = {i * SAMPLE_TIME_S:g} s) {balance.label}: residual "
-                    f"{residual[i]:.3g} kg/s = {relative:.3g} of the run's max pump mass flow {run.scale:.4g} kg/s "
-                    f"(tolerance {tolerance:.3g} kg/s)"
-                )
-        n_balances = max(n_balances, checked)
+        if np.all(np.isfinite(params[r])):  # else reported by the finite check
+            prm = {**DEFAULTS, **dict(zip(param_names, params[r].tolist(), strict=True))}
+            conservation.add(r, y, prm, dropped)
     nonfinite = []
     if first_nonfinite is not None:
         nonfinite.append(f"/signals {first_nonfinite} ({nonfinite_runs} of {n_runs} runs with non-finite values)")
-    notes = "".join(f"; {reason} in {len(runs)} runs" for reason, runs in skipped.items())
-    if n_runs > checked_runs:
-        notes += f"; {n_runs - checked_runs} runs with non-finite values not checked"
-    if failures:
-        conservation = Check("conservation", False, _failed("conservation", failures).detail + notes)
-    elif checked_runs == 0:
-        conservation = Check("conservation", False, "no run could be checked" + notes)
-    else:
-        _, residual, relative = worst
-        conservation = Check(
-            "conservation",
-            True,
-            f"up to {n_balances} mass balances per run in {checked_runs} runs, worst residual {residual:.2g} kg/s "
-            f"= {relative:.2g} of the run's max pump mass flow (tolerance {CONSERVATION_RTOL:g} of it "
-            f"+ {CONSERVATION_ATOL_KG_S:g} kg/s)" + notes,
-        )
-    return _Scan(nonfinite, drop_problems, conservation)
+    return _Scan(nonfinite, drop_problems, conservation.check(n_runs))
 
 
 def _manifest_check(path: Path, manifest: str | os.PathLike | None, attrs: dict | None) -> Check | None:

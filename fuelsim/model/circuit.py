@@ -35,38 +35,61 @@ HEALTH_VARIABLES = ("motor", "sensor", "pump", "prv", "fmu", "bypass_valve", "re
 
 def declare_circuit(b: ModelBuilder) -> None:
     """Declare the reference circuit into `b`: variables, topology, equations, logged outputs."""
-    prm = b.prm
     b.health_variables(HEALTH_VARIABLES)
-    volume = b.state("tank_volume", "m^3", "liquid volume in the combustion tank", "4.9")
-    scaled = {"unit": "bar", "scale": PRESSURE_SCALE_PA, "section": "6.1"}
-    dp_pump = b.algebraic("dp_pump", description="pressure gain of the pump, p_P - p_T", **scaled)
-    dp_fmu = b.algebraic("dp_fmu", description="drop across the FMU, p_P - p_F", **scaled)
-    dp_sov = b.algebraic("dp_sov", description="drop across the shut-off valve, p_F - p_S", **scaled)
-    dp_inj = b.algebraic("dp_injector", description="drop across the injector, p_S - p_C", **scaled)
-    m_chain = b.algebraic(
-        "chain_mass_flow", "g/s", "mass flow FMU -> shut-off -> injector -> check valve", "6.1", MASS_FLOW_SCALE_KG_S
-    )
-    speed = b.input("motor_speed", "rad/s", "pump shaft speed, noise included", "5.2")
-    throttle = b.input("throttle", "1", "pilot throttle, the FMU opening command", "5.1")
+    v = _variables(b)
+    rho = _nodes(b, v)
+    flows = _branches(b, v, rho)
+    _equations(b, v, flows)
+    _outputs(b, v, rho, flows)
 
-    # Pressures: boundaries from parameters and the tank; internal nodes from the drops in z.
-    p_T, p_atm = prm["boost_pressure"], prm["atmospheric_pressure"]
-    p_P = p_T + dp_pump
-    p_F = p_P - dp_fmu
-    p_S = p_F - dp_sov
-    p_C = p_S - dp_inj
-    rho_chamber = mixture_density(prm["chamber_pressure"], prm)
+
+def _variables(b: ModelBuilder) -> dict[str, ca.SX]:
+    """The state, the algebraic unknowns and the inputs, as SI expressions (section 6.1)."""
+    scaled = {"unit": "bar", "scale": PRESSURE_SCALE_PA, "section": "6.1"}
+    return {
+        "volume": b.state("tank_volume", "m^3", "liquid volume in the combustion tank", "4.9"),
+        "dp_pump": b.algebraic("dp_pump", description="pressure gain of the pump, p_P - p_T", **scaled),
+        "dp_fmu": b.algebraic("dp_fmu", description="drop across the FMU, p_P - p_F", **scaled),
+        "dp_sov": b.algebraic("dp_sov", description="drop across the shut-off valve, p_F - p_S", **scaled),
+        "dp_inj": b.algebraic("dp_injector", description="drop across the injector, p_S - p_C", **scaled),
+        "m_chain": b.algebraic(
+            "chain_mass_flow",
+            "g/s",
+            "mass flow FMU -> shut-off -> injector -> check valve",
+            "6.1",
+            MASS_FLOW_SCALE_KG_S,
+        ),
+        "speed": b.input("motor_speed", "rad/s", "pump shaft speed, noise included", "5.2"),
+        "throttle": b.input("throttle", "1", "pilot throttle, the FMU opening command", "5.1"),
+    }
+
+
+def _nodes(b: ModelBuilder, v: dict[str, ca.SX]) -> dict[str, ca.SX]:
+    """Declare the nodes; their absolute pressures (quantity `pressures`) and densities (`densities`)."""
+    prm = b.prm
+    # Boundaries from parameters and the tank; internal nodes from the drops in z.
+    p_T = prm["boost_pressure"]
+    p_P = p_T + v["dp_pump"]
+    p_F = p_P - v["dp_fmu"]
+    p_S = p_F - v["dp_sov"]
+    p_C = p_S - v["dp_inj"]
+    v["rho_chamber"] = mixture_density(prm["chamber_pressure"], prm)
     p_TI = c.tank_inlet_pressure(
-        volume, prm["chamber_pressure"], rho_chamber, prm["gravity"], prm["tank_area"], prm["tank_inlet_height"]
+        v["volume"],
+        prm["chamber_pressure"],
+        v["rho_chamber"],
+        prm["gravity"],
+        prm["tank_area"],
+        prm["tank_inlet_height"],
     )
-    pressure = {"T": p_T, "ATM": p_atm, "P": p_P, "F": p_F, "S": p_S, "C": p_C, "TI": p_TI}
+    pressure = {"T": p_T, "ATM": prm["atmospheric_pressure"], "P": p_P, "F": p_F, "S": p_S, "C": p_C, "TI": p_TI}
     # One density per node (section 3), shared by every law and sensor that needs it.
     rho = {node: mixture_density(value, prm) for node, value in pressure.items()}
     for node, value in pressure.items():
         b.quantity("pressures", node, value)
     for node in ("T", "ATM", "P", "F", "S", "C"):
         b.quantity("densities", node, rho[node])
-
+    v["p_TI"] = p_TI
     b.node("T", "boundary", "boost reservoir, pump inlet", "reservoir", pressure_parameter="boost_pressure")
     b.node("ATM", "boundary", "atmosphere at the relief valve outlet", pressure_parameter="atmospheric_pressure")
     b.node("P", "internal", "pump discharge")
@@ -74,6 +97,12 @@ def declare_circuit(b: ModelBuilder) -> None:
     b.node("S", "internal", "shut-off valve outlet, injector inlet")
     b.node("C", "internal", "injector outlet, check valve inlet")
     b.node("TI", "boundary", "combustion tank inlet: chamber pressure plus the liquid head")
+    return rho
+
+
+def _branches(b: ModelBuilder, v: dict[str, ca.SX], rho: dict[str, ca.SX]) -> dict[str, object]:
+    """Declare the branches with their mass flows (sections 4.1-4.7); the series orifices' law arguments."""
+    prm = b.prm
 
     def orifice_args(a: str, b_: str, area, cd):
         """The orifice law's arguments between nodes a and b_ (mean density, section 4.1)."""
@@ -92,75 +121,114 @@ def declare_circuit(b: ModelBuilder) -> None:
         opening = c.position_opening(position_m, 0, prm[f"{prefix}_stroke"])
         return orifice_args(a, b_, area_of(opening, prefix), prm["discharge_coefficient"])
 
-    m_pump = c.pump_mass_flow(
-        p_T,
-        p_P,
-        speed,
-        prm["pump_displacement"],
-        prm["pump_eta_vol"],
-        prm["pump_speed_nominal"],
-        prm["pump_pressure_nominal"],
-        (rho["T"] + rho["P"]) / 2,
-    )
-    m_bypass = relief_valve("P", "T", dp_pump, "bypass")
-    m_prv = relief_valve("P", "ATM", (p_T - p_atm) + dp_pump, "prv")
-    fmu = linear_orifice_args("P", "F", throttle * prm["fmu_position_per_throttle"], "fmu")
-    sov = linear_orifice_args("F", "S", prm["sov_position"], "sov")
-    inj = orifice_args("S", "C", prm["injector_area"], prm["injector_discharge_coefficient"])
-    dp_cv = (p_T - p_TI) + dp_pump - dp_fmu - dp_sov - dp_inj
+    p_T, p_atm, dp_pump = prm["boost_pressure"], prm["atmospheric_pressure"], v["dp_pump"]
+    pump_density = (rho["T"] + rho["P"]) / 2
+    f = {
+        "pump": c.pump_mass_flow(
+            p_T,
+            p_T + dp_pump,
+            v["speed"],
+            prm["pump_displacement"],
+            prm["pump_eta_vol"],
+            prm["pump_speed_nominal"],
+            prm["pump_pressure_nominal"],
+            pump_density,
+        ),
+        "bypass": relief_valve("P", "T", dp_pump, "bypass"),
+        "prv": relief_valve("P", "ATM", (p_T - p_atm) + dp_pump, "prv"),
+        "fmu_args": linear_orifice_args("P", "F", v["throttle"] * prm["fmu_position_per_throttle"], "fmu"),
+        "sov_args": linear_orifice_args("F", "S", prm["sov_position"], "sov"),
+        "inj_args": orifice_args("S", "C", prm["injector_area"], prm["injector_discharge_coefficient"]),
+    }
+    dp_cv = (p_T - v["p_TI"]) + dp_pump - v["dp_fmu"] - v["dp_sov"] - v["dp_inj"]
     cv_opening = c.pressure_opening(dp_cv, prm["cv_crack_pressure"], prm["cv_open_pressure"] - prm["cv_crack_pressure"])
-    m_cv = c.orifice_mass_flow(dp_cv, *orifice_args("C", "TI", area_of(cv_opening, "cv"), prm["discharge_coefficient"]))
+    f["check_valve"] = c.orifice_mass_flow(
+        dp_cv, *orifice_args("C", "TI", area_of(cv_opening, "cv"), prm["discharge_coefficient"])
+    )
     # What each series orifice passes at these drops (the forward law; equal to m_chain on the solution).
-    m_fmu, m_sov, m_inj = (c.orifice_mass_flow(dp, *a) for dp, a in ((dp_fmu, fmu), (dp_sov, sov), (dp_inj, inj)))
-
-    for name, a, b_, health, flow, description, section in (
-        ("pump", "T", "P", "pump", m_pump, "main gear pump, fixed displacement", "4.3"),
-        ("bypass", "P", "T", "bypass_valve", m_bypass, "bypass valve (pressure regulator)", "4.6"),
-        ("prv", "P", "ATM", "prv", m_prv, "200 bar pressure-relief valve", "4.6"),
-        ("fmu", "P", "F", "fmu", m_fmu, "fuel metering unit, opened by the throttle", "4.5"),
-        ("sov", "F", "S", None, m_sov, "shut-off valve, held open", "4.5"),
-        ("injector", "S", "C", None, m_inj, "injector nozzle", "4.4"),
-        ("check_valve", "C", "TI", None, m_cv, "check valve into the combustion tank", "4.7"),
+    for name, dp in (("fmu", v["dp_fmu"]), ("sov", v["dp_sov"]), ("injector", v["dp_inj"])):
+        f[name] = c.orifice_mass_flow(dp, *f[f"{name[:3]}_args"])
+    for name, a, b_, health, description, section in (
+        ("pump", "T", "P", "pump", "main gear pump, fixed displacement", "4.3"),
+        ("bypass", "P", "T", "bypass_valve", "bypass valve (pressure regulator)", "4.6"),
+        ("prv", "P", "ATM", "prv", "200 bar pressure-relief valve", "4.6"),
+        ("fmu", "P", "F", "fmu", "fuel metering unit, opened by the throttle", "4.5"),
+        ("sov", "F", "S", None, "shut-off valve, held open", "4.5"),
+        ("injector", "S", "C", None, "injector nozzle", "4.4"),
+        ("check_valve", "C", "TI", None, "check valve into the combustion tank", "4.7"),
     ):
-        b.branch(name, a, b_, health, flow, description, section)
+        b.branch(name, a, b_, health, f[name], description, section)
+    return f
 
-    b.ode("tank_volume", m_cv / rho_chamber, initial=prm["tank_level_initial"] * prm["tank_area"])
+
+def _equations(b: ModelBuilder, v: dict[str, ca.SX], f: dict[str, object]) -> None:
+    """The tank's ODE and the five algebraic equations (section 6.2)."""
+    prm, m_chain = b.prm, v["m_chain"]
+    b.ode("tank_volume", f["check_valve"] / v["rho_chamber"], initial=prm["tank_level_initial"] * prm["tank_area"])
     # Node P and the check valve balance mass [g/s]; each series orifice passes the chain flow, written
     # as its drop [bar] through the inverse law (section 6.2).
     mass = {"unit": "g/s", "scale": MASS_FLOW_SCALE_KG_S, "section": "6.2"}
     drop = {"unit": "bar", "scale": PRESSURE_SCALE_PA, "section": "6.2"}
-    b.equation("node_P", m_pump - m_bypass - m_prv - m_chain, description="pump = bypass + PRV + chain", **mass)
-    b.equation("fmu", dp_fmu - c.orifice_pressure_drop(m_chain, *fmu), description="FMU passes the chain flow", **drop)
-    b.equation("sov", dp_sov - c.orifice_pressure_drop(m_chain, *sov), description="shut-off valve passes it", **drop)
-    b.equation("injector", dp_inj - c.orifice_pressure_drop(m_chain, *inj), description="injector passes it", **drop)
-    b.equation("check_valve", m_cv - m_chain, description="check valve passes the chain flow", **mass)
+    balance = f["pump"] - f["bypass"] - f["prv"] - m_chain
+    b.equation("node_P", balance, description="pump = bypass + PRV + chain", **mass)
+    for name, dp, args, description in (
+        ("fmu", v["dp_fmu"], f["fmu_args"], "FMU passes the chain flow"),
+        ("sov", v["dp_sov"], f["sov_args"], "shut-off valve passes it"),
+        ("injector", v["dp_inj"], f["inj_args"], "injector passes it"),
+    ):
+        b.equation(name, dp - c.orifice_pressure_drop(m_chain, *args), description=description, **drop)
+    b.equation("check_valve", f["check_valve"] - m_chain, description="check valve passes the chain flow", **mass)
 
-    # The logged signals, in the reference's order and units (section 7). Pressures are sums of the
-    # drops in z (never differences of absolute pressures), flows the branch mass flow over the
-    # density at the sensor's node.
+
+def _outputs(b: ModelBuilder, v: dict[str, ca.SX], rho: dict[str, ca.SX], f: dict[str, object]) -> None:
+    """The logged signals, in the reference's order and units (section 7).
+
+    Pressures are sums of the drops in z (never differences of absolute pressures), flows the branch
+    mass flow over the density at the sensor's node.
+    """
+
     def pressure_sensor(node: str, rectified: bool = False) -> Sensor:
         return Sensor("pressure", node=node, reference="T", rectified=rectified)
 
     def flow_sensor(branch: str, node: str) -> Sensor:
         return Sensor("flow", node=node, branch=branch)
 
+    dp_pump, dp_fmu, dp_sov, dp_inj = v["dp_pump"], v["dp_fmu"], v["dp_sov"], v["dp_inj"]
     for name, unit, expression, description, sensor in (
         ("p_Pump", "Pa", ca.fabs(dp_pump), "|p_P - p_T| (the reference's Abs block)", pressure_sensor("P", True)),
         ("p_FMU", "Pa", dp_pump - dp_fmu, "p_F - p_T", pressure_sensor("F")),
         ("p_Shut", "Pa", dp_pump - dp_fmu - dp_sov, "p_S - p_T", pressure_sensor("S")),
         ("p_Combustion", "Pa", dp_pump - dp_fmu - dp_sov - dp_inj, "p_C - p_T", pressure_sensor("C")),
-        ("Flow_PRV", "m^3/s", m_prv / rho["ATM"], "relief valve flow at ATM", flow_sensor("prv", "ATM")),
-        ("Flow_Bypass", "m^3/s", m_bypass / rho["T"], "bypass flow at T", flow_sensor("bypass", "T")),
-        ("Flow_Pump", "m^3/s", m_pump / rho["P"], "pump flow at P", flow_sensor("pump", "P")),
-        ("Flow_Engine1", "m^3/s", m_fmu / rho["P"], "FMU flow at its inlet P", flow_sensor("fmu", "P")),
-        ("Flow_Engine2", "m^3/s", m_fmu / rho["F"], "FMU flow at its outlet F", flow_sensor("fmu", "F")),
-        ("Flow_Engine3", "m^3/s", m_inj / rho["S"], "injector flow at its inlet S", flow_sensor("injector", "S")),
-        ("Flow_Engine4", "m^3/s", m_inj / rho["C"], "injector flow at its outlet C", flow_sensor("injector", "C")),
-        ("RPM_Motor", "rad/s", speed, "motor speed, noise included (rad/s)", Sensor("input", source="motor_speed")),
+        ("Flow_PRV", "m^3/s", f["prv"] / rho["ATM"], "relief valve flow at ATM", flow_sensor("prv", "ATM")),
+        ("Flow_Bypass", "m^3/s", f["bypass"] / rho["T"], "bypass flow at T", flow_sensor("bypass", "T")),
+        ("Flow_Pump", "m^3/s", f["pump"] / rho["P"], "pump flow at P", flow_sensor("pump", "P")),
+        ("Flow_Engine1", "m^3/s", f["fmu"] / rho["P"], "FMU flow at its inlet P", flow_sensor("fmu", "P")),
+        ("Flow_Engine2", "m^3/s", f["fmu"] / rho["F"], "FMU flow at its outlet F", flow_sensor("fmu", "F")),
+        (
+            "Flow_Engine3",
+            "m^3/s",
+            f["injector"] / rho["S"],
+            "injector flow at its inlet S",
+            flow_sensor("injector", "S"),
+        ),
+        (
+            "Flow_Engine4",
+            "m^3/s",
+            f["injector"] / rho["C"],
+            "injector flow at its outlet C",
+            flow_sensor("injector", "C"),
+        ),
+        (
+            "RPM_Motor",
+            "rad/s",
+            v["speed"],
+            "motor speed, noise included (rad/s)",
+            Sensor("input", source="motor_speed"),
+        ),
         (
             "Signal_Throttle",
             "m",
-            throttle * prm["fmu_position_per_throttle"],
+            v["throttle"] * b.prm["fmu_position_per_throttle"],
             "FMU spool position commanded by the throttle",
             Sensor("input", source="throttle"),
         ),

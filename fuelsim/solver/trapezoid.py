@@ -58,16 +58,26 @@ def _hoisted(model: Model, expressions: list[ca.SX]) -> tuple[list[ca.SX], ca.SX
     return rewritten, e, ca.Function("parametric", [model.p], [ca.vertcat(*parametric)], ["p"], ["e"])
 
 
-def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES) -> ca.Function:
-    """run(xz0, U, P) -> (samples, y, residual) over `n_samples` grid points, as one CasADi function.
+@dataclass(frozen=True)
+class StepFunctions:
+    """The pieces every use of the trapezoid shares: one run walks the grid with them, and so would
+    any other driver of the same step (docs/model.md section 6.4).
 
-    xz0 = [x(0); z guess]; U = per grid point the inputs just after it and their jump there (one
-    column per sample, `InputTrajectory.at_samples`); P = p. Sample 0 is the network solved for z at
-    x(0); each later sample k+1 is one Newton solve, in v = (x_k+1, z_k+1), of the network with the
-    input just after t_k+1 together with the trapezoidal rule for x, whose end derivative is taken
-    just before the input's jump (docs/model.md section 6.4). diagnostics has two rows per sample:
-    max|g| of the sample, and the Newton steps it took (`NEWTON_LEVELS` + 1: the fallback solve).
+    parametric(p) -> e                    the parameter-only subexpressions, once per run
+    first(z_guess, [x; u; e]) -> z        the sample at t = 0 (the network at x(0))
+    sample(x, z, u, e) -> (f, y, max|g|)  the derivative, signals and residual at a solution
+    interval(state, [u; jump], e) -> (state', v, y, [max|g|; Newton steps])
+                                          one 5 ms step; state = [v; f; u; P], v = [x; z]
     """
+
+    parametric: ca.Function
+    first: ca.Function
+    sample: ca.Function
+    interval: ca.Function
+
+
+def step_functions(model: Model, newton_name: str = "robust") -> StepFunctions:
+    """Build the trapezoid's step for `model`, with `newton_name` ("robust" or "plain") as the fallback."""
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     dt = SAMPLE_TIME_S
     x0, f0, c = ca.SX.sym("x0", nx), ca.SX.sym("f0", nx), ca.SX.sym("c", nx)
@@ -93,7 +103,6 @@ def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples:
     first = NEWTON_SOLVES[newton_name](
         ca.Function("consistent", [z1, ca.vertcat(x1, u1, e)], [g]), NEWTON_ABSTOL, CONSISTENCY_MAX_ITER
     )
-    sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
 
     # One interval: predict v from the last sample's P and the input change, solve, return the sample
     # and the new state [v; f; u; P] (x moves by dt f, which the first Newton step takes exactly).
@@ -111,14 +120,29 @@ def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples:
         [state, uk, em],
         [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next)), v_next, y_next, ca.vertcat(r_next, steps)],
     )
-    chained = interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
+    sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
+    return StepFunctions(parametric, first, sample, interval)
 
-    xz0, u_all, p = ca.MX.sym("xz0", nv), ca.MX.sym("U", 2 * nu, n_samples), ca.MX.sym("p", model.p.numel())
-    ev = parametric(p)
+
+def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES) -> ca.Function:
+    """run(xz0, U, P) -> (samples, y, diagnostics) over `n_samples` grid points, as one CasADi function.
+
+    xz0 = [x(0); z guess]; U = per grid point the inputs just after it and their jump there (one
+    column per sample, `InputTrajectory.at_samples`); P = p. Sample 0 is the network solved for z at
+    x(0); each later sample k+1 is one Newton solve, in v = (x_k+1, z_k+1), of the network with the
+    input just after t_k+1 together with the trapezoidal rule for x, whose end derivative is taken
+    just before the input's jump (docs/model.md section 6.4). diagnostics has two rows per sample:
+    max|g| of the sample, and the Newton steps it took (`NEWTON_LEVELS` + 1: the fallback solve).
+    """
+    fns = step_functions(model, newton_name)
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    chained = fns.interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
+    xz0, u_all, p = ca.MX.sym("xz0", nx + nz), ca.MX.sym("U", 2 * nu, n_samples), ca.MX.sym("p", model.p.numel())
+    ev = fns.parametric(p)
     u_first = u_all[:nu, 0]
-    z_first = first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
-    f_first, y_first, r_first = sample(xz0[:nx], z_first, u_first, ev)
-    start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(nv * nu))
+    z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
+    f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
+    start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros((nx + nz) * nu))
     _, samples, y, r = chained(start, u_all[:, 1:], ca.repmat(ev, 1, n_samples - 1))
     return ca.Function(
         f"trapezoid_run_{newton_name}",
