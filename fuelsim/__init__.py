@@ -1,6 +1,6 @@
 """fuelsim: an open simulator and fault-diagnosis benchmark of an aircraft main fuel pump circuit."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def __getattr__(name: str):

@@ -44,11 +44,18 @@ __all__ = [
 EXPORT_FORMATS = ("csv", "parquet")
 
 
-def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None = None):
-    """Every check of `fuelsim validate` on one file, as a `fuelsim.io.validate.ValidationReport`."""
-    from fuelsim.io.validate import validate_dataset as validate
+def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None = None, deep: int = 0):
+    """Every check of `fuelsim validate` on one file, as a `fuelsim.validation.ValidationReport`.
 
-    return validate(path, manifest=manifest)
+    ParameterError for a path that names no file (a typo is not an invalid dataset) or a bad `deep`.
+    """
+    from fuelsim.checks import check_int
+    from fuelsim.validation import validate_dataset as validate
+
+    check_int("deep", deep, 0, 10_000)
+    if not Path(path).is_file():
+        raise ParameterError(f"{path}: no such file")
+    return validate(path, manifest=manifest, deep=deep)
 
 
 def fault_table() -> list[dict[str, object]]:
@@ -77,8 +84,13 @@ def parameter_table() -> list[dict[str, object]]:
 
 
 def dataset_info(path: str | os.PathLike) -> dict[str, object]:
-    """A summary of a validated dataset: attributes, signals, labels and sizes."""
+    """A summary of a validated dataset: attributes, signals, labels and sizes.
+
+    Every dataset of the file is opened and its first element read (the signals' first run), so a
+    file damaged anywhere in its structure is reported (SchemaError), not summarised.
+    """
     with Dataset(path) as ds:
+        ds.check_readable()
         return {
             "path": str(path),
             "attrs": ds.attrs,

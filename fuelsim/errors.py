@@ -27,3 +27,7 @@ class OutputError(FuelsimError, OSError):
 
 class CompileError(FuelsimError, RuntimeError):
     """The C compiler failed on generated code."""
+
+
+class WorkerError(FuelsimError, RuntimeError):
+    """A worker process of a sweep died (killed, or out of memory) before it returned its batch."""

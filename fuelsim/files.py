@@ -19,6 +19,12 @@ from pathlib import Path
 
 from fuelsim.errors import OutputError
 
+try:  # POSIX advisory locks; Windows locks a byte of the file instead
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
+    import msvcrt
+
 
 def check_output_file(path: str | os.PathLike, overwrite: bool = False) -> Path:
     """`path` as a Path if a regular file may be written there; OutputError naming the problem otherwise.
@@ -111,3 +117,68 @@ def sha256_file(path: str | os.PathLike, chunk_bytes: int = 1 << 20) -> str:
         while block := stream.read(chunk_bytes):
             digest.update(block)
     return digest.hexdigest()
+
+
+def lock_path(path: Path) -> Path:
+    """The hidden lock file that guards writing `path`."""
+    return path.with_name(f".{path.name}.lock")
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike, what: str = "") -> Iterator[Path]:
+    """Hold an exclusive lock on writing `path` for the duration of the block.
+
+    The lock is an advisory lock on a hidden file beside `path`, taken without waiting: a second
+    writer fails at once with OutputError (exit 2), before it touches anything. The operating system
+    releases the lock when its holder dies, even by kill -9, so a lock never outlives its process.
+    The lock file is removed on release; a racing writer that opened the old one notices (the path
+    then names another file) and tries again.
+    """
+    path = Path(path)
+    lock = lock_path(path)
+    check_output_folder(path.parent)
+    for _ in range(10):
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise OutputError(f"cannot create the lock file {lock}: {exc.strerror or exc}") from None
+        if not _try_lock(fd):
+            holder = _read_holder(fd)
+            os.close(fd)
+            raise OutputError(f"{path} is being written by another fuelsim process{holder}; wait for it to finish")
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the file was replaced while we locked it: lock the new one
+    else:
+        raise OutputError(f"cannot lock {lock}: it keeps being replaced")
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}{(' ' + what) if what else ''}\n".encode())
+        yield lock
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        os.close(fd)  # closing releases the lock
+
+
+def _try_lock(fd: int) -> bool:
+    try:
+        if fcntl is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        else:  # pragma: no cover - Windows
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+    except OSError:
+        return False
+    return True
+
+
+def _read_holder(fd: int) -> str:
+    with contextlib.suppress(OSError, ValueError):
+        text = os.pread(fd, 64, 0).decode(errors="replace").split()
+        if text:
+            return f" (pid {int(text[0])})"
+    return ""

@@ -24,7 +24,7 @@ app = typer.Typer(
     name="fuelsim",
     help="Physics-based simulator and fault-diagnosis benchmark of an aircraft main fuel pump circuit.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
 )
 err = Console(stderr=True)
@@ -52,28 +52,58 @@ def fail(message: str, code: int = 2) -> typer.Exit:
     return typer.Exit(code)
 
 
+class Stopped(KeyboardInterrupt):
+    """A long command stopped on request: Ctrl-C (SIGINT, exit 130) or SIGTERM (exit 143)."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class StopRequest:
+    """Set by SIGINT or SIGTERM while `stop_requests()` is active; polled between batches."""
+
+    def __init__(self):
+        self._event = threading.Event()
+        self.signum = signal.SIGINT
+
+    def __call__(self) -> bool:
+        return self._event.is_set()
+
+    def set(self, signum: int) -> None:
+        self.signum = signum
+        self._event.set()
+
+
 @contextlib.contextmanager
-def ctrl_c_requests_stop():
-    """While active, Ctrl-C sets a flag (polled between batches) instead of raising anywhere.
+def stop_requests():
+    """While active, Ctrl-C and SIGTERM set a flag (polled between batches) instead of raising anywhere.
 
     An asynchronous KeyboardInterrupt can land in a finaliser, where Python only prints it and the
-    run goes on; a flag cannot be lost. A second Ctrl-C interrupts at once.
+    run goes on; a flag cannot be lost. The command then stops after the batch in hand, keeps the
+    journal and exits 130 (Ctrl-C) or 143 (SIGTERM). A second signal interrupts at once.
     """
-    requested = threading.Event()
+    request = StopRequest()
+    previous = {}
 
     def handler(signum, frame):
-        requested.set()
-        signal.signal(signal.SIGINT, previous)
+        request.set(signum)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
-    previous = signal.signal(signal.SIGINT, handler)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
     try:
-        yield requested.is_set
+        yield request
+    except KeyboardInterrupt:
+        raise Stopped(request.signum) from None
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def cli_errors(command):
-    """Turn fuelsim's typed errors into a message and exit 2, and Ctrl-C into exit 130."""
+    """Turn fuelsim's typed errors into a message and exit 2, Ctrl-C into exit 130 and SIGTERM into 143."""
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
@@ -81,10 +111,12 @@ def cli_errors(command):
             return command(*args, **kwargs)
         except FuelsimError as exc:
             raise fail(str(exc)) from None
+        except Stopped as exc:
+            what = "terminated" if exc.signum == signal.SIGTERM else "interrupted"
+            message = f"{what}; the runs finished so far are kept: the same command with --resume continues"
+            raise fail(message, 128 + exc.signum) from None
         except KeyboardInterrupt:
-            raise fail(
-                "interrupted; no dataset was written (the same command with --resume continues it)", 130
-            ) from None
+            raise fail("interrupted; nothing was written", 130) from None
 
     return wrapper
 

@@ -42,14 +42,17 @@ def validate(
     manifest: Annotated[
         Path | None, typer.Option(help="Suite manifest.json (default: the one beside PATH, if any).")
     ] = None,
+    deep: Annotated[int, typer.Option(help="Also re-simulate this many runs and compare their signals.")] = 0,
 ) -> None:
-    """Check a dataset: schema, dtypes, finite values, time grid, labels, mass conservation, manifest.
+    """Check a dataset: schema, dtypes, finite values, time grid, labels and seeds, parameters and their
+    draws, mass conservation, checksums, the manifest (and with --deep, re-simulated runs).
 
-    Exit code 0 when every check passes, 1 otherwise; the report names each check.
+    Exit code 0 when every check passes, 1 when one fails (the report names each check), 2 for bad
+    input (no such file).
     """
     from fuelsim import api
 
-    report = api.validate_dataset(path, manifest=manifest)
+    report = api.validate_dataset(path, manifest=manifest, deep=deep)
     typer.echo(report.format())
     if not report.ok:
         raise typer.Exit(1)

@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, ctrl_c_requests_stop, parse_assignments, progress_bar, warn
+from fuelsim.cli.app import app, cli_errors, parse_assignments, progress_bar, stop_requests, warn
 from fuelsim.errors import ParameterError
 
 
@@ -91,7 +91,7 @@ def run(
     path = out_path or api.default_output_path(request.fault)
     if request.fault.id != 0 and request.n_healthy == request.runs:
         warn(f"all {runs} runs are healthy (the fault starts after run {request.n_healthy}); see --healthy-runs")
-    with ctrl_c_requests_stop() as cancelled, progress_bar(request.fault.name) as bar:
+    with stop_requests() as cancelled, progress_bar(request.fault.name) as bar:
         task = bar.add_task("runs", total=request.runs)
         written = api.generate_dataset(
             request,
@@ -123,7 +123,7 @@ def suite(
 
     execution = _execution(jobs)
     api.DatasetRequest(fault=FAULTS[0], runs=runs, seed=seed)  # validate the numbers before anything starts
-    with ctrl_c_requests_stop() as cancelled, progress_bar("{task.description:26s}", transient=False) as bar:
+    with stop_requests() as cancelled, progress_bar("{task.description:26s}", transient=False) as bar:
         tasks = {f.name: bar.add_task(f.name, total=runs) for f in FAULTS}
         manifest = api.generate_suite(
             out_dir,

@@ -130,6 +130,25 @@ class Dataset:
         except (OSError, KeyError) as exc:
             raise SchemaError(f"{self.path}: damaged dataset, cannot read /{key} attribute {attr} ({exc})") from None
 
+    def check_readable(self) -> None:
+        """Open every dataset in the file and read its first element; SchemaError naming the first
+        that fails (a damaged file can open and still fail here)."""
+        if self.closed:
+            raise ValueError(f"{self.path}: dataset is closed")
+        names: list[str] = []
+        try:
+            self._file.visititems(lambda name, node: names.append(name) if hasattr(node, "shape") else None)
+        except (OSError, KeyError, RuntimeError, ValueError) as exc:
+            raise SchemaError(f"{self.path}: damaged dataset, cannot list its contents ({exc})") from None
+        for name in names:
+            try:
+                node = self._file[name]
+                if node.size:
+                    node[(0,) * node.ndim]
+                dict(node.attrs)
+            except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
+                raise SchemaError(f"{self.path}: damaged dataset, cannot read /{name} ({exc})") from None
+
     def sha256(self) -> str:
         """Hex SHA-256 of the file's bytes, identifying the exact file a split was made from."""
         return file_sha256(self.path)

@@ -8,6 +8,8 @@ hands anything out.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -18,7 +20,6 @@ import numpy as np
 from isal import isal_zlib
 
 from fuelsim.errors import OutputError, SchemaError
-from fuelsim.files import check_output_file
 from fuelsim.io.attrs import decode_strings, plain
 
 SCHEMA_NAME = "fuelsim-dataset"
@@ -39,6 +40,57 @@ def encode_signal_chunk(signals: np.ndarray) -> bytes:
     raw = np.ascontiguousarray(signals, dtype="<f8")
     shuffled = np.ascontiguousarray(raw.reshape(-1).view(np.uint8).reshape(-1, raw.itemsize).T)
     return isal_zlib.compress(shuffled, _DEFLATE_LEVEL)
+
+
+def decode_signal_chunk(chunk: bytes, shape: tuple[int, int]) -> np.ndarray:
+    """The signals of one run from its stored chunk (the inverse of `encode_signal_chunk`)."""
+    shuffled = np.frombuffer(isal_zlib.decompress(chunk), dtype=np.uint8)
+    return np.ascontiguousarray(shuffled.reshape(8, -1).T).view("<f8").reshape(shape)
+
+
+def signal_checksum(signals: np.ndarray) -> int:
+    """CRC-32 of one run's signals as little-endian float64 in C order: `/runs/crc32` (section 1)."""
+    return isal_zlib.crc32(np.ascontiguousarray(signals, dtype="<f8"))
+
+
+# The datasets and root attributes `content_sha256` covers (the signals through /runs/crc32).
+DIGEST_DATASETS = (
+    "time",
+    "labels/fault_id",
+    "labels/fault_name",
+    "labels/health",
+    "labels/UID1",
+    "labels/UID2",
+    "params",
+    "runs/seed",
+    "runs/crc32",
+)
+DIGEST_EXCLUDED_ATTRS = ("content_sha256",)
+
+
+def content_digest(f: h5py.File) -> str:
+    """sha256 of everything a dataset says but the signal bytes (which /runs/crc32 covers): the values
+    and column attributes of `DIGEST_DATASETS` and every non-volatile root attribute."""
+    digest = hashlib.sha256()
+
+    def add(label: str, raw: bytes) -> None:
+        digest.update(label.encode() + b"\0" + len(raw).to_bytes(8, "little") + raw)
+
+    for key in DIGEST_DATASETS:
+        node = f[key]
+        if h5py.check_string_dtype(node.dtype) is not None:
+            add(key, "\0".join(node.asstr()[()].tolist()).encode("utf-8"))
+        else:
+            add(key, np.ascontiguousarray(node[()]).tobytes())
+        for name in sorted(node.attrs):
+            add(f"{key}@{name}", str(plain(node.attrs[name])).encode("utf-8"))
+    for name in ("signals", "labels/health"):
+        for attr in sorted(f[name].attrs):
+            add(f"{name}@{attr}", str(plain(f[name].attrs[attr])).encode("utf-8"))
+    for name in sorted(f.attrs):
+        if name not in VOLATILE_ATTRS and name not in DIGEST_EXCLUDED_ATTRS:
+            add(f"@{name}", str(plain(f.attrs[name])).encode("utf-8"))
+    return digest.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -79,65 +131,27 @@ def temporary_path(path: Path) -> Path:
 
 
 class DatasetWriter:
-    """Write one dataset run by run into a hidden temporary file; `commit()` makes it visible.
+    """Write one dataset into a new hidden temporary file beside `path`; `commit()` makes it visible.
 
-    `checkpoint(n)` flushes and records that runs 0..n-1 are safely on disk (`committed_runs`), so a
-    run killed at any point can be resumed (`resume=True`) from the last checkpoint of a temporary
-    file written for the same request. Leaving the context with an error deletes the temporary
-    file; leaving it with KeyboardInterrupt keeps it for a later resume.
+    The temporary file is never `complete` and never the target: a crash leaves at worst an
+    unreadable temporary, which `fuelsim.io.output` rebuilds from the dataset's journal. Leaving the
+    context with any exception closes and deletes the temporary.
     """
 
-    def __init__(
-        self,
-        path: str | os.PathLike,
-        n_runs: int,
-        layout: Layout,
-        attrs: Mapping,
-        overwrite: bool = False,
-        resume: bool = False,
-    ):
+    def __init__(self, path: str | os.PathLike, n_runs: int, layout: Layout, attrs: Mapping):
         self.path = Path(path)
-        check_output_file(self.path, overwrite)
         self._tmp = temporary_path(self.path)
         self.n_runs = n_runs
-        self.committed = 0
-        if resume and self._tmp.is_file():
-            self._reopen(attrs)
-            return
+        self._open_datasets = None
         try:
             self._file = h5py.File(self._tmp, "w", track_order=True)
         except OSError as exc:
-            raise OutputError(f"cannot write {self.path}: {exc}") from None
+            raise OutputError(f"cannot write {self._tmp}: {_last_line(exc)}") from None
         try:
             self._create_layout(layout, attrs)
-            self.checkpoint(0)
         except BaseException:  # including Ctrl-C: never leave a half-made layout behind
             self.abort()
             raise
-
-    def _reopen(self, attrs: Mapping) -> None:
-        """Continue a temporary file left by an interrupted run of the same request."""
-        try:
-            self._file = h5py.File(self._tmp, "r+")
-        except OSError as exc:
-            raise OutputError(f"cannot resume {self._tmp} ({exc}); delete it to start again") from None
-        stored = self._file.attrs
-        for key, value in attrs.items():
-            if key in VOLATILE_ATTRS:
-                continue
-            if key not in stored or str(plain(stored[key])) != str(plain(value)):
-                old = plain(stored.get(key))
-                self._file.close()
-                raise OutputError(
-                    f"{self._tmp} was written for another request ({key}: {old!r}, now {plain(value)!r}); "
-                    "delete it or rerun without --resume"
-                )
-        held = self._file["signals"].shape[0]
-        if held != self.n_runs:
-            self._file.close()
-            raise OutputError(f"{self._tmp} holds {held} runs, not {self.n_runs}")
-        self.committed = int(stored.get("committed_runs", 0))
-        stored["resumed"] = int(stored.get("resumed", 0)) + 1
 
     def _create_layout(self, layout: Layout, attrs: Mapping) -> None:
         n_runs = self.n_runs
@@ -171,22 +185,32 @@ class DatasetWriter:
         prm.attrs["units"] = np.array(layout.parameter_units, dtype=object).astype(_STR)
         runs = f.create_group("runs")
         runs.create_dataset("seed", shape=(n_runs,), dtype=np.uint64, track_times=False)
+        crc = runs.create_dataset("crc32", shape=(n_runs,), dtype=np.uint32, track_times=False)
+        crc.attrs["meaning"] = "CRC-32 of each run's signals as little-endian float64, samples x signals"
         runs.create_dataset("written", shape=(n_runs,), dtype=bool, track_times=False)
 
     def write_run(self, index: int, signals, fault_id: int, fault_name: str, health, params, seed) -> None:
         """Store run `index`; `signals` is an (n_samples, n_signals) array or `encode_signal_chunk` bytes."""
         self.write_runs(index, [signals], [fault_id], [fault_name], [health], [params], [seed])
 
-    def write_runs(self, start: int, signals, fault_ids, fault_names, health, params, seeds) -> None:
-        """Store runs start, start + 1, ... (one entry of each sequence per run), one write per dataset."""
+    def write_runs(self, start: int, signals, fault_ids, fault_names, health, params, seeds, checksums=None) -> None:
+        """Store runs start, start + 1, ... (one entry of each sequence per run), one write per dataset.
+
+        `signals` are (n_samples, n_signals) arrays or `encode_signal_chunk` bytes; `checksums` their
+        `signal_checksum`s (computed here when not given).
+        """
         d = self._datasets()
         stop = start + len(signals)
         chunks = d["signals"].id
+        shape = d["signals"].shape[1:]
+        if checksums is None:
+            checksums = [signal_checksum(decode_signal_chunk(r, shape) if isinstance(r, bytes) else r) for r in signals]
         for k, run in enumerate(signals):
             if isinstance(run, bytes):
                 chunks.write_direct_chunk((start + k, 0, 0), run, filter_mask=0)
             else:
                 d["signals"][start + k] = run
+        d["runs/crc32"][start:stop] = np.asarray(checksums, dtype=np.uint32)
         d["labels/fault_id"][start:stop] = np.asarray(fault_ids)
         d["labels/fault_name"][start:stop] = np.asarray(fault_names, dtype=object)
         d["labels/health"][start:stop] = np.asarray(health, dtype=bool)
@@ -198,15 +222,11 @@ class DatasetWriter:
         """The datasets written per run, looked up once (path lookups cost more than small writes)."""
         if getattr(self, "_open_datasets", None) is None:
             keys = ("signals", "labels/fault_id", "labels/fault_name", "labels/health", "params", "runs/seed")
-            self._open_datasets = {key: self._file[key] for key in (*keys, "runs/written")}
+            self._open_datasets = {key: self._file[key] for key in (*keys, "runs/crc32", "runs/written")}
         return self._open_datasets
 
-    def checkpoint(self, runs_done: int) -> None:
-        """Flush, then record that runs 0..runs_done-1 are complete (a second flush makes that durable)."""
+    def flush(self) -> None:
         self._file.flush()
-        self._file.attrs["committed_runs"] = runs_done
-        self._file.flush()
-        self.committed = runs_done
 
     def commit(self) -> Path:
         """Mark the file complete and move it to its final name; fails if a run is missing."""
@@ -214,25 +234,31 @@ class DatasetWriter:
         if not written.all():
             raise SchemaError(f"{int((~written).sum())} of {self.n_runs} runs were not written")
         self._file.attrs["complete"] = True
+        self._file.attrs["committed_runs"] = self.n_runs
+        self._file.attrs["content_sha256"] = content_digest(self._file)
         self._file.close()
         os.replace(self._tmp, self.path)
         return self.path
 
     def abort(self) -> None:
+        """Close (ignoring the errors of a file that could not be written) and delete the temporary."""
         if self._file.id.valid:
-            self._file.close()
+            with contextlib.suppress(Exception):  # e.g. "Can't destroy cache" after a full disk
+                self._file.close()
         self._tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> DatasetWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if not self._file.id.valid:
-            return
-        if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
-            self._file.close()  # keep the checkpointed temporary file: `--resume` continues it
-        else:
+        if exc_type is not None:
             self.abort()
+
+
+def _last_line(exc: BaseException) -> str:
+    """The informative end of an h5py/HDF5 error message."""
+    text = str(exc).strip().splitlines()
+    return text[-1][-200:] if text else type(exc).__name__
 
 
 def _require(condition: bool, message: str) -> None:

@@ -17,9 +17,11 @@ import casadi
 
 from fuelsim import __version__
 from fuelsim.checks import check_int
-from fuelsim.errors import ParameterError
+from fuelsim.errors import ParameterError, WorkerError
 from fuelsim.faults.catalogue import Fault
 from fuelsim.io import schema
+from fuelsim.io.journal import Batch
+from fuelsim.io.output import DatasetOutput
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
@@ -134,28 +136,33 @@ def generate_dataset(
     cancelled: Callable[[], bool] | None = None,
     resume: bool = False,
 ) -> Path:
-    """Simulate every run of `request` and write the dataset to `out` atomically; returns the path.
+    """Simulate every run of `request` and write the dataset to `out`; returns the path.
 
-    `cancelled` is polled between batches; when it returns True the sweep stops with
-    KeyboardInterrupt; the checkpointed temporary file stays for `resume=True`, which continues an
+    The file appears only when complete (`fuelsim.io.output.DatasetOutput`: locked, journaled,
+    renamed into place and checked). `cancelled` is polled between batches; when it returns True the
+    sweep stops with KeyboardInterrupt and the journal stays for `resume=True`, which continues an
     interrupted run of the same request and ends with the same data as an uninterrupted one.
     """
     layout, attrs = dataset_layout(request), dataset_attributes(request, command_line)
-    with schema.DatasetWriter(out, request.runs, layout, attrs, overwrite=overwrite, resume=resume) as writer:
-        if progress is not None and writer.committed:
-            progress(writer.committed)
-        for batch in run_sweep(request.sweep_spec(), request.runs, start=writer.committed, **execution.__dict__):
-            _write_batch(writer, batch)
+    with DatasetOutput(out, request.runs, layout, attrs, overwrite=overwrite, resume=resume) as output:
+        if progress is not None and output.runs_done:
+            progress(output.runs_done)
+        batches = run_sweep(request.sweep_spec(), request.runs, start=output.runs_done, **execution.__dict__)
+        for batch in _stoppable(batches, cancelled):
+            fields = ("chunks", "fault_ids", "fault_names", "health", "params", "seeds", "checksums")
+            output.add(Batch(batch.start, *(getattr(batch, name) for name in fields)))
             if progress is not None:
                 progress(len(batch.chunks))
             if cancelled is not None and cancelled():
                 raise KeyboardInterrupt
-        return writer.commit()
+        return output.commit()
 
 
-def _write_batch(writer: schema.DatasetWriter, batch) -> None:
-    """Store a batch's runs, then checkpoint: they are on disk and count for a resume."""
-    writer.write_runs(
-        batch.start, batch.chunks, batch.fault_ids, batch.fault_names, batch.health, batch.params, batch.seeds
-    )
-    writer.checkpoint(batch.start + len(batch.chunks))
+def _stoppable(batches, cancelled: Callable[[], bool] | None):
+    """The batches; a worker that died while a stop was requested (Ctrl-C reached it) is that stop."""
+    try:
+        yield from batches
+    except WorkerError:
+        if cancelled is not None and cancelled():
+            raise KeyboardInterrupt from None
+        raise

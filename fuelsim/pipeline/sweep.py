@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fuelsim.checks import check_choice, check_int
-from fuelsim.errors import ParameterError
+from fuelsim.errors import ParameterError, WorkerError
 from fuelsim.faults.catalogue import get_fault
-from fuelsim.io.schema import encode_signal_chunk
+from fuelsim.io.schema import encode_signal_chunk, signal_checksum
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.pipeline.runs import parameter_row, plan_run, simulate_run
 from fuelsim.solver.backends import get_solver, solver_from
@@ -60,6 +60,7 @@ class BatchResult:
     health: np.ndarray
     params: np.ndarray
     seeds: np.ndarray
+    checksums: np.ndarray
 
 
 def check_execution(jobs: int, batch_size: int, executor: str, scheduler: str | None) -> None:
@@ -76,9 +77,11 @@ def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
     solver = solver_from(spec.solver, spec.libraries)
     fault, noise, fixed = get_fault(spec.fault), NoiseMode(spec.noise), dict(spec.fixed)
     plans = [plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise) for i in range(start, stop)]
+    signals = [simulate_run(plan, solver) for plan in plans]
     return BatchResult(
         start=start,
-        chunks=[encode_signal_chunk(simulate_run(plan, solver)) for plan in plans],
+        chunks=[encode_signal_chunk(y) for y in signals],
+        checksums=np.array([signal_checksum(y) for y in signals], dtype=np.uint32),
         fault_ids=[plan.fault.id for plan in plans],
         fault_names=[plan.fault.name for plan in plans],
         health=np.array([plan.fault.health for plan in plans]),
@@ -96,9 +99,11 @@ def batches(n_runs: int, batch_size: int) -> list[tuple[int, int]]:
 
 
 def _start_worker(log_level: int) -> None:
-    # Ctrl-C is the parent's to handle (it cancels the sweep and keeps the partial file); workers
-    # would otherwise each print a traceback. Log records (solver fallbacks) go to stderr as in the parent.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """In each worker: exit with the fork server (see `worker_process`); log like the main process."""
+    from fuelsim.pipeline.worker_process import exit_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    exit_with_parent()
     logger = logging.getLogger("fuelsim")
     logger.setLevel(log_level)
     if not logging.getLogger().handlers and not logger.handlers:
@@ -151,10 +156,14 @@ def _with_libraries(spec: SweepSpec) -> SweepSpec:
 
 
 def worker_context() -> multiprocessing.context.BaseContext:
-    """The start method of the workers: forkserver, whose server imports fuelsim once (fork of a
-    clean single-threaded process: safe although this one runs threads, e.g. a progress bar)."""
+    """The start method of the workers: forkserver, whose server imports fuelsim once (a fork of a
+    clean single-threaded process: safe although this one runs threads, e.g. a progress bar), with
+    `fuelsim.pipeline.worker_process` setting up signals and parent watches; spawn where there is
+    no fork server (Windows)."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["fuelsim.pipeline.sweep"])
+    context.set_forkserver_preload(["fuelsim.pipeline.worker_process"])
     return context
 
 
@@ -180,6 +189,12 @@ def _process_sweep(spec: SweepSpec, ranges: list[tuple[int, int]], jobs: int) ->
                 jobs * IN_FLIGHT_PER_WORKER,
                 lambda future: future.result(),
             )
+        except cf.process.BrokenProcessPool:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise WorkerError(
+                "a worker process died before returning its runs (killed, or out of memory?); the runs "
+                "written so far are kept: the same command with --resume continues"
+            ) from None
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise

@@ -73,19 +73,10 @@ def test_commit_refuses_missing_runs(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_existing_output_needs_overwrite(tmp_path):
-    path = tmp_path / "d.h5"
-    write(path)
-    with pytest.raises(OutputError, match="exists; pass --overwrite"):
-        write(path)
-    write(path, overwrite=True)
-    assert read_dataset(path).signals.shape == (3, 11, 3)
-
-
-def test_unwritable_folder(tmp_path):
+def test_an_unwritable_place_is_one_error(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    with pytest.raises(OutputError, match="cannot create folder"):
+    with pytest.raises(OutputError, match="cannot write"):
         write(blocker / "d.h5")
 
 

@@ -34,6 +34,7 @@ import casadi as ca
 import h5py
 import numpy as np
 
+from fuelsim.checks import range_text
 from fuelsim.errors import SchemaError
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.files import sha256_file
@@ -42,12 +43,12 @@ from fuelsim.io.attrs import decode_strings, plain
 from fuelsim.io.manifest import MANIFEST_NAME, load_manifest
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.fluid import mixture_density
-from fuelsim.model.inputs import DURATION_S, N_SAMPLES, SAMPLE_TIME_S
+from fuelsim.model.inputs import DURATION_S, N_SAMPLES, SAMPLE_TIME_S, NoiseMode, time_grid_s
 from fuelsim.model.parameters import BY_NAME, DEFAULTS
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.topology import Balance, mass_balances
+from fuelsim.pipeline.runs import parameter_row, plan_run, run_seed, simulate_run
 
-TIME_TOLERANCE_S = 1e-12
 # Mass balances rebuilt from the logged signals must close within CONSERVATION_RTOL of the run's
 # largest pump mass flow plus CONSERVATION_ATOL_KG_S. Measured on datasets of every fault, both
 # back-ends and all noise modes: worst residual 5.6e-12 of the run's max pump mass flow (at most
@@ -107,11 +108,14 @@ class ValidationReport:
         return "\n".join(lines)
 
 
-def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None = None) -> ValidationReport:
+def validate_dataset(
+    path: str | os.PathLike, manifest: str | os.PathLike | None = None, deep: int = 0
+) -> ValidationReport:
     """Check the dataset at `path`; a malformed file or manifest gives failed checks, never an exception.
 
     `manifest` is a suite manifest (JSON); without it, a `manifest.json` beside the file is used if
-    there is one, and no manifest check is made otherwise.
+    there is one, and no manifest check is made otherwise. `deep` > 0 re-simulates that many runs
+    (spread over the file) from their stored seeds and parameters and compares their signals.
     """
     path = Path(path)
     checks: list[Check] = []
@@ -123,7 +127,7 @@ def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None
     else:
         with f:
             try:
-                checks.extend(_content_checks(f))
+                checks.extend(_content_checks(f, deep))
                 attrs = {k: plain(v) for k, v in f.attrs.items()}
             except _READ_ERRORS as exc:
                 checks = [Check("schema", False, f"{path}: damaged dataset ({type(exc).__name__}: {exc})")]
@@ -141,7 +145,7 @@ def _failed(name: str, problems: list[str]) -> Check:
     return Check(name, False, "; ".join(problems[:_MAX_PROBLEMS]) + more)
 
 
-def _content_checks(f: h5py.File) -> list[Check]:
+def _content_checks(f: h5py.File, deep: int) -> list[Check]:
     schema = _schema_check(f)
     if not schema.passed:
         return [schema]
@@ -152,14 +156,20 @@ def _content_checks(f: h5py.File) -> list[Check]:
     param_names = decode_strings(f["params"].attrs["names"])
     fault_ids = f["labels/fault_id"][()]
     scan = _scan_runs(f, fault_ids, params, param_names)
-    return [
+    recipe = _Recipe.of(f)
+    checks = [
         schema,
         dtypes,
         _finite_check(scan.nonfinite, params, param_names),
         _time_grid_check(f),
-        _labels_check(f, fault_ids, scan.drop_problems),
+        _labels_check(f, fault_ids, scan.drop_problems, recipe),
+        _parameters_check(params, param_names, recipe),
         scan.conservation,
+        _integrity_check(f, scan.checksums),
     ]
+    if deep:
+        checks.append(_deep_check(f, recipe, deep, all(c.passed for c in checks)))
+    return checks
 
 
 def _schema_check(f: h5py.File) -> Check:
@@ -236,24 +246,21 @@ def _time_grid_check(f: h5py.File) -> Check:
     if t.shape != (N_SAMPLES,):
         problems.append(f"{t.size} samples, expected {N_SAMPLES}")
     else:
-        expected = np.arange(N_SAMPLES) * SAMPLE_TIME_S
-        step = np.diff(t)
-        if not np.all(np.abs(t - expected) <= TIME_TOLERANCE_S):
-            i = int(np.argmax(~(np.abs(t - expected) <= TIME_TOLERANCE_S)))
-            problems.append(f"time[{i}] = {float(t[i])!r} s, expected {float(expected[i])!r} s")
-        elif not np.all(np.abs(step - SAMPLE_TIME_S) <= TIME_TOLERANCE_S):
-            problems.append(f"step not uniform: {float(step.min())!r} ... {float(step.max())!r} s")
-        if abs(t[-1] - DURATION_S) > TIME_TOLERANCE_S:
-            problems.append(f"ends at {float(t[-1])!r} s, expected {DURATION_S} s")
+        expected = time_grid_s()  # the grid as fuelsim writes it: integer index x step, bit for bit
+        if not np.array_equal(t, expected):
+            i = int(np.argmax(t != expected))
+            problems.append(f"time[{i}] = {float(t[i])!r} s, expected {float(expected[i])!r} s exactly")
     unit = plain(f["time"].attrs.get("units"))
     if unit != "s":
         problems.append(f"/time units {unit!r}, expected 's'")
     if problems:
         return _failed("time_grid", problems)
-    return Check("time_grid", True, f"{N_SAMPLES} samples, 0 to {DURATION_S:g} s every {SAMPLE_TIME_S * 1e3:g} ms")
+    return Check(
+        "time_grid", True, f"{N_SAMPLES} samples, 0 to {DURATION_S:g} s every {SAMPLE_TIME_S * 1e3:g} ms, exactly"
+    )
 
 
-def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str]) -> Check:
+def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str], recipe: _Recipe | None) -> Check:
     problems = []
     components = decode_strings(f["labels/health"].attrs.get("components", []))
     if tuple(components) != REFERENCE.health_names:
@@ -302,9 +309,169 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str])
     if committed != len(names):
         problems.append(f"root attribute committed_runs = {committed!r}, a committed file has {len(names)}")
     problems.extend(drop_problems)
+    seeds = f["runs/seed"][()]
+    if recipe is None:
+        problems.append(
+            "the root attributes (seed, fault, healthy_runs, fixed_parameters, noise) do not say how the runs "
+            "were drawn, so the run seeds cannot be checked"
+        )
+    else:
+        expected = np.array([run_seed(recipe.seed, r) for r in range(len(seeds))], dtype=np.uint64)
+        wrong = np.flatnonzero(seeds != expected)
+        if wrong.size:
+            r = int(wrong[0])
+            problems.append(
+                f"/runs/seed[{r}] = {int(seeds[r])}, the seed of run {r} of dataset seed {recipe.seed} is "
+                f"{int(expected[r])} ({wrong.size} runs differ)"
+            )
     if problems:
         return _failed("labels", problems)
-    return Check("labels", True, f"{len(names)} runs: fault ids, names, health and phase labels as in the catalogue")
+    return Check("labels", True, f"{len(names)} runs: fault ids, names, health, phase labels and run seeds as derived")
+
+
+@dataclass(frozen=True)
+class _Recipe:
+    """What a file says it was made from (its root attributes): enough to recompute every run's plan."""
+
+    seed: int
+    fault: object
+    healthy_runs: int
+    fixed: dict
+    noise: str
+
+    @classmethod
+    def of(cls, f: h5py.File) -> _Recipe | None:
+        attrs = {k: plain(v) for k, v in f.attrs.items()}
+        seed, fault = attrs.get("seed"), _catalogue_fault(attrs.get("fault_id"), attrs.get("fault"))
+        healthy = attrs.get("healthy_runs")
+        if not (isinstance(seed, int) and 0 <= seed < 2**63 and fault is not None and isinstance(healthy, int)):
+            return None
+        fixed = _parse_fixed(str(attrs.get("fixed_parameters", "")))
+        noise = attrs.get("noise") if attrs.get("noise") in [m.value for m in NoiseMode] else None
+        if fixed is None or noise is None:
+            return None
+        return cls(seed, fault, healthy, fixed, noise)
+
+    def plan(self, run: int):
+        return plan_run(run, self.seed, self.fault, self.healthy_runs, self.fixed, NoiseMode(self.noise))
+
+
+def _parse_fixed(text: str) -> dict | None:
+    """The `fixed_parameters` attribute (`name=value, ...`, values as Python float reprs) parsed, never
+    evaluated; None if it is not of that form."""
+    fixed = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, value = item.partition("=")
+        try:
+            fixed[name.strip()] = float(value)
+        except ValueError:
+            return None
+        if not sep or name.strip() not in BY_NAME:
+            return None
+    return fixed
+
+
+def _parameters_check(params: np.ndarray, names: list[str], recipe: _Recipe | None) -> Check:
+    """Every stored parameter within its registry range, and equal to what the file's recipe draws."""
+    problems = []
+    for q, name in enumerate(names):
+        entry = BY_NAME.get(name)
+        if entry is None:
+            continue  # reported by the schema check
+        column = params[:, q]
+        bad = np.flatnonzero(~((column >= entry.lower) & (column <= entry.upper)))
+        if bad.size:
+            r, allowed = int(bad[0]), range_text(entry.lower, entry.upper, entry.unit)
+            problems.append(f"run {r} {name} = {float(column[r])!r} is out of range {allowed} ({bad.size} runs)")
+    if recipe is None and not problems:
+        detail = "the draws are not checked: the root attributes do not say how the runs were drawn (see labels)"
+        return Check("parameters", True, f"{params.size} values within their ranges; {detail}")
+    if not problems:
+        wrong = []
+        for r in range(params.shape[0]):
+            expected = parameter_row(recipe.plan(r), tuple(names))
+            if not np.array_equal(params[r], expected):
+                q = int(np.argmax(params[r] != expected))
+                wrong.append(f"run {r} {names[q]} = {float(params[r, q])!r}, drawn {float(expected[q])!r}")
+        if wrong:
+            problems.append(f"{wrong[0]} from its seed ({len(wrong)} runs differ from their draws)")
+    if problems:
+        return _failed("parameters", problems)
+    return Check(
+        "parameters", True, f"{params.size} values within their ranges and equal to the draws of each run's seed"
+    )
+
+
+def _integrity_check(f: h5py.File, checksums: np.ndarray) -> Check:
+    """The signals against /runs/crc32, and everything else against the root attribute content_sha256."""
+    version = str(plain(f.attrs.get("fuelsim_version", "0")))
+    if "runs/crc32" not in f and "content_sha256" not in f.attrs:
+        if _version_tuple(version) < (0, 2):
+            return Check("integrity", True, f"no checksums stored (written by fuelsim {version}, before 0.2)")
+        return Check("integrity", False, f"/runs/crc32 and content_sha256 are missing (fuelsim {version} writes them)")
+    problems = []
+    if "runs/crc32" not in f:
+        problems.append("/runs/crc32 is missing")
+    else:
+        stored = f["runs/crc32"][()]
+        if stored.shape != checksums.shape:
+            problems.append(f"/runs/crc32 has {stored.size} entries for {checksums.size} runs")
+        else:
+            wrong = np.flatnonzero(stored.astype(np.int64) != checksums)
+            if wrong.size:
+                problems.append(
+                    f"run {int(wrong[0])}: its signals do not match their CRC-32 ({wrong.size} runs differ)"
+                )
+    digest = plain(f.attrs.get("content_sha256"))
+    if not isinstance(digest, str):
+        problems.append("root attribute content_sha256 is missing")
+    elif "runs/crc32" in f and digest != schema.content_digest(f):
+        problems.append("labels, parameters, seeds, time grid or attributes differ from content_sha256")
+    if problems:
+        return _failed("integrity", problems)
+    return Check("integrity", True, f"{checksums.size} runs match their CRC-32s; the rest matches content_sha256")
+
+
+def _version_tuple(text: str) -> tuple[int, ...]:
+    parts = []
+    for part in text.split(".")[:2]:
+        digits = "".join(ch for ch in part if ch.isdigit())
+        parts.append(int(digits) if digits else 0)
+    return tuple(parts)
+
+
+DEEP_RTOL_SAME_VERSION = 1e-12  # the same back-end version: equal but for another CPU's rounding
+DEEP_RTOL_OTHER_VERSION = 1e-6  # another version: the accuracy between versions (docs/model.md 6.4)
+
+
+def _deep_check(f: h5py.File, recipe: _Recipe | None, count: int, others_passed: bool) -> Check:
+    """Re-simulate `count` runs spread over the file and compare their stored signals."""
+    from fuelsim.solver.backends import BACKENDS, get_solver, options_for
+
+    attrs = {k: plain(v) for k, v in f.attrs.items()}
+    name = attrs.get("solver")
+    if recipe is None or name not in BACKENDS:
+        return Check("deep", False, f"cannot re-simulate: unknown recipe or solver {name!r}")
+    cls = BACKENDS[name]
+    values = {field: attrs[field] for field in cls.options_class().attributes() if field in attrs}
+    solver = get_solver(options_for(name, **values))
+    same = attrs.get("solver_version", 1) == cls.version
+    rtol = DEEP_RTOL_SAME_VERSION if same else DEEP_RTOL_OTHER_VERSION
+    n_runs = f["signals"].shape[0]
+    runs = sorted({int(round(k * (n_runs - 1) / max(count - 1, 1))) for k in range(min(count, n_runs))})
+    worst, problems = 0.0, []
+    for r in runs:
+        stored = f["signals"][r]
+        y = simulate_run(recipe.plan(r), solver)
+        floor = 1e-6 * np.maximum(np.abs(y).max(axis=0), 1e-300)
+        relative = float((np.abs(stored - y) / np.maximum(np.abs(y), floor)).max())
+        worst = max(worst, relative)
+        if not relative <= rtol:
+            problems.append(f"run {r}: stored signals differ from a new simulation by {relative:.2g} (> {rtol:g})")
+    note = f"{len(runs)} runs ({', '.join(map(str, runs))}) re-simulated with {name} v{cls.version}"
+    if problems:
+        return _failed("deep", [*problems, note])
+    return Check("deep", True, f"{note}: worst relative difference {worst:.2g} (tolerance {rtol:g})")
 
 
 def _bits(values: np.ndarray) -> str:
@@ -394,6 +561,7 @@ class _Scan:
     nonfinite: list[str]
     drop_problems: list[str]
     conservation: Check
+    checksums: np.ndarray  # CRC-32 of each run's signals as read
 
 
 def conservation_tolerance_kg_s(max_pump_mass_flow_kg_s: float) -> float:
@@ -463,11 +631,13 @@ def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_na
     nonfinite_runs, first_nonfinite = 0, None
     drop_problems: list[str] = []
     conservation = _Conservation()
+    checksums = np.zeros(n_runs, dtype=np.int64)
     for r in range(n_runs):
         try:
             y = signals[r]
         except _READ_ERRORS as exc:
             raise OSError(f"/signals run {r} cannot be read: {exc}") from None
+        checksums[r] = schema.signal_checksum(y)
         bad = np.argwhere(~np.isfinite(y))
         if bad.size:
             nonfinite_runs += 1
@@ -487,7 +657,7 @@ def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_na
     nonfinite = []
     if first_nonfinite is not None:
         nonfinite.append(f"/signals {first_nonfinite} ({nonfinite_runs} of {n_runs} runs with non-finite values)")
-    return _Scan(nonfinite, drop_problems, conservation.check(n_runs))
+    return _Scan(nonfinite, drop_problems, conservation.check(n_runs), checksums)
 
 
 def _manifest_check(path: Path, manifest: str | os.PathLike | None, attrs: dict | None) -> Check | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import shutil
@@ -16,11 +17,12 @@ from hypothesis import strategies as st
 
 from fuelsim import api
 from fuelsim.faults.catalogue import get_fault
-from fuelsim.io.validate import CONSERVATION_RTOL, Check, ValidationReport, sha256_file, validate_dataset
+from fuelsim.io import schema
 from fuelsim.model.circuit import SIGNAL_NAMES
 from fuelsim.pipeline.suite import generate_suite
+from fuelsim.validation import CONSERVATION_RTOL, Check, ValidationReport, sha256_file, validate_dataset
 
-CONTENT_CHECKS = ["schema", "dtypes", "finite", "time_grid", "labels", "conservation"]
+CONTENT_CHECKS = ["schema", "dtypes", "finite", "time_grid", "labels", "parameters", "conservation", "integrity"]
 
 
 def generate(folder, fault, runs=3):
@@ -41,9 +43,16 @@ def good(datasets, tmp_path):
     return shutil.copy(datasets["pump_leakage"], tmp_path / "pump_leakage.h5")
 
 
-def damaged(path, edit):
+def damaged(path, edit, reseal=True):
+    """Edit a file and validate it. With `reseal`, the edit also rewrites the checksums (as a careful
+    forger would), so that the check meant for the damage must catch it on its own."""
     with h5py.File(path, "r+") as f:
         edit(f)
+        if reseal and "runs/crc32" in f:
+            f["runs/crc32"][...] = [schema.signal_checksum(f["signals"][r]) for r in range(f["signals"].shape[0])]
+            # An edit that removed a dataset the digest covers is the schema check's to report.
+            with contextlib.suppress(KeyError):
+                f.attrs["content_sha256"] = schema.content_digest(f)
     return validate_dataset(path)
 
 
@@ -91,10 +100,11 @@ def test_a_good_dataset_passes_every_check(datasets):
     conservation = report.check("conservation").detail
     assert "up to 4 mass balances per run in 3 runs" in conservation
     worst = float(conservation.split("= ")[1].split(" of")[0])
-    assert worst < 1e-4 * CONSERVATION_RTOL  # healthy data balance to ~1e-11 (validate.py)
+    assert worst < 1e-4 * CONSERVATION_RTOL  # healthy data balance to ~1e-11 (validation.py)
     lines = report.format().splitlines()
     assert len(lines) == len(report.checks) + 1
-    assert all(line.startswith("PASS  ") for line in lines[:-1]) and lines[-1].endswith("valid (6 checks passed)")
+    assert all(line.startswith("PASS  ") for line in lines[:-1])
+    assert lines[-1].endswith(f"valid ({len(CONTENT_CHECKS)} checks passed)")
 
 
 @pytest.mark.parametrize(
@@ -174,7 +184,8 @@ def test_non_finite_values_fail_the_finite_check(good):
 
 def test_a_non_finite_parameter_fails_the_finite_check(good):
     report = damaged(good, lambda f: f["params"].__setitem__((0, 1), np.nan))
-    assert failed(report) == ["finite"]
+    # A NaN is also not the value the recipe derives for that run.
+    assert failed(report) == ["finite", "parameters"]
     assert "/params run 0 injector_area = nan" in report.check("finite").detail
 
 
@@ -203,13 +214,20 @@ def _set_health(f, run, vector):
         (lambda f: f["runs/written"].__setitem__(1, False), "1 of 3 runs not written (first: run 1)"),
         (lambda f: f.attrs.__setitem__("fault", "healthy"), "root attributes fault='healthy', fault_id=4"),
         (lambda f: f.attrs.__setitem__("committed_runs", 2), "committed_runs = 2, a committed file has 3"),
-        (lambda f: f.attrs.__setitem__("healthy_runs", 2), "run 1 is pump_leakage; a pump_leakage dataset with 2"),
     ],
 )  # fmt: skip
 def test_wrong_labels_fail_the_labels_check(good, edit, message):
     report = damaged(good, edit)
     assert failed(report) == ["labels"], report.format()
     assert message in report.check("labels").detail
+
+
+def test_a_wrong_healthy_run_count_fails_labels_and_parameters(good):
+    # With 2 healthy runs declared, run 1 should be healthy and drawn from the healthy recipe.
+    report = damaged(good, lambda f: f.attrs.__setitem__("healthy_runs", 2))
+    assert failed(report) == ["labels", "parameters"], report.format()
+    assert "run 1 is pump_leakage; a pump_leakage dataset with 2" in report.check("labels").detail
+    assert "run 1 pump_eta_vol = 0.8073, drawn 0.8897 from its seed" in report.check("parameters").detail
 
 
 # --- schema, dtypes, time grid: files that are not (complete) datasets ----------------------------
