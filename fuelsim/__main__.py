@@ -1,5 +1,5 @@
 """`python -m fuelsim`: the command line."""
 
-from fuelsim.cli import main
+from fuelsim.console import main
 
 main()

@@ -12,11 +12,12 @@ from pathlib import Path
 
 from fuelsim.errors import ParameterError
 from fuelsim.faults.catalogue import FAULTS
+from fuelsim.files import missing_input
 from fuelsim.io.reader import Dataset
 from fuelsim.model.parameters import PARAMETERS
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.pipeline.generate import MAX_RUNS, DatasetRequest, Execution, default_output_path, generate_dataset
-from fuelsim.pipeline.suite import generate_suite
+from fuelsim.pipeline.suite import Suite, generate_suite
 from fuelsim.solver.backends import BACKENDS, options_for
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "fault_table",
     "generate_dataset",
     "generate_suite",
+    "Suite",
     "options_for",
     "parameter_table",
     "plot_run",
@@ -53,8 +55,8 @@ def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None
     from fuelsim.validation import validate_dataset as validate
 
     check_int("deep", deep, 0, 10_000)
-    if not Path(path).is_file():
-        raise ParameterError(f"{path}: no such file")
+    if problem := missing_input(path):
+        raise ParameterError(problem)
     return validate(path, manifest=manifest, deep=deep)
 
 

@@ -26,6 +26,16 @@ except ImportError:  # pragma: no cover - Windows
     import msvcrt
 
 
+def output_path(text: str | os.PathLike) -> Path:
+    """`text` as the Path of an output file; OutputError if it ends with a separator (names a folder).
+
+    pathlib drops a trailing separator, so this check must see the text before any conversion."""
+    text = os.fspath(text)
+    if text.endswith(("/", os.sep)):
+        raise OutputError(f"{text} names a folder; give a file name")
+    return Path(text)
+
+
 def check_output_file(path: str | os.PathLike, overwrite: bool = False) -> Path:
     """`path` as a Path if a regular file may be written there; OutputError naming the problem otherwise.
 
@@ -33,10 +43,7 @@ def check_output_file(path: str | os.PathLike, overwrite: bool = False) -> Path:
     (a folder, a device node, a socket); a name ending in a path separator; a folder that cannot be
     created or written.
     """
-    text = os.fspath(path)
-    if text.endswith(("/", os.sep)):
-        raise OutputError(f"{text} names a folder; give a file name")
-    path = Path(text)
+    path = output_path(path)
     try:
         mode = path.stat().st_mode
     except (FileNotFoundError, NotADirectoryError):  # absent, or a parent is not a folder (checked below)
@@ -52,6 +59,21 @@ def check_output_file(path: str | os.PathLike, overwrite: bool = False) -> Path:
             raise OutputError(f"{path} exists; pass --overwrite to replace it")
     check_output_folder(path.parent)
     return path
+
+
+def missing_input(path: str | os.PathLike) -> str | None:
+    """Why `path` cannot be read as an input file ("no such file", "is a folder", ...), None if it can."""
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return f"{path}: no such file"
+    except OSError as exc:
+        return f"{path}: cannot be read ({exc.strerror or exc})"
+    if stat.S_ISDIR(mode):
+        return f"{path} is a folder, not a file"
+    if not stat.S_ISREG(mode):
+        return f"{path} is not a regular file"
+    return None
 
 
 def check_output_folder(folder: Path) -> None:
@@ -77,7 +99,7 @@ def atomic_output(path: str | os.PathLike, overwrite: bool = True) -> Iterator[P
     tmp = _new_temporary(path)
     try:
         yield tmp
-        os.replace(tmp, path)
+        durable_replace(tmp, path)
     except OutputError:
         tmp.unlink(missing_ok=True)
         raise
@@ -87,6 +109,23 @@ def atomic_output(path: str | os.PathLike, overwrite: bool = True) -> Iterator[P
     except BaseException:  # including Ctrl-C
         tmp.unlink(missing_ok=True)
         raise
+
+
+def durable_replace(tmp: Path, path: Path) -> None:
+    """Rename `tmp` onto `path` so that after a crash of the machine either the old or the complete
+    new file is there: the data reaches the disk (fsync) before the rename, the rename after it."""
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+    with contextlib.suppress(OSError):  # not every platform can open a folder (Windows)
+        folder = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
 
 
 def _new_temporary(path: Path) -> Path:

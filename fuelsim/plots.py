@@ -26,7 +26,7 @@ from matplotlib.figure import Figure
 
 from fuelsim.checks import check_number
 from fuelsim.errors import ParameterError, SchemaError
-from fuelsim.files import atomic_output, check_output_file
+from fuelsim.files import atomic_output, check_output_file, output_path
 from fuelsim.io.reader import Dataset
 
 __all__ = ["COMPARE_FIGSIZE", "COMPARE_SIGNALS", "RUN_FIGSIZE", "compare", "default_compare_runs", "plot_run"]
@@ -90,7 +90,7 @@ def _check_dpi(dpi) -> float:
 
 def _check_out(out, default: Path) -> Path:
     """The output path: a .png file name that may be written (its folder created if missing)."""
-    path = default if out is None else Path(out)
+    path = default if out is None else output_path(out)
     if path.suffix.lower() != ".png" and not path.is_dir():
         raise ParameterError(f"output {path} must be a .png file")
     return check_output_file(path, overwrite=True)

@@ -102,3 +102,23 @@ def column(signals: np.ndarray, name: str) -> np.ndarray:
 @pytest.fixture
 def healthy_case(backend):
     return simulate_case("healthy", backend=backend)
+
+
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """An existing folder nobody can write into, not even root (a read-only tmpfs mounted there)."""
+    import os
+    import subprocess
+
+    folder = tmp_path / "read_only"
+    folder.mkdir()
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        yield folder
+        folder.chmod(0o755)
+        return
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(folder)], capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip("root without mount permission: no folder is read-only to this process")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=True)

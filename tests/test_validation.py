@@ -246,9 +246,9 @@ def test_a_non_hdf5_file_and_a_missing_file_fail_the_schema_check(tmp_path):
     text.write_text("t,p_Pump\n0,1\n")
     report = validate_dataset(text)
     assert failed(report) == ["schema"] and "not a readable HDF5 file" in report.checks[0].detail
-    for missing in (tmp_path / "none.h5", tmp_path):
+    for missing, problem in ((tmp_path / "none.h5", "no such file"), (tmp_path, "is a folder, not a file")):
         report = validate_dataset(missing)
-        assert failed(report) == ["schema"] and "no such file" in report.checks[0].detail
+        assert failed(report) == ["schema"] and problem in report.checks[0].detail
 
 
 def test_a_damaged_signal_chunk_fails_the_schema_check(good):

@@ -55,9 +55,9 @@ def fail(message: str, code: int = 2) -> typer.Exit:
 class Stopped(KeyboardInterrupt):
     """A long command stopped on request: Ctrl-C (SIGINT, exit 130) or SIGTERM (exit 143)."""
 
-    def __init__(self, signum: int = signal.SIGINT):
+    def __init__(self, signum: int = signal.SIGINT, during_work: bool = False):
         super().__init__(signum)
-        self.signum = signum
+        self.signum, self.during_work = signum, during_work
 
 
 class StopRequest:
@@ -95,8 +95,8 @@ def stop_requests():
         previous[sig] = signal.signal(sig, handler)
     try:
         yield request
-    except KeyboardInterrupt:
-        raise Stopped(request.signum) from None
+    except KeyboardInterrupt as exc:
+        raise Stopped(getattr(exc, "signum", request.signum), during_work=True) from None
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
@@ -113,7 +113,10 @@ def cli_errors(command):
             raise fail(str(exc)) from None
         except Stopped as exc:
             what = "terminated" if exc.signum == signal.SIGTERM else "interrupted"
-            message = f"{what}; the runs finished so far are kept: the same command with --resume continues"
+            if exc.during_work:
+                message = f"{what}; the runs finished so far are kept: the same command with --resume continues"
+            else:
+                message = f"{what}; nothing was written"
             raise fail(message, 128 + exc.signum) from None
         except KeyboardInterrupt:
             raise fail("interrupted; nothing was written", 130) from None
@@ -126,6 +129,20 @@ def print_table(headers, rows) -> None:
     widths = [max(len(str(c)) for c in column) for column in zip(headers, *rows, strict=True)]
     for line in [headers, *rows]:
         typer.echo("  ".join(str(c).ljust(w) for c, w in zip(line, widths, strict=True)).rstrip())
+
+
+def summary(what: str, detail: str, files, started: float) -> None:
+    """The closing line of a command that wrote files: what, its size and the elapsed time."""
+    import os
+    import time
+
+    size = sum(os.path.getsize(f) for f in files)
+    typer.echo(f"{what} ({detail}, {size_text(size)}, {time.perf_counter() - started:.1f} s)")
+
+
+def size_text(n_bytes: int) -> str:
+    """A file size for people: MB from 0.1 MB up, else kB."""
+    return f"{n_bytes / 1e6:.1f} MB" if n_bytes >= 1e5 else f"{n_bytes / 1e3:.0f} kB"
 
 
 def warn(message: str) -> None:
@@ -142,6 +159,7 @@ def progress_bar(label: str, transient: bool = True) -> Progress:
         TimeRemainingColumn(),
         console=err,
         transient=transient,
+        disable=not err.is_terminal,  # rich would still print an empty line into a pipe or log
     )
 
 

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, progress_bar
+from fuelsim.cli.app import app, cli_errors, progress_bar, summary
 
 
 @app.command()
@@ -44,7 +45,9 @@ def validate(
     ] = None,
     deep: Annotated[int, typer.Option(help="Also re-simulate this many runs and compare their signals.")] = 0,
 ) -> None:
-    """Check a dataset: schema, dtypes, finite values, time grid, labels and seeds, parameters and their
+    """Check a dataset against every invariant of docs/data_schema.md; exit 1 names each failed check.
+
+    The checks: schema, dtypes, finite values, time grid, labels and seeds, parameters and their
     draws, mass conservation, checksums, the manifest (and with --deep, re-simulated runs).
 
     Exit code 0 when every check passes, 1 when one fails (the report names each check), 2 for bad
@@ -62,7 +65,7 @@ def validate(
 @cli_errors
 def export(
     path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
-    out_file: Annotated[Path, typer.Option("--out", help="Output file.")],
+    out_file: Annotated[str, typer.Option("--out", metavar="PATH", help="Output file.")],
     fmt: Annotated[str, typer.Option("--format", help="csv (the reference layout) or parquet (long format).")] = "csv",
     runs: Annotated[str | None, typer.Option(help="Runs to export, a:b (b exclusive) or k (default: all).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
@@ -70,10 +73,11 @@ def export(
     """Export runs to CSV exactly as the reference files, or to parquet for dataframe users."""
     from fuelsim import api
 
+    started = time.perf_counter()
     total = api.count_runs(path, runs)
     with progress_bar(fmt) as bar:
         task = bar.add_task(fmt, total=total)
         written = api.export_dataset(
             path, out_file, fmt, runs=runs, overwrite=overwrite, progress=lambda n: bar.advance(task, n)
         )
-    typer.echo(f"wrote {written} ({total} runs, {fmt})")
+    summary(f"wrote {written}", f"{total} runs, {fmt}", [written], started)

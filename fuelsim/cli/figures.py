@@ -15,7 +15,9 @@ from fuelsim.cli.app import app, cli_errors
 def plot(
     path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
     run: Annotated[int, typer.Option(help="Run index.")] = 0,
-    out_file: Annotated[Path | None, typer.Option("--out", help="PNG file (default: <stem>_run<K>.png).")] = None,
+    out_file: Annotated[
+        str | None, typer.Option("--out", metavar="PATH", help="PNG file (default: <stem>_run<K>.png).")
+    ] = None,
 ) -> None:
     """The reference figure set of one run: flows, pressures, PRV flow, motor speed, throttle."""
     from fuelsim import api
@@ -29,7 +31,9 @@ def compare(
     path_a: Annotated[Path, typer.Argument(help="Reference dataset (e.g. healthy).")],
     path_b: Annotated[Path, typer.Argument(help="Dataset to compare (e.g. a fault).")],
     runs: Annotated[list[int] | None, typer.Option("--runs", help="Run index used in both files (repeatable).")] = None,
-    out_file: Annotated[Path | None, typer.Option("--out", help="PNG file (default: <A>_vs_<B>.png).")] = None,
+    out_file: Annotated[
+        str | None, typer.Option("--out", metavar="PATH", help="PNG file (default: <A>_vs_<B>.png).")
+    ] = None,
 ) -> None:
     """Overlay B's runs on A's with a difference panel (default: A's first healthy, B's first faulty run)."""
     from fuelsim import api

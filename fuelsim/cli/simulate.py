@@ -5,12 +5,13 @@ from __future__ import annotations
 import os
 import shlex
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, parse_assignments, progress_bar, stop_requests, warn
+from fuelsim.cli.app import app, cli_errors, parse_assignments, progress_bar, stop_requests, summary, warn
 from fuelsim.errors import ParameterError
 
 
@@ -43,7 +44,9 @@ def run(
     fault: Annotated[str, typer.Option(help="Fault name or id (see `fuelsim faults`).")] = "healthy",
     runs: Annotated[int, typer.Option(help="Number of runs.")] = 1000,
     seed: Annotated[int, typer.Option(help="Dataset seed: the same seed gives the same data.")] = 0,
-    out_path: Annotated[Path | None, typer.Option("--out", help="Output HDF5 file (default: data/FAULT.h5).")] = None,
+    out_path: Annotated[
+        str | None, typer.Option("--out", metavar="PATH", help="Output HDF5 file (default: data/FAULT.h5).")
+    ] = None,
     set_: Annotated[
         list[str] | None,
         typer.Option("--set", help="Fix a parameter for every run, NAME=VALUE in SI units (repeatable)."),
@@ -88,6 +91,7 @@ def run(
         solver=api.options_for(solver, **tolerances),
     )
     execution = _execution(jobs, batch_size, executor, scheduler)
+    started = time.perf_counter()
     path = out_path or api.default_output_path(request.fault)
     if request.fault.id != 0 and request.n_healthy == request.runs:
         warn(f"all {runs} runs are healthy (the fault starts after run {request.n_healthy}); see --healthy-runs")
@@ -103,15 +107,19 @@ def run(
             cancelled=cancelled,
             resume=resume,
         )
-    typer.echo(f"wrote {written} ({request.runs} runs, fault {request.fault.name})")
+    summary(f"wrote {written}", f"{request.runs} runs, fault {request.fault.name}", [written], started)
 
 
 @app.command()
 @cli_errors
 def suite(
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for the ten datasets and manifest.json.")],
-    runs: Annotated[int, typer.Option(help="Runs per dataset.")] = 1000,
-    seed: Annotated[int, typer.Option(help="Suite seed (each dataset derives its own).")] = 0,
+    runs: Annotated[
+        int | None, typer.Option(help="Runs per dataset (default: 1000, or the manifest's with --resume).")
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option(help="Suite seed, each dataset derives its own (default: 0, or the manifest's).")
+    ] = None,
     resume: Annotated[bool, typer.Option(help="Skip finished files (checksums), continue interrupted ones.")] = False,
     overwrite: Annotated[bool, typer.Option(help="Regenerate into a folder that already holds a suite.")] = False,
     jobs: Annotated[int | None, typer.Option(help="Worker processes (default: all cores).")] = None,
@@ -122,17 +130,19 @@ def suite(
     from fuelsim.io.manifest import MANIFEST_NAME
 
     execution = _execution(jobs)
-    api.DatasetRequest(fault=FAULTS[0], runs=runs, seed=seed)  # validate the numbers before anything starts
-    with stop_requests() as cancelled, progress_bar("{task.description:26s}", transient=False) as bar:
-        tasks = {f.name: bar.add_task(f.name, total=runs) for f in FAULTS}
-        manifest = api.generate_suite(
-            out_dir,
-            runs=runs,
-            seed=seed,
-            resume=resume,
-            overwrite=overwrite,
-            execution=execution,
-            progress=lambda fault, n, total: bar.advance(tasks[fault.name], n),
-            cancelled=cancelled,
-        )
-    typer.echo(f"wrote {len(manifest['datasets'])} datasets and {Path(out_dir) / MANIFEST_NAME}")
+    started = time.perf_counter()
+    # Every check (folder, leftovers, manifest, numbers) is made on entering the suite, before any bar shows.
+    with (
+        api.Suite(out_dir, runs=runs, seed=seed, resume=resume, overwrite=overwrite) as the_suite,
+        stop_requests() as cancelled,
+        progress_bar("{task.description:26s}", transient=False) as bar,
+    ):
+        tasks = {f.name: bar.add_task(f.name, total=the_suite.runs) for f in FAULTS}
+        manifest = the_suite.generate(execution, lambda fault, n, total: bar.advance(tasks[fault.name], n), cancelled)
+    files = [Path(out_dir) / e["file"] for e in manifest["datasets"]]
+    summary(
+        f"wrote {len(files)} datasets and {Path(out_dir) / MANIFEST_NAME}",
+        f"{the_suite.runs} runs each, seed {the_suite.seed}",
+        files,
+        started,
+    )

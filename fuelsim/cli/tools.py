@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors
+from fuelsim.cli.app import app, cli_errors, size_text
 
 cache_app = typer.Typer(help="The compile cache: compiled model libraries, reused by every run.", no_args_is_help=True)
 app.add_typer(cache_app, name="cache")
@@ -26,10 +26,6 @@ def codegen(
         typer.echo(str(path))
 
 
-def _mb(n_bytes: int) -> str:
-    return f"{n_bytes / 1e6:.1f} MB" if n_bytes >= 1e5 else f"{n_bytes / 1e3:.0f} kB"
-
-
 @cache_app.command("info")
 @cli_errors
 def cache_info() -> None:
@@ -44,10 +40,11 @@ def cache_info() -> None:
     typer.echo(f"compiler    {info['compiler'] or 'none found: models run in CasADi VM'}, flags {info['flags']}")
     total = sum(e.size_bytes for e, _ in entries)
     used = sum(1 for _, u in entries if u)
-    typer.echo(f"libraries   {len(entries)} ({_mb(total)}), {used} used by this fuelsim, {len(entries) - used} stale")
+    stale = len(entries) - used
+    typer.echo(f"libraries   {len(entries)} ({size_text(total)}), {used} used by this fuelsim, {stale} stale")
     for entry, in_use in entries:
         when = datetime.datetime.fromtimestamp(entry.modified).isoformat(sep=" ", timespec="seconds")
-        typer.echo(f"  {'used ' if in_use else 'stale'}  {_mb(entry.size_bytes):>8}  {when}  {entry.path.name}")
+        typer.echo(f"  {'used ' if in_use else 'stale'}  {size_text(entry.size_bytes):>8}  {when}  {entry.path.name}")
 
 
 @cache_app.command("clear")
@@ -61,4 +58,4 @@ def cache_clear(
     from fuelsim import api
 
     removed = api.cache_clear(stale_only=stale)
-    typer.echo(f"removed {len(removed)} libraries ({_mb(sum(e.size_bytes for e in removed))})")
+    typer.echo(f"removed {len(removed)} libraries ({size_text(sum(e.size_bytes for e in removed))})")

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fuelsim.errors import OutputError, ParameterError, SchemaError
-from fuelsim.files import atomic_output, check_output_file
+from fuelsim.files import atomic_output, check_output_file, output_path
 from fuelsim.io.reader import Dataset
 
 # The reference CSV (docs/data_schema.md section 6): time, the logged signals in the dataset's order
@@ -31,22 +31,28 @@ Progress = Callable[[int], None] | None
 
 
 def parse_runs(text: str, n_runs: int) -> range:
-    """Runs selected by `text`: "a:b" (Python slice, b exclusive, either side optional) or one index "k"."""
-    allowed = f"valid runs are 0 to {n_runs - 1} ({n_runs} runs); use 'a:b' or 'k'"
+    """Runs selected by `text`: "a:b" (b exclusive, either side optional) or one index "k".
+
+    Indices are plain run numbers 0 ... n_runs - 1, as everywhere else in fuelsim: no negative
+    (from-the-end) indices and no silently clipped bounds, so a selection means the same in
+    `export`, `plot` and the API."""
+    allowed = f"valid runs are 0 to {n_runs - 1} ({n_runs} runs); use 'a:b' (b exclusive) or 'k'"
     match = _RUNS_TEXT.fullmatch(text) if isinstance(text, str) else None
     if match is None:
         raise ParameterError(f"runs {text!r} is not a selection; {allowed}")
-    start, stop, single = match.groups()
+    start_text, stop_text, single = match.groups()
     if single is not None:
-        k = int(single)
-        if not -n_runs <= k < n_runs:
+        start, stop = int(single), int(single) + 1
+        if not 0 <= start < n_runs:
             raise ParameterError(f"runs {text!r} is out of range; {allowed}")
-        k %= n_runs
-        return range(k, k + 1)
-    selected = range(n_runs)[slice(None if start is None else int(start), None if stop is None else int(stop))]
-    if len(selected) == 0:
+        return range(start, stop)
+    start = 0 if start_text is None else int(start_text)
+    stop = n_runs if stop_text is None else int(stop_text)
+    if not 0 <= start < n_runs or not 0 <= stop <= n_runs:
+        raise ParameterError(f"runs {text!r} is out of range; {allowed}")
+    if stop <= start:
         raise ParameterError(f"runs {text!r} selects no run; {allowed}")
-    return selected
+    return range(start, stop)
 
 
 def _selected_runs(ds: Dataset, runs) -> list[int]:
@@ -100,7 +106,7 @@ def export_csv(
     Columns t, the 13 signals, UID1, UID2; numbers as MATLAB sprintf('%.5e'), labels unquoted, no run
     column. `runs` is a selection ("a:b", "k", or indices; default all). `progress(1)` after each run.
     """
-    path, out = Path(path), Path(out)
+    path, out = Path(path), output_path(out)
     with Dataset(path) as ds:
         selected = _selected_runs(ds, runs)
         _check_target(path, out, overwrite)
@@ -141,7 +147,7 @@ def export_parquet(
     except ImportError:
         raise ImportError("export_parquet needs pyarrow (pip install pyarrow)") from None
 
-    path, out = Path(path), Path(out)
+    path, out = Path(path), output_path(out)
     with Dataset(path) as ds:
         selected = _selected_runs(ds, runs)
         _check_target(path, out, overwrite)

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from isal import isal_zlib
 
+from fuelsim.crashpoints import armed, die
 from fuelsim.errors import OutputError
 
 MAGIC = b"FUELSIM-JOURNAL\x01"
@@ -170,7 +171,12 @@ class Journal:
         crc = 0
         for part in parts:
             crc = _crc32(part, crc)
-        _write_all(self._fd, [_FRAME.pack(b"B", sum(len(p) for p in parts), crc), *parts])
+        record = [_FRAME.pack(b"B", sum(len(p) for p in parts), crc), *parts]
+        if armed("journal.torn_record"):  # a test's kill in the middle of this write
+            data = b"".join(bytes(p) for p in record)
+            _write_all(self._fd, [data[: len(data) // 2]])
+            die()
+        _write_all(self._fd, record)
         self.runs_done = batch.stop
         if time.monotonic() - self._synced > SYNC_SECONDS:
             self.sync()
@@ -192,6 +198,20 @@ class Journal:
         yield from _records(self._fd, self._body, self._n_health, self._n_params, self.runs_done)
 
 
+def runs_in_journal(path: Path) -> int:
+    """Runs in the intact records of the journal at `path` (whatever request it is for); 0 if unreadable."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return 0
+    try:
+        return _scan(fd, path)[2]
+    except OutputError:
+        return 0
+    finally:
+        os.close(fd)
+
+
 def _write_all(fd: int, buffers: list) -> None:
     """Write every buffer, in order, with as few system calls as the OS allows (no joined copy)."""
     remaining = [memoryview(b).cast("B") for b in buffers]
@@ -204,30 +224,42 @@ def _write_all(fd: int, buffers: list) -> None:
             remaining[0] = remaining[0][written:]
 
 
+def read_record(fd: int, offset: int, n_health: int, n_params: int) -> tuple[Batch, int] | None:
+    """The intact batch record at `offset` and the offset after it; None where there is none (the
+    end of the journal, a record cut short by a kill, or one being written right now)."""
+    frame = os.pread(fd, _FRAME.size, offset)
+    if len(frame) < _FRAME.size:
+        return None
+    kind, length, crc = _FRAME.unpack(frame)
+    payload = os.pread(fd, length, offset + _FRAME.size) if kind == b"B" else b""
+    if kind != b"B" or len(payload) != length or _crc32(payload) != crc:
+        return None
+    try:
+        return _decode(payload, n_health, n_params), offset + _FRAME.size + length
+    except (ValueError, struct.error, UnicodeDecodeError):
+        return None
+
+
+def first_record_offset(fd: int, path: Path) -> int:
+    """Where the batch records of the journal open as `fd` begin (after its header)."""
+    return _scan(fd, path, records=False)[1]
+
+
 def _records(fd: int, offset: int, n_health: int, n_params: int, until: int | None = None) -> Iterator[Batch]:
     """Intact batch records from `offset`, contiguous from run 0, stopping at the first bad one."""
     expected = 0
     while until is None or expected < until:
-        frame = os.pread(fd, _FRAME.size, offset)
-        if len(frame) < _FRAME.size:
-            return
-        kind, length, crc = _FRAME.unpack(frame)
-        payload = os.pread(fd, length, offset + _FRAME.size) if kind == b"B" else b""
-        if kind != b"B" or len(payload) != length or _crc32(payload) != crc:
+        record = read_record(fd, offset, n_health, n_params)
+        if record is None or record[0].start != expected:
             return  # a torn or damaged record: everything from here on is discarded
-        try:
-            batch = _decode(payload, n_health, n_params)
-        except (ValueError, struct.error, UnicodeDecodeError):
-            return
-        if batch.start != expected:
-            return
+        batch, offset = record
         yield batch
         expected = batch.stop
-        offset += _FRAME.size + length
 
 
-def _scan(fd: int, path: Path) -> tuple[dict, int, int, int]:
-    """(identity, offset of the first record, runs in the intact records, offset after the last one)."""
+def _scan(fd: int, path: Path, records: bool = True) -> tuple[dict, int, int, int]:
+    """(identity, offset of the first record, runs in the intact records, offset after the last one);
+    without `records`, only the header is read (runs 0, the last offset that of the first record)."""
     head = os.pread(fd, len(MAGIC) + _FRAME.size, 0)
     if len(head) < len(MAGIC) + _FRAME.size or not head.startswith(MAGIC):
         raise OutputError(f"{path} is not a fuelsim journal; pass --overwrite to start again")
@@ -237,7 +269,7 @@ def _scan(fd: int, path: Path) -> tuple[dict, int, int, int]:
         raise OutputError(f"{path}: damaged journal header; pass --overwrite to start again")
     body = len(head) + length
     offset, runs = body, 0
-    while True:
+    while records:
         frame = os.pread(fd, _FRAME.size, offset)
         if len(frame) < _FRAME.size:
             break

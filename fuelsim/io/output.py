@@ -3,9 +3,11 @@
 `DatasetOutput` is what makes a dataset generator trustworthy (docs/data_schema.md section 3):
 
 - a second writer of the same target fails at once, before it touches anything (`exclusive_lock`);
-- every finished batch goes to the journal first (`fuelsim.io.journal`), so kill -9 at any moment
-  loses no batch that was reported done, and `--resume` continues from the journal's last record
-  whatever state the temporary HDF5 file was left in (it is rebuilt from the journal);
+- every finished batch goes to the journal (`fuelsim.io.journal`), so kill -9 at any moment loses
+  no batch that was reported done, and `--resume` continues from the journal's last record;
+- this process never writes HDF5: a child follows the journal into the temporary HDF5 file
+  (`fuelsim.io.builder`), so that a failed HDF5 write (full disk) cannot crash the command, and
+  the temporary is rebuilt from the journal whatever state a kill left it in;
 - the target appears only by renaming a complete file, and the command returns only after the
   renamed file opens as a valid dataset;
 - the space the dataset needs is estimated before anything is written, and a disk that fills up
@@ -15,23 +17,24 @@
 
 from __future__ import annotations
 
-import errno
 import os
 import shutil
 from collections.abc import Mapping
 from contextlib import ExitStack, suppress
 from pathlib import Path
 
-from fuelsim.errors import OutputError
+from fuelsim.crashpoints import crash_point
+from fuelsim.errors import OutputError, SchemaError
 from fuelsim.files import check_output_file, exclusive_lock
 from fuelsim.io import schema
+from fuelsim.io.attrs import plain
+from fuelsim.io.builder import Builder, BuildError, is_disk_full
 from fuelsim.io.journal import Batch, Journal, journal_path
 
 # Bytes per run on disk, relative to the raw float64 signals: deflate gets them to 0.4-0.62 of raw
 # (measured on every fault); the estimate takes 0.75 so that a run refused for space would not fit.
 COMPRESSED_FRACTION = 0.75
 SPACE_MARGIN_BYTES = 16 << 20  # HDF5 metadata, labels, and room for the file system itself
-_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
 def estimated_bytes(n_runs: int, n_samples: int, n_signals: int) -> int:
@@ -66,8 +69,9 @@ class DatasetOutput:
         self._overwrite, self._resume = overwrite, resume
         self._stack = ExitStack()
         self._journal: Journal | None = None
-        self._writer: schema.DatasetWriter | None = None
+        self._builder: Builder | None = None
         self.runs_done = 0
+        self.complete = False  # True when resuming found the dataset already in place
 
     # -- opening -------------------------------------------------------------------------------
 
@@ -94,6 +98,11 @@ class DatasetOutput:
     def _open(self) -> None:
         left = leftovers(self.path)
         if self.path.exists() and not self._overwrite:
+            if self._resume and self._target_is_this_dataset():
+                # Finished already (perhaps killed after its file was in place): nothing to redo.
+                self._drop_leftovers()
+                self.complete, self.runs_done = True, self.n_runs
+                return
             raise OutputError(f"{self.path} exists; pass --overwrite to replace it")
         if left and not (self._resume or self._overwrite):
             done = self._journal_runs()
@@ -115,9 +124,23 @@ class DatasetOutput:
             self._check_space(self.n_runs - self.runs_done, rebuild=self.runs_done)
         # The temporary HDF5 file is rebuilt from the journal: it may have been damaged by the kill.
         schema.temporary_path(self.path).unlink(missing_ok=True)
-        self._writer = self._call(lambda: schema.DatasetWriter(self.path, self.n_runs, self._layout, self._attrs))
-        for batch in self._journal.replay():
-            self._write(batch)
+        self._builder = Builder(self._journal.path, self.path, self.n_runs, self._layout, self._attrs)
+
+    def _target_is_this_dataset(self) -> bool:
+        """Whether the existing target is the complete dataset of this request (only a complete file
+        is ever renamed onto the target, so a matching one needs nothing more)."""
+        try:
+            with schema.open_dataset(self.path) as f:
+                attrs = dict(f.attrs)
+        except SchemaError:
+            return False
+        stable = {k: v for k, v in self._attrs.items() if k not in schema.VOLATILE_ATTRS and k != "resumed"}
+        same = all(k in attrs and plain(attrs[k]) == plain(v) for k, v in stable.items())
+        return same and int(attrs.get("committed_runs", -1)) == self.n_runs
+
+    def _drop_leftovers(self) -> None:
+        for path in leftovers(self.path):
+            path.unlink(missing_ok=True)
 
     def _journal_runs(self) -> int | None:
         try:
@@ -148,49 +171,38 @@ class DatasetOutput:
         """Run a write; a full disk or any other OS error becomes one line naming the path."""
         try:
             return action()
+        except BuildError as exc:
+            raise self._full_disk() if exc.full else exc from None
         except OutputError:
             raise
-        except (OSError, RuntimeError) as exc:  # h5py raises RuntimeError for some HDF5 failures
-            code = getattr(exc, "errno", None)
-            full = (
-                code in _DISK_FULL
-                or "No space left" in str(exc)
-                or shutil.disk_usage(self.path.parent).free < (1 << 20)
-            )
-            if full:
-                n_samples, n_signals = len(self._layout.time_s), len(self._layout.signal_names)
-                more = 2 * estimated_bytes(self.n_runs - self.runs_done, n_samples, n_signals)
-                raise OutputError(
-                    f"no space left on the device of {self.path} after {self.runs_done} of {self.n_runs} runs "
-                    f"(about {more / 1e6:.0f} MB more are needed); free some space and run the same command "
-                    "with --resume"
-                ) from None
-            raise OutputError(f"cannot write {self.path}: {schema._last_line(exc)}") from None
+        except OSError as exc:
+            if is_disk_full(exc, self.path.parent):
+                raise self._full_disk() from None
+            raise OutputError(f"cannot write {self.path}: {exc.strerror or exc}") from None
 
-    def _write(self, batch: Batch) -> None:
-        self._call(
-            lambda: self._writer.write_runs(
-                batch.start,
-                batch.chunks,
-                batch.fault_ids,
-                batch.fault_names,
-                batch.health,
-                batch.params,
-                batch.seeds,
-                batch.checksums,
-            )
+    def _full_disk(self) -> OutputError:
+        n_samples, n_signals = len(self._layout.time_s), len(self._layout.signal_names)
+        more = 2 * estimated_bytes(self.n_runs - self.runs_done, n_samples, n_signals)
+        return OutputError(
+            f"no space left on the device of {self.path} after {self.runs_done} of {self.n_runs} runs "
+            f"(about {more / 1e6:.0f} MB more are needed); free some space and run the same command with --resume"
         )
-        self.runs_done = batch.stop
 
     def add(self, batch: Batch) -> None:
-        """Journal a batch (from then on it survives a kill), then write it to the temporary file."""
+        """Journal a batch (from then on it survives a kill); the builder copies it into the file."""
         self._call(lambda: self._journal.append(batch))
-        self._write(batch)
+        self.runs_done = batch.stop
+        self._call(self._builder.check)
 
     def commit(self) -> Path:
         """Complete the file, move it to its name, check that it opens, and drop the journal."""
-        self._call(self._writer.commit)
-        self._writer = None
+        if self.complete:
+            return self.path
+        crash_point("output.before_commit")
+        self._call(self._builder.commit)
+        self._builder.stop()
+        self._builder = None
+        crash_point("output.after_rename")
         try:
             schema.open_dataset(self.path).close()
         except Exception as exc:
@@ -202,9 +214,10 @@ class DatasetOutput:
     # -- closing -------------------------------------------------------------------------------
 
     def _close(self, keep: bool) -> None:
-        if self._writer is not None:
-            self._writer.abort()  # derived from the journal, which is kept
-            self._writer = None
+        if self._builder is not None:
+            self._builder.stop()
+            self._builder = None
+            schema.temporary_path(self.path).unlink(missing_ok=True)  # derived from the journal, which is kept
         if self._journal is not None:
             if keep and self._journal.runs_done:
                 with suppress(OSError):

@@ -20,6 +20,7 @@ import numpy as np
 from isal import isal_zlib
 
 from fuelsim.errors import OutputError, SchemaError
+from fuelsim.files import durable_replace, missing_input
 from fuelsim.io.attrs import decode_strings, plain
 
 SCHEMA_NAME = "fuelsim-dataset"
@@ -237,7 +238,7 @@ class DatasetWriter:
         self._file.attrs["committed_runs"] = self.n_runs
         self._file.attrs["content_sha256"] = content_digest(self._file)
         self._file.close()
-        os.replace(self._tmp, self.path)
+        durable_replace(self._tmp, self.path)
         return self.path
 
     def abort(self) -> None:
@@ -310,8 +311,8 @@ def validate(f: h5py.File) -> None:
 def open_dataset(path: str | os.PathLike) -> h5py.File:
     """Open and validate a dataset for reading; SchemaError for anything that is not one."""
     path = Path(path)
-    if not path.is_file():
-        raise SchemaError(f"{path}: no such file")
+    if problem := missing_input(path):
+        raise SchemaError(problem)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:

@@ -7,6 +7,7 @@ writes the file atomically, checkpointing after every batch so an interrupted ru
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
 from collections.abc import Callable, Mapping
@@ -148,13 +149,15 @@ def generate_dataset(
         if progress is not None and output.runs_done:
             progress(output.runs_done)
         batches = run_sweep(request.sweep_spec(), request.runs, start=output.runs_done, **execution.__dict__)
-        for batch in _stoppable(batches, cancelled):
-            fields = ("chunks", "fault_ids", "fault_names", "health", "params", "seeds", "checksums")
-            output.add(Batch(batch.start, *(getattr(batch, name) for name in fields)))
-            if progress is not None:
-                progress(len(batch.chunks))
-            if cancelled is not None and cancelled():
-                raise KeyboardInterrupt
+        # closing: an interrupted sweep shuts its workers down here, not whenever it is collected
+        with contextlib.closing(batches):
+            for batch in _stoppable(batches, cancelled):
+                fields = ("chunks", "fault_ids", "fault_names", "health", "params", "seeds", "checksums")
+                output.add(Batch(batch.start, *(getattr(batch, name) for name in fields)))
+                if progress is not None:
+                    progress(len(batch.chunks))
+                if cancelled is not None and cancelled():
+                    raise KeyboardInterrupt
         return output.commit()
 
 

@@ -3,9 +3,10 @@
 Fault files open with healthy runs in the reference's proportion (50 of 1000). Each dataset gets
 its own seed derived from the suite seed and its fault id, so no run is shared
 between files (the healthy runs that open a fault file are not copies of the healthy file's runs).
-`manifest.json` lists every finished file with its sha256 and is rewritten atomically after each
-one, so an interrupted suite keeps what it finished; `resume=True` skips files whose checksum
-matches and continues incomplete ones from their last checkpoint.
+`manifest.json` is written first (the suite's runs and seed, no datasets) and rewritten atomically
+after each finished file with its sha256, so an interrupted suite keeps what it finished; `resume`
+reads the runs and seed from it, skips files whose checksum matches and continues interrupted ones
+from their journals. One suite writes a folder at a time (a lock beside the manifest).
 """
 
 from __future__ import annotations
@@ -13,20 +14,24 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 
 from fuelsim import __version__
+from fuelsim.crashpoints import crash_point
 from fuelsim.errors import OutputError
 from fuelsim.faults.catalogue import FAULTS, Fault
-from fuelsim.files import sha256_file
+from fuelsim.files import check_output_folder, exclusive_lock, sha256_file
 from fuelsim.io import schema
 from fuelsim.io.manifest import MANIFEST_NAME, empty_manifest, read_manifest, write_manifest
+from fuelsim.io.output import leftovers
 from fuelsim.pipeline.generate import DatasetRequest, Execution, generate_dataset
 from fuelsim.pipeline.runs import DEFAULT_HEALTHY_RUNS
 
 REFERENCE_RUNS = 1000
+DEFAULT_SEED = 0
 
 
 def dataset_seed(suite_seed: int, fault: Fault) -> int:
@@ -40,68 +45,141 @@ def healthy_runs(fault: Fault, runs: int) -> int | None:
     return None if fault.id == 0 else round(runs * DEFAULT_HEALTHY_RUNS / REFERENCE_RUNS)
 
 
+class Suite:
+    """A suite folder opened for writing: the lock held, the request checked, the manifest started.
+
+    Use as a context manager: every check (output folder, leftovers, the manifest of a resumed suite)
+    happens on entry, before any work, so a caller can show progress only once they passed.
+    `runs` and `seed` None mean the manifest's values when resuming, else 1000 and 0.
+    """
+
+    def __init__(
+        self,
+        folder: str | os.PathLike,
+        runs: int | None = None,
+        seed: int | None = None,
+        resume: bool = False,
+        overwrite: bool = False,
+    ):
+        self.folder = Path(folder)
+        self._asked = {"runs": runs, "seed": seed}
+        self.resume, self.overwrite = resume, overwrite
+        self.runs, self.seed = REFERENCE_RUNS if runs is None else runs, DEFAULT_SEED if seed is None else seed
+        self._stack = ExitStack()
+        self.manifest: dict = {}
+        self.requests()  # bad numbers are refused before anything is created
+
+    def __enter__(self) -> Suite:
+        if self.folder.exists() and not self.folder.is_dir():
+            raise OutputError(f"{self.folder} is not a folder; the suite writes ten files and a manifest into one")
+        check_output_folder(self.folder)
+        self._stack.enter_context(exclusive_lock(self.folder / MANIFEST_NAME, "writing a suite"))
+        try:
+            self._start()
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stack.close()
+
+    @property
+    def targets(self) -> list[Path]:
+        return [self.folder / f"{f.name}.h5" for f in FAULTS]
+
+    def requests(self) -> list[DatasetRequest]:
+        return [
+            DatasetRequest(
+                fault=f, runs=self.runs, seed=dataset_seed(self.seed, f), healthy_runs=healthy_runs(f, self.runs)
+            )
+            for f in FAULTS
+        ]
+
+    def _start(self) -> None:
+        manifest_file = self.folder / MANIFEST_NAME
+        found = [p.name for t in self.targets for p in [t, *leftovers(t)] if p.exists()]
+        if manifest_file.exists():
+            found.append(MANIFEST_NAME)
+        if found and not (self.resume or self.overwrite):
+            raise OutputError(f"{self.folder} already holds {', '.join(found)}; pass --resume or --overwrite")
+        manifest = read_manifest(self.folder, [f.name for f in FAULTS]) if self.resume else empty_manifest()
+        if self.resume and manifest_file.exists():
+            for key, asked in self._asked.items():
+                if asked is not None and asked != manifest[key]:
+                    raise OutputError(
+                        f"{manifest_file} is for --runs {manifest['runs']} --seed {manifest['seed']}, not --{key} "
+                        f"{asked}; resume without --{key} (or with {manifest[key]}) or use --overwrite"
+                    )
+            self.runs, self.seed = manifest["runs"], manifest["seed"]
+        self.requests()  # the numbers are checked before anything is written
+        self.manifest = {**manifest, "fuelsim_version": __version__, "seed": self.seed, "runs": self.runs}
+        self.manifest.setdefault("datasets", [])
+        write_manifest(self.folder, self.manifest)  # records runs and seed for a later --resume
+
+    def _finished(self, target: Path, entry: dict | None) -> bool:
+        return bool(self.resume and entry and target.is_file() and sha256_file(target) == entry.get("sha256"))
+
+    def generate(
+        self,
+        execution: Execution | None = None,
+        progress: Callable[[Fault, int, int], None] | None = None,
+        cancelled: Callable[[], bool] | None = None,
+    ) -> dict:
+        """Generate (or finish) the ten datasets and return the manifest.
+
+        `progress(fault, runs_done_increment, runs_total)` is called as runs finish.
+        """
+        runs = self.runs
+        entries = {e["file"]: e for e in self.manifest["datasets"]}
+        for request, target in zip(self.requests(), self.targets, strict=True):
+            if self._finished(target, entries.get(target.name)):
+                if progress is not None:
+                    progress(request.fault, runs, runs)
+                continue
+            start = time.perf_counter()
+            generate_dataset(
+                request,
+                target,
+                overwrite=True,
+                command_line=f"fuelsim suite --runs {runs} --seed {self.seed}",
+                progress=None if progress is None else (lambda n, f=request.fault: progress(f, n, runs)),
+                execution=execution or Execution(),
+                cancelled=cancelled,
+                resume=self.resume,
+            )
+            crash_point("suite.before_manifest")
+            entries[target.name] = self._entry(request, target, time.perf_counter() - start)
+            self.manifest["datasets"] = [entries[t.name] for t in self.targets if t.name in entries]
+            write_manifest(self.folder, self.manifest)
+        return self.manifest
+
+    @staticmethod
+    def _entry(request: DatasetRequest, target: Path, wall_time_s: float) -> dict:
+        return {
+            "file": target.name,
+            "fault": request.fault.name,
+            "fault_id": request.fault.id,
+            "runs": request.runs,
+            "healthy_runs": request.n_healthy,
+            "seed": request.seed,
+            "sha256": sha256_file(target),
+            "schema_version": schema.SCHEMA_VERSION,
+            "fuelsim_version": __version__,
+            "wall_time_s": round(wall_time_s, 3),
+        }
+
+
 def generate_suite(
     folder: str | os.PathLike,
-    runs: int = 1000,
-    seed: int = 0,
+    runs: int | None = None,
+    seed: int | None = None,
     resume: bool = False,
     overwrite: bool = False,
     execution: Execution | None = None,
     progress: Callable[[Fault, int, int], None] | None = None,
     cancelled: Callable[[], bool] | None = None,
 ) -> dict:
-    """Generate (or finish) the ten datasets in `folder` and return the manifest.
-
-    `progress(fault, runs_done_increment, runs_total)` is called as runs finish.
-    """
-    folder = Path(folder)
-    requests = [
-        DatasetRequest(fault=f, runs=runs, seed=dataset_seed(seed, f), healthy_runs=healthy_runs(f, runs))
-        for f in FAULTS
-    ]
-    targets = [folder / f"{f.name}.h5" for f in FAULTS]
-    existing = [p.name for p in [*targets, folder / MANIFEST_NAME] if p.exists()]
-    if existing and not (resume or overwrite):
-        raise OutputError(f"{folder} already holds {', '.join(existing)}; pass --resume or --overwrite")
-    folder.mkdir(parents=True, exist_ok=True)
-    fault_names = [f.name for f in FAULTS]
-    manifest = read_manifest(folder, fault_names) if resume else empty_manifest()
-    if resume and (manifest.get("runs", runs) != runs or manifest.get("seed", seed) != seed):
-        raise OutputError(
-            f"{folder / MANIFEST_NAME} is for --runs {manifest.get('runs')} --seed {manifest.get('seed')}; "
-            "resume with the same values or use --overwrite"
-        )
-    entries = {e.get("file"): e for e in manifest.get("datasets", []) if isinstance(e, dict)}
-    manifest.update({"fuelsim_version": __version__, "seed": seed, "runs": runs})
-    for request, target in zip(requests, targets, strict=True):
-        entry = entries.get(target.name)
-        if resume and entry and target.is_file() and sha256_file(target) == entry.get("sha256"):
-            if progress is not None:
-                progress(request.fault, runs, runs)
-            continue
-        start = time.perf_counter()
-        generate_dataset(
-            request,
-            target,
-            overwrite=True,
-            command_line=f"fuelsim suite --runs {runs} --seed {seed}",
-            progress=None if progress is None else (lambda n, f=request.fault: progress(f, n, runs)),
-            execution=execution or Execution(),
-            cancelled=cancelled,
-            resume=resume,
-        )
-        entries[target.name] = {
-            "file": target.name,
-            "fault": request.fault.name,
-            "fault_id": request.fault.id,
-            "runs": runs,
-            "healthy_runs": request.n_healthy,
-            "seed": request.seed,
-            "sha256": sha256_file(target),
-            "schema_version": schema.SCHEMA_VERSION,
-            "fuelsim_version": __version__,
-            "wall_time_s": round(time.perf_counter() - start, 3),
-        }
-        manifest["datasets"] = [entries[t.name] for t in targets if t.name in entries]
-        write_manifest(folder, manifest)
-    return manifest
+    """Generate (or finish) the ten datasets in `folder` and return the manifest (see `Suite`)."""
+    with Suite(folder, runs=runs, seed=seed, resume=resume, overwrite=overwrite) as suite:
+        return suite.generate(execution, progress, cancelled)

@@ -12,9 +12,9 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import logging
-import multiprocessing
 import os
 import signal
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -22,11 +22,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from fuelsim.checks import check_choice, check_int
+from fuelsim.crashpoints import crash_point
 from fuelsim.errors import ParameterError, WorkerError
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.io.schema import encode_signal_chunk, signal_checksum
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.pipeline.runs import parameter_row, plan_run, simulate_run
+from fuelsim.processes import child_context, exit_with_parent, prestart_children
 from fuelsim.solver.backends import get_solver, solver_from
 from fuelsim.solver.base import Options
 
@@ -74,6 +76,7 @@ def check_execution(jobs: int, batch_size: int, executor: str, scheduler: str | 
 
 def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
     """Simulate runs start..stop-1 of the dataset `spec` describes (in whatever process this runs)."""
+    crash_point("worker.run")
     solver = solver_from(spec.solver, spec.libraries)
     fault, noise, fixed = get_fault(spec.fault), NoiseMode(spec.noise), dict(spec.fixed)
     plans = [plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise) for i in range(start, stop)]
@@ -100,8 +103,6 @@ def batches(n_runs: int, batch_size: int) -> list[tuple[int, int]]:
 
 def _start_worker(log_level: int) -> None:
     """In each worker: exit with the fork server (see `worker_process`); log like the main process."""
-    from fuelsim.pipeline.worker_process import exit_with_parent
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     exit_with_parent()
     logger = logging.getLogger("fuelsim")
@@ -155,30 +156,15 @@ def _with_libraries(spec: SweepSpec) -> SweepSpec:
     return dataclasses.replace(spec, libraries=tuple(sorted(libraries.items())))
 
 
-def worker_context() -> multiprocessing.context.BaseContext:
-    """The start method of the workers: forkserver, whose server imports fuelsim once (a fork of a
-    clean single-threaded process: safe although this one runs threads, e.g. a progress bar), with
-    `fuelsim.pipeline.worker_process` setting up signals and parent watches; spawn where there is
-    no fork server (Windows)."""
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("spawn")
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["fuelsim.pipeline.worker_process"])
-    return context
-
-
 def prestart_workers() -> None:
-    """Start the fork server now, so that its imports overlap whatever this process does next."""
-    from multiprocessing import forkserver
-
-    worker_context()
-    forkserver.ensure_running()
+    """Start the fork server of the workers now (see `fuelsim.processes.prestart_children`)."""
+    prestart_children()
 
 
 def _process_sweep(spec: SweepSpec, ranges: list[tuple[int, int]], jobs: int) -> Iterator[BatchResult]:
     """Batches on `jobs` forkserver workers. The workers start (and import) while this process
     compiles or loads the solver, and then load its libraries instead of building their own."""
-    context = worker_context()
+    context = child_context()
     level = logging.getLogger("fuelsim").getEffectiveLevel()
     with cf.ProcessPoolExecutor(jobs, mp_context=context, initializer=_start_worker, initargs=(level,)) as pool:
         try:
@@ -200,14 +186,34 @@ def _process_sweep(spec: SweepSpec, ranges: list[tuple[int, int]], jobs: int) ->
             raise
 
 
+def _local_cluster(local_cluster, jobs: int, quiet: bool):
+    """A LocalCluster of `jobs` single-threaded worker processes, started with Ctrl-C ignored (they
+    inherit it, like the fork server's children: the main process handles Ctrl-C, see
+    `fuelsim.processes`) and, unless -v, with their logs at WARNING."""
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
+    try:
+        return local_cluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None,
+                             silence_logs=logging.ERROR if quiet else logging.INFO)  # fmt: skip
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
+
+
 def _dask_sweep(spec: SweepSpec, ranges, jobs: int, scheduler: str | None) -> Iterator[BatchResult]:
     try:
+        import dask
+
+        # distributed logs every worker and connection at INFO; fuelsim's -v shows them
+        quiet = logging.getLogger("fuelsim").getEffectiveLevel() > logging.DEBUG
+        dask.config.set({"logging": {"distributed": "warning" if quiet else "info"}})
         from dask.distributed import Client, LocalCluster
     except ImportError:
         raise ParameterError("--executor dask needs dask[distributed]: pip install 'fuelsim[dask]'") from None
+    logging.getLogger("distributed").setLevel(logging.WARNING if quiet else logging.INFO)
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = _local_cluster(LocalCluster, jobs, quiet)
         client = Client(cluster)
     else:
         try:

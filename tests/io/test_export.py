@@ -143,20 +143,25 @@ def test_run_selection(path, stored, tmp_path):
     )
     out = export.export_parquet(path, tmp_path / "r.parquet", runs=[1, 0])
     assert pq.read_table(out, columns=["run"])["run"].to_pylist() == [1] * N + [0] * N
-    out = export.export_parquet(path, tmp_path / "one.parquet", runs="-1", overwrite=True)
+    out = export.export_parquet(path, tmp_path / "one.parquet", runs="1", overwrite=True)
     assert set(pq.read_table(out, columns=["run"])["run"].to_pylist()) == {1}
 
 
 @pytest.mark.parametrize(
     "text,expected",
     [("0:2", range(0, 2)), ("1:", range(1, 5)), (":3", range(0, 3)), (":", range(5)), ("4", range(4, 5)),
-     (" 2 ", range(2, 3)), ("-1", range(4, 5)), ("-2:", range(3, 5)), ("0:99", range(5))],
+     (" 2 ", range(2, 3)), ("0:5", range(5)), ("4:5", range(4, 5))],
 )  # fmt: skip
 def test_parse_runs(text, expected):
     assert export.parse_runs(text, 5) == expected
 
 
-@pytest.mark.parametrize("text", ["5", "-6", "3:3", "4:2", "7:", "", "a:b", "1.5", "0:2:1", "1,2", "0x1", None])
+# Negative indices and bounds past the end are refused, not read from the end or clipped: the
+# selection means the same as in `plot` and the API (issue 8: `--runs -1` exported the last run).
+@pytest.mark.parametrize(
+    "text", ["5", "-1", "-6", "-2:", ":-1", "0:99", "0:6", "3:3", "4:2", "7:", "", "a:b", "1.5", "0:2:1", "1,2",
+             "0x1", None],
+)  # fmt: skip
 def test_parse_runs_rejects(text):
     with pytest.raises(ParameterError, match=r"valid runs are 0 to 4 \(5 runs\)") as info:
         export.parse_runs(text, 5)

@@ -143,7 +143,7 @@ def test_a_second_writer_fails_before_touching_anything(tmp_path):
         for kw in ({}, {"overwrite": True}, {"resume": True}):
             with pytest.raises(OutputError, match=rf"being written by another fuelsim process \(pid {os.getpid()}\)"):
                 write(path, **kw)
-        assert journal_path(path).read_bytes() == journal and schema.temporary_path(path).is_file()
+        assert journal_path(path).read_bytes() == journal  # untouched; the first writer then finishes
         for start in range(BATCH, N_RUNS, BATCH):
             first.add(batch(start))
         first.commit()
@@ -157,6 +157,20 @@ def test_an_existing_file_is_kept_without_overwrite(tmp_path):
     with pytest.raises(OutputError, match="exists; pass --overwrite"):
         write(path)
     assert path.read_bytes() == b"precious" and sorted(p.name for p in tmp_path.iterdir()) == ["d.h5"]
+
+
+def test_resume_of_a_finished_dataset_keeps_it_and_another_request_is_refused(tmp_path):
+    path = write(tmp_path / "d.h5")
+    before = path.stat().st_mtime_ns
+    journal_path(path).write_bytes(b"left by a kill after the rename")
+    assert write(path, resume=True) == path  # the same request: finished, nothing to redo
+    assert path.stat().st_mtime_ns == before
+    assert_complete(path)
+    with (
+        pytest.raises(OutputError, match="exists; pass --overwrite"),
+        DatasetOutput(path, N_RUNS, LAYOUT, {**ATTRS, "seed": 4}, resume=True),
+    ):
+        pass
 
 
 def test_too_little_space_is_refused_before_anything_is_written(tmp_path, monkeypatch):

@@ -1,0 +1,183 @@
+"""Chaos bench: the acceptance of issue 8, run by hand (about 10 minutes; never part of `make test`).
+
+    .venv/bin/python bench/chaos.py [--quick] [--seed S]
+
+(a) 50 random kills (SIGKILL, SIGTERM, SIGINT at random moments) over sweeps and suites, each group
+    of kills followed by a --resume to the end: processes alive 5 s after a kill, journaled runs
+    lost, resumes that differ from the uninterrupted data, exit-0 files that fail validate
+(b) 20 concurrent-writer races (two identical commands on one output, 0-2 s apart)
+(c) full disks at three sizes (tmpfs; needs mount permission, else reported as skipped): too small
+    for the journal header, too small for the dataset, and one that fills up mid-run (then freed
+    and resumed)
+(d) 50 tampered copies of a good file (bit flips in stored data, in-range edits, edits with the
+    checksums recomputed), each given to `fuelsim validate --deep` over every run
+Every count that must be zero is printed; the exit code is 1 if one is not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+import chaos  # noqa: E402
+
+SWEEP = ["run", "--fault", "pump_leakage", "--runs", "300", "--healthy-runs", "20", "--seed", "3", "--jobs", "2"]
+SUITE = ["suite", "--runs", "12", "--seed", "5", "--jobs", "2"]
+RACE = ["run", "--fault", "fmu_orifice", "--runs", "120", "--seed", "9", "--jobs", "2"]
+RACE_SUITE = ["suite", "--runs", "4", "--seed", "9", "--jobs", "1"]
+FULL = ["run", "--fault", "prv_leakage", "--runs", "100", "--seed", "4", "--jobs", "2"]
+
+
+def references(work: Path) -> dict:
+    out = {}
+    for name, args in (("sweep", SWEEP), ("full", FULL)):
+        path = work / f"reference_{name}.h5"
+        result = chaos.fuelsim(*args, "--out", path)
+        assert result.returncode == 0, result.stderr
+        out[name] = chaos.contents(path)
+    folder = work / "reference_suite"
+    assert chaos.fuelsim(*SUITE, "--out", folder).returncode == 0
+    out["suite"] = chaos.suite_contents(folder)
+    return out
+
+
+def kills(report, work: Path, refs: dict, rng: random.Random, n_kills: int) -> None:
+    done, k = 0, 0
+    while done < n_kills:
+        before = report.kills
+        group = min(3, n_kills - done)
+        if k % 3 == 2:
+            chaos.kill_and_resume_suite(report, SUITE, work / f"suite{k}", refs["suite"], rng, group, 8.0)
+        else:
+            chaos.kill_and_resume_dataset(report, SWEEP, work / f"sweep{k}.h5", refs["sweep"], rng, group, 5.0)
+        done += report.kills - before
+        k += 1
+
+
+def races(report, work: Path, rng: random.Random, n_races: int) -> None:
+    for k in range(n_races):
+        if k % 5 == 4:
+            chaos.race(report, RACE_SUITE, work / f"race_suite{k}", rng.uniform(0, 2))
+        else:
+            chaos.race(report, RACE, work / f"race{k}.h5", rng.uniform(0, 2))
+
+
+@contextlib.contextmanager
+def tmpfs(folder: Path, size: str):
+    folder.mkdir(parents=True, exist_ok=True)
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)], capture_output=True)
+    if mounted.returncode != 0:
+        yield None
+        return
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+def full_disks(report, work: Path, refs: dict) -> None:
+    for size in ("256k", "20m"):
+        with tmpfs(work / f"disk_{size}", size) as disk:
+            if disk is None:
+                report.full_disk.append(f"skipped {size}: cannot mount a tmpfs here (needs root)")
+                continue
+            result = chaos.fuelsim(*FULL, "--out", disk / "x.h5")
+            lines = result.stderr.strip().splitlines()
+            ok = result.returncode == 2 and len(lines) == 1 and "not enough space" in lines[0]
+            left = sorted(p.name for p in disk.iterdir())
+            verdict = "ok" if ok and left == [] else "FAILED"
+            report.full_disk.append(f"{verdict} {size}: exit {result.returncode}, {lines[-1][:110]!r}, left {left}")
+            report.check_stderr(result.stderr)
+    with tmpfs(work / "disk_fills", "160m") as disk:
+        if disk is None:
+            report.full_disk.append("skipped mid-run: cannot mount a tmpfs here (needs root)")
+            return
+        report.full_disk.append(_fills_mid_run(report, disk, refs["full"]))
+
+
+def _fills_mid_run(report, disk: Path, reference: dict) -> str:
+    """Start a dataset that fits, fill the disk under it, then free the space and resume."""
+    out = disk / "x.h5"
+    proc = chaos.start(*FULL, "--out", out)
+    journal = chaos.journal_path(out)
+    while proc.poll() is None and not (journal.exists() and journal.stat().st_size > 2e6):
+        time.sleep(0.02)
+    filler = disk / "filler"
+    with contextlib.suppress(OSError), open(filler, "wb") as stream:
+        while True:
+            stream.write(bytes(1 << 20))
+    _, stderr = proc.communicate(timeout=300)
+    lines = stderr.strip().splitlines()
+    report.check_stderr(stderr)
+    stopped = proc.returncode == 2 and len(lines) == 1 and "no space left" in lines[0] and "--resume" in lines[0]
+    kept = chaos.journal_runs(out)
+    still_full = chaos.fuelsim(*FULL, "--out", out, "--resume")
+    refused = still_full.returncode == 2 and len(still_full.stderr.strip().splitlines()) == 1
+    filler.unlink()
+    resumed = chaos.fuelsim(*FULL, "--out", out, "--resume")
+    same = resumed.returncode == 0 and chaos.same_contents(chaos.contents(out), reference) and chaos._validates(out)
+    verdict = "ok" if stopped and refused and same and kept > 0 else "FAILED"
+    return (f"{verdict} 160m filled mid-run: exit {proc.returncode} {lines[-1][:90] if lines else ''!r}; "
+            f"{kept} runs journaled; resume while full: exit {still_full.returncode}; after freeing: exit "
+            f"{resumed.returncode}, identical and valid: {same}")  # fmt: skip
+
+
+def tampering(report, work: Path, rng: random.Random, n_files: int) -> None:
+    good = work / "good.h5"
+    result = chaos.fuelsim("run", "--fault", "bypass_orifice", "--runs", "3", "--healthy-runs", "1", "--out", good)
+    assert result.returncode == 0, result.stderr
+    for k in range(n_files):
+        chaos.tamper_and_validate(report, good, work / f"tampered{k}.h5", rng)
+        (work / f"tampered{k}.h5").unlink()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="5 kills, 2 races, 5 tampered files")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    n_kills, n_races, n_tampered = (5, 2, 5) if args.quick else (50, 20, 50)
+    rng = random.Random(args.seed)
+    report = chaos.ChaosReport()
+    work = Path(tempfile.mkdtemp(prefix="fuelsim-chaos-"))
+    started = time.perf_counter()
+    try:
+        refs = references(work)
+        for label, step in (("kills", lambda: kills(report, work, refs, rng, n_kills)),
+                            ("races", lambda: races(report, work, rng, n_races)),
+                            ("full disks", lambda: full_disks(report, work, refs)),
+                            ("tampering", lambda: tampering(report, work, rng, n_tampered))):  # fmt: skip
+            t0 = time.perf_counter()
+            step()
+            print(f"{label:11s} done in {time.perf_counter() - t0:6.1f} s", flush=True)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    print(f"\nkills                   {report.kills} (resumes to the end: {report.resumes})")
+    print(f"surviving processes     {report.surviving_processes} (5 s after each kill)")
+    print(f"lost journaled runs     {report.lost_runs}")
+    print(f"resumes differing       {report.resumes_differing} of {report.resumes}")
+    print(f"exit 0, file invalid    {report.exit0_invalid}")
+    print(f"races                   {report.races}, failed: {len(report.race_failures)}")
+    for line in report.full_disk:
+        print(f"full disk               {line}")
+    print(f"tampered files          {report.tampered}, validating: {len(report.tampered_valid)}")
+    print(f"tracebacks              {report.tracebacks}")
+    print(f"unexpected exit codes   {len(report.unexpected_codes)}")
+    failures = report.failures()
+    for failure in failures:
+        print(f"FAILED  {failure}")
+    print(f"\n{'PASS' if not failures else 'FAIL'} in {time.perf_counter() - started:.0f} s")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
