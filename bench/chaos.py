@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/chaos.py [--quick] [--seed S]
 
-(a) 50 random kills (SIGKILL, SIGTERM, SIGINT at random moments) over sweeps and suites, each group
+(a) 50 random kills (SIGKILL, SIGTERM, SIGINT at random moments) over sweeps (worker processes
+    and Dask) and suites, each group
     of kills followed by a --resume to the end: processes alive 5 s after a kill, journaled runs
     lost, resumes that differ from the uninterrupted data, exit-0 files that fail validate
 (b) 20 concurrent-writer races (two identical commands on one output, 0-2 s apart)
@@ -57,6 +58,9 @@ def kills(report, work: Path, refs: dict, rng: random.Random, n_kills: int) -> N
         group = min(3, n_kills - done)
         if k % 3 == 2:
             chaos.kill_and_resume_suite(report, SUITE, work / f"suite{k}", refs["suite"], rng, group, 8.0)
+        elif k % 6 == 4:  # the same sweep on a Dask LocalCluster
+            dask = [*SWEEP, "--executor", "dask"]
+            chaos.kill_and_resume_dataset(report, dask, work / f"dask{k}.h5", refs["sweep"], rng, group, 8.0)
         else:
             chaos.kill_and_resume_dataset(report, SWEEP, work / f"sweep{k}.h5", refs["sweep"], rng, group, 5.0)
         done += report.kills - before
@@ -169,7 +173,8 @@ def main() -> int:
     print(f"races                   {report.races}, failed: {len(report.race_failures)}")
     for line in report.full_disk:
         print(f"full disk               {line}")
-    print(f"tampered files          {report.tampered}, validating: {len(report.tampered_valid)}")
+    print(f"tampered files          {report.tampered}, validating: {len(report.tampered_valid)} "
+          f"({report.no_op_flips} bit flips that changed no visible value were drawn again)")  # fmt: skip
     print(f"tracebacks              {report.tracebacks}")
     print(f"unexpected exit codes   {len(report.unexpected_codes)}")
     failures = report.failures()

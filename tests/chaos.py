@@ -166,6 +166,7 @@ class ChaosReport:
     full_disk: list = field(default_factory=list)
     tampered: int = 0
     tampered_valid: list = field(default_factory=list)
+    no_op_flips: int = 0  # bit flips that changed no value a reader sees (drawn again)
     traceback_texts: list = field(default_factory=list)
 
     def check_stderr(self, stderr: str) -> None:
@@ -264,9 +265,8 @@ def race(report: ChaosReport, args, out: Path, gap_s: float) -> None:
     for _, err in results:
         report.check_stderr(err)
     loser = next((err for code, err in results if code == 2), "")
-    one_line = len(loser.strip().splitlines()) == 1 and (
-        "being written by another fuelsim process" in loser or "exists; pass --overwrite" in loser
-    )
+    refusals = ("being written by another fuelsim process", "exists; pass --overwrite", "already holds")
+    one_line = len(loser.strip().splitlines()) == 1 and any(r in loser for r in refusals)
     target_files = [out] if out.suffix == ".h5" else [out / f"{n}.h5" for n in FAULT_NAMES]
     valid = all(p.is_file() and _validates(p) for p in target_files)
     if codes != [0, 2] or not one_line or not valid:
@@ -349,13 +349,43 @@ def edit_value(path: Path, rng: random.Random, reseal: bool) -> str:
     return what + (" (checksums resealed)" if reseal else "")
 
 
+def everything(path: Path) -> dict:
+    """Every value and attribute in the file, as HDF5 gives them back (what a reader can see)."""
+    found = {}
+
+    def visit(name, node):
+        if isinstance(node, h5py.Dataset):
+            if h5py.check_string_dtype(node.dtype):  # (an object array's bytes would be its pointers)
+                values = tuple(np.asarray(node.asstr()[()]).ravel().tolist())
+            else:
+                values = np.asarray(node[()]).tobytes()
+            found[name] = (values, {k: repr(v) for k, v in node.attrs.items()})
+
+    with h5py.File(path) as f:
+        found["@"] = {k: repr(v) for k, v in f.attrs.items()}
+        f.visititems(visit)
+    return found
+
+
 def tamper_and_validate(report: ChaosReport, good: Path, work: Path, rng: random.Random) -> None:
-    """Tamper with a copy of `good` one way and count it if validate (with --deep over every run) passes."""
+    """Tamper with a copy of `good` one way and count it if validate (with --deep over every run) passes.
+
+    A bit flip that changes nothing a reader can see is not tampering with the data and is drawn
+    again: padding, or the heap index of a label string pointing to another copy of the same
+    string (HDF5 stores each of the 6001 UID1 strings as its own heap object)."""
     import shutil
 
-    shutil.copyfile(good, work)
-    kind = rng.randrange(3)
-    what = flip_byte(work, rng) if kind == 0 else edit_value(work, rng, reseal=kind == 2)
+    original = everything(good)
+    for _ in range(20):
+        shutil.copyfile(good, work)
+        kind = rng.randrange(3)
+        what = flip_byte(work, rng) if kind == 0 else edit_value(work, rng, reseal=kind == 2)
+        try:
+            if everything(work) != original:
+                break
+        except Exception:  # unreadable after the flip: certainly changed
+            break
+        report.no_op_flips += 1
     report.tampered += 1
     with h5py.File(good) as f:
         n_runs = f["signals"].shape[0]

@@ -104,11 +104,23 @@ def healthy_case(backend):
     return simulate_case("healthy", backend=backend)
 
 
+def _mount_tmpfs(folder, options: str) -> bool:
+    import subprocess
+
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)], capture_output=True)
+    return mounted.returncode == 0
+
+
+def _unmount(folder) -> None:
+    import subprocess
+
+    subprocess.run(["umount", "-l", str(folder)], check=True)
+
+
 @pytest.fixture
 def read_only_dir(tmp_path):
     """An existing folder nobody can write into, not even root (a read-only tmpfs mounted there)."""
     import os
-    import subprocess
 
     folder = tmp_path / "read_only"
     folder.mkdir()
@@ -117,8 +129,18 @@ def read_only_dir(tmp_path):
         yield folder
         folder.chmod(0o755)
         return
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(folder)], capture_output=True)
-    if mounted.returncode != 0:
+    if not _mount_tmpfs(folder, "ro,size=64k"):
         pytest.skip("root without mount permission: no folder is read-only to this process")
     yield folder
-    subprocess.run(["umount", str(folder)], check=True)
+    _unmount(folder)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A folder on its own 48 MB file system (a tmpfs), to fill up; skipped where mounting is not allowed."""
+    folder = tmp_path / "small_disk"
+    folder.mkdir()
+    if not _mount_tmpfs(folder, "size=48m"):
+        pytest.skip("mounting a tmpfs needs root (or a user namespace) here")
+    yield folder
+    _unmount(folder)

@@ -151,3 +151,17 @@ def test_data_commands_end_to_end(tmp_path):
         f["signals"][1, 3000, 6] *= 1.01  # a pump flow that no longer balances
     broken = invoke("validate", out)
     assert broken.exit_code == 1 and "FAIL  conservation" in broken.output
+
+
+def test_export_and_plot_refuse_a_tampered_file_in_one_line(tmp_path):
+    out = tmp_path / "d.h5"
+    assert invoke("run", "--fault", "prv_leakage", "--runs", 2, "--healthy-runs", 1, "--out", out).exit_code == 0
+    with h5py.File(out, "r+") as f:
+        f["params"][0, 0] = -58445.0  # issue 8: a flipped byte exported as if it were data
+    for args in (("export", out, "--out", tmp_path / "x.csv"), ("plot", out, "--out", tmp_path / "x.png")):
+        result = invoke(*args)
+        assert result.exit_code == 2, result.output
+        lines = result.output.strip().splitlines()
+        assert len(lines) == 1 and "its content differs from its checksum" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.h5"]
+    assert invoke("validate", out).exit_code == 1

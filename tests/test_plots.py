@@ -181,6 +181,7 @@ def test_compare_requires_the_same_time_grid(healthy_path, tmp_path):
     shifted.write_bytes(healthy_path.read_bytes())
     with h5py.File(shifted, "r+") as f:
         f["time"][...] = f["time"][()] * 2.0
+        f.attrs["content_sha256"] = v1.content_digest(f)  # resealed: compare's own check must catch it
     with pytest.raises(ParameterError, match="different time grids"):
         plots.compare(healthy_path, shifted, out=tmp_path / "c.png")
 

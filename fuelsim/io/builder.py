@@ -123,7 +123,8 @@ def _build(journal: Path, target: Path, n_runs: int, layout, attrs, n_health: in
         with contextlib.suppress(OSError):
             conn.send(("error", is_disk_full(exc, target.parent), str(text)))
         os._exit(1)
-    conn.send(("ok", n_runs))
+    with contextlib.suppress(OSError):  # the parent may have stopped waiting (interrupted meanwhile)
+        conn.send(("ok", n_runs))
     os._exit(0)
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from fuelsim.checks import check_int
 from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.io.attrs import decode_strings, plain
-from fuelsim.io.schema import open_dataset
+from fuelsim.io.schema import content_digest, open_dataset, signal_checksum
 from fuelsim.io.split import Split, check_fractions, check_seed, file_sha256, stratified_split
 
 if TYPE_CHECKING:
@@ -28,9 +28,13 @@ if TYPE_CHECKING:
     import xarray as xr
 
 
-def load(path: str | os.PathLike) -> Dataset:
-    """Open and validate a dataset for reading (SchemaError if it is not a complete v1 file)."""
-    return Dataset(path)
+def load(path: str | os.PathLike, verify: bool = True) -> Dataset:
+    """Open and validate a dataset for reading (SchemaError if it is not a complete v1 file).
+
+    With `verify` (the default), everything but the signals is checked against the file's
+    content_sha256 on opening, and each run's signals against its CRC-32 when read: data edited or
+    damaged after it was written is refused, never handed on (`fuelsim validate` says what changed)."""
+    return Dataset(path, verify=verify)
 
 
 @dataclass(frozen=True)
@@ -53,14 +57,14 @@ class DatasetContents:
     seeds: np.ndarray
 
 
-def read_dataset(path: str | os.PathLike) -> DatasetContents:
-    """Read a whole validated dataset into memory."""
-    with Dataset(path) as ds:
+def read_dataset(path: str | os.PathLike, verify: bool = True) -> DatasetContents:
+    """Read a whole validated dataset into memory (`verify` as for `load`)."""
+    with Dataset(path, verify=verify) as ds:
         values, names, units = ds._params
         return DatasetContents(
             attrs=ds.attrs,
             time_s=np.array(ds.time_s),
-            signals=ds._read_signals(()),
+            signals=ds._verified(ds._read_signals(()), range(ds.n_runs)),
             signal_names=list(ds.signal_names),
             signal_units=list(ds._signal_units),
             fault_id=np.array(ds.fault_ids),
@@ -84,11 +88,47 @@ def _frozen(array: np.ndarray) -> np.ndarray:
 class Dataset:
     """An open, validated dataset; reads lazily. Use as a context manager or call close()."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, verify: bool = True):
         self.path = Path(path)
         self._file = open_dataset(self.path)
         signals = self._file["signals"]
         self.n_runs, self.n_samples, self.n_signals = (int(n) for n in signals.shape)
+        self._crc32 = None
+        if verify:
+            try:
+                self._verify_content()
+            except BaseException:
+                self.close()
+                raise
+
+    def _verify_content(self) -> None:
+        """SchemaError unless the file's content matches the checksums it was committed with (files
+        of fuelsim before 0.2 have none and are read as they are)."""
+        stored = self._file.attrs.get("content_sha256")
+        if stored is None:
+            return
+        try:
+            digest = content_digest(self._file)
+        except (OSError, KeyError, RuntimeError, ValueError) as exc:
+            raise SchemaError(f"{self.path}: damaged dataset ({exc})") from None
+        if digest != plain(stored):
+            raise SchemaError(
+                f"{self.path}: its content differs from its checksum (content_sha256): edited or damaged "
+                "after it was written; `fuelsim validate` names what"
+            )
+        if "runs/crc32" in self._file:
+            self._crc32 = self._read("runs/crc32")
+
+    def _verified(self, signals: np.ndarray, runs) -> np.ndarray:
+        """`signals` (one array per run in `runs`), checked against the runs' CRC-32s when verifying."""
+        if self._crc32 is not None:
+            for k, run in zip(runs, signals.reshape(-1, self.n_samples, self.n_signals), strict=True):
+                if signal_checksum(run) != int(self._crc32[k]):
+                    raise SchemaError(
+                        f"{self.path}: the signals of run {k} differ from their CRC-32: edited or damaged "
+                        "after it was written; `fuelsim validate` names what"
+                    )
+        return signals
 
     # -- file handling -------------------------------------------------------------------------------
 
@@ -271,7 +311,8 @@ class Dataset:
 
     def run_signals(self, run: int) -> np.ndarray:
         """The 13 signals of one run, float64 (n_samples, n_signals); reads exactly one chunk."""
-        return self._read("signals", self._run(run))
+        k = self._run(run)
+        return self._verified(self._read("signals", k), [k])
 
     def _read_signals(self, selection) -> np.ndarray:
         return self._read("signals", selection)

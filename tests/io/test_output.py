@@ -109,6 +109,32 @@ def test_a_torn_record_is_dropped_and_resume_continues_from_the_last_intact_batc
     assert_complete(path)
 
 
+def test_a_bit_flip_inside_the_journal_drops_that_batch_and_those_after_it(tmp_path):
+    path = tmp_path / "d.h5"
+    journal = interrupted(path, batches=2)
+    with open(journal, "rb") as stream:
+        first = journal_module.first_record_offset(stream.fileno(), journal)
+    data = bytearray(journal.read_bytes())
+    data[first + 40] ^= 0x10  # inside the first of two batch records: its CRC fails
+    journal.write_bytes(bytes(data))
+    with DatasetOutput(path, N_RUNS, LAYOUT, ATTRS, resume=True) as out:
+        assert out.runs_done == 0  # the intact second record is not trusted after a bad first one
+    write(path, resume=True)
+    assert_complete(path)
+
+
+def test_a_damaged_journal_header_is_refused_not_guessed(tmp_path):
+    path = tmp_path / "d.h5"
+    journal = interrupted(path)
+    data = bytearray(journal.read_bytes())
+    data[30] ^= 0x01  # inside the header record (the request's identity)
+    journal.write_bytes(bytes(data))
+    with pytest.raises(OutputError, match="damaged journal header; pass --overwrite to start again"):
+        write(path, resume=True)
+    write(path, overwrite=True)
+    assert_complete(path)
+
+
 def test_a_damaged_temporary_file_is_rebuilt_from_the_journal(tmp_path):
     path = tmp_path / "d.h5"
     interrupted(path)

@@ -318,3 +318,49 @@ def test_from_json_rejects_tampered_files(ds, tmp_path):
         fd.Split.from_json(p)
     with pytest.raises(SchemaError, match="cannot read split file"):
         fd.Split.from_json(tmp_path / "missing.json")
+
+
+# --- edited or damaged content is refused, never handed on (issue 8: export wrote a flipped value) --
+
+
+def tampered_copy(path, tmp_path, edit):
+    copy = tmp_path / "tampered.h5"
+    copy.write_bytes(path.read_bytes())
+    with h5py.File(copy, "r+") as f:
+        edit(f)
+    return copy
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda f: f["params"].__setitem__((1, 0), -58445.0),
+        lambda f: f["time"].__setitem__(100, 0.5000000000000283),
+        lambda f: f["labels/fault_id"].__setitem__(0, 4),
+        lambda f: f.attrs.__setitem__("seed", 2),
+    ],
+)
+def test_content_edited_after_writing_is_refused_on_opening(path, tmp_path, edit):
+    copy = tampered_copy(path, tmp_path, edit)
+    with pytest.raises(SchemaError, match=r"its content differs from its checksum \(content_sha256\)"):
+        fd.load(copy)
+    with fd.load(copy, verify=False) as d:  # a deliberate look at the damaged file stays possible
+        assert d.n_runs == N_RUNS
+
+
+def test_signals_edited_after_writing_are_refused_when_read(path, tmp_path, stored):
+    def edit(f):
+        run = f["signals"][2]
+        run[3000, 6] *= 1.0001
+        f["signals"][2] = run
+
+    copy = tampered_copy(path, tmp_path, edit)
+    with fd.load(copy) as d:
+        assert np.array_equal(d.run_signals(1), stored["signals"][1])  # the other runs read as they are
+        with pytest.raises(SchemaError, match="the signals of run 2 differ from their CRC-32"):
+            d.run_signals(2)
+    with pytest.raises(SchemaError, match="run 2 differ from their CRC-32"):
+        fd.read_dataset(copy)
+    assert fd.read_dataset(copy, verify=False).signals[2, 3000, 6] == pytest.approx(
+        stored["signals"][2, 3000, 6] * 1.0001
+    )

@@ -8,8 +8,10 @@ the acceptance sizes (50 kills, 20 races, full disks, 50 tampered files).
 
 from __future__ import annotations
 
+import contextlib
 import random
 import signal
+import time
 
 import chaos
 import pytest
@@ -95,3 +97,29 @@ def test_a_second_suite_on_one_folder_exits_2(tmp_path):
     report = chaos.ChaosReport()
     chaos.race(report, SUITE, tmp_path / "suite", 0.5)
     assert report.failures() == [], report
+
+
+def test_a_disk_that_fills_up_under_the_hdf5_writer_is_one_line_and_resumes(small_disk, tmp_path):
+    # Before the builder child, HDF5's failed write crashed the process on close (exit -11).
+    args = ["run", "--fault", "pump_leakage", "--runs", "24", "--healthy-runs", "4", "--seed", "2", "--batch-size", "2",
+            "--jobs", "1"]  # fmt: skip
+    reference = tmp_path / "reference.h5"
+    assert chaos.fuelsim(*args, "--out", reference).returncode == 0
+    out = small_disk / "x.h5"
+    proc = chaos.start(*args, "--out", out)
+    while proc.poll() is None and not (journal_path(out).exists() and journal_path(out).stat().st_size > 1e6):
+        time.sleep(0.01)
+    filler = small_disk / "filler"
+    with contextlib.suppress(OSError), open(filler, "wb") as stream:
+        while True:
+            stream.write(bytes(1 << 16))
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "no space left on the device of" in lines[0] and "--resume" in lines[0]
+    kept = chaos.journal_runs(out)
+    assert kept > 0 and not out.exists() and not (small_disk / ".x.h5.partial").exists()
+    filler.unlink()
+    resumed = chaos.fuelsim(*args, "--out", out, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert chaos.same_contents(chaos.contents(out), chaos.contents(reference))
