@@ -73,10 +73,9 @@ def run(
     resume: Annotated[bool, typer.Option(help="Continue an interrupted run of the same request.")] = False,
 ) -> None:
     """Simulate a dataset of runs and write it as one HDF5 file."""
-    if executor == "processes" and jobs != 1:
-        from fuelsim.pipeline.sweep import prestart_workers
+    from fuelsim.processes import prestart_children
 
-        prestart_workers()  # the workers' imports overlap this process's checks and set-up
+    prestart_children()  # the fork server's imports (workers, the HDF5 builder) overlap this process's set-up
     from fuelsim import api
     from fuelsim.faults.catalogue import get_fault
 
