@@ -111,15 +111,7 @@ def full_disks(report, work: Path, refs: dict) -> None:
 def _fills_mid_run(report, disk: Path, reference: dict) -> str:
     """Start a dataset that fits, fill the disk under it, then free the space and resume."""
     out = disk / "x.h5"
-    proc = chaos.start(*FULL, "--out", out)
-    journal = chaos.journal_path(out)
-    while proc.poll() is None and not (journal.exists() and journal.stat().st_size > 2e6):
-        time.sleep(0.02)
-    filler = disk / "filler"
-    with contextlib.suppress(OSError), open(filler, "wb") as stream:
-        while True:
-            stream.write(bytes(1 << 20))
-    _, stderr = proc.communicate(timeout=300)
+    proc, stderr, filler = chaos.fill_disk_under(FULL, out, 2e6)
     lines = stderr.strip().splitlines()
     report.check_stderr(stderr)
     stopped = proc.returncode == 2 and len(lines) == 1 and "no space left" in lines[0] and "--resume" in lines[0]

@@ -250,6 +250,24 @@ def _tally_kill(report: ChaosReport, outcome: KillOutcome, sig: int) -> None:
                                        f"{outcome.stderr.strip()[-200:]}")  # fmt: skip
 
 
+# --- full disks ---------------------------------------------------------------------------------
+
+
+def fill_disk_under(args, out: Path, journal_bytes: float) -> tuple[subprocess.Popen, str, Path]:
+    """Start `fuelsim *args --out OUT`, and once its journal holds `journal_bytes`, fill OUT's file
+    system with a filler file; returns the finished process, its stderr and the filler (to free)."""
+    proc = start(*args, "--out", out)
+    journal = journal_path(out)
+    while proc.poll() is None and not (journal.exists() and journal.stat().st_size > journal_bytes):
+        time.sleep(0.01)
+    filler = out.parent / "filler"
+    with contextlib.suppress(OSError), open(filler, "wb") as stream:
+        while True:
+            stream.write(bytes(1 << 16))
+    _, stderr = proc.communicate(timeout=300)
+    return proc, stderr, filler
+
+
 # --- concurrent writers ------------------------------------------------------------------------
 
 

@@ -54,21 +54,6 @@ def signal_checksum(signals: np.ndarray) -> int:
     return isal_zlib.crc32(np.ascontiguousarray(signals, dtype="<f8"))
 
 
-# The datasets and root attributes `content_sha256` covers (the signals through /runs/crc32).
-DIGEST_DATASETS = (
-    "time",
-    "labels/fault_id",
-    "labels/fault_name",
-    "labels/health",
-    "labels/UID1",
-    "labels/UID2",
-    "params",
-    "runs/seed",
-    "runs/crc32",
-)
-DIGEST_EXCLUDED_ATTRS = ("content_sha256",)
-
-
 def content_digest(f: h5py.File) -> str:
     """sha256 of everything a dataset says but the signal bytes (which /runs/crc32 covers): the values
     and column attributes of `DIGEST_DATASETS` and every non-volatile root attribute."""
@@ -124,6 +109,10 @@ REQUIRED_DATASETS = (
     "params",
     "runs/seed",
 )
+# The datasets and root attributes `content_sha256` covers (the signals through /runs/crc32), in
+# the order they enter the digest (section 3.3 of docs/data_schema.md).
+DIGEST_DATASETS = (*(key for key in REQUIRED_DATASETS if key != "signals"), "runs/crc32")
+DIGEST_EXCLUDED_ATTRS = ("content_sha256",)
 
 
 def temporary_path(path: Path) -> Path:

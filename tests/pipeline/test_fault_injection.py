@@ -8,10 +8,8 @@ the acceptance sizes (50 kills, 20 races, full disks, 50 tampered files).
 
 from __future__ import annotations
 
-import contextlib
 import random
 import signal
-import time
 
 import chaos
 import pytest
@@ -106,14 +104,7 @@ def test_a_disk_that_fills_up_under_the_hdf5_writer_is_one_line_and_resumes(smal
     reference = tmp_path / "reference.h5"
     assert chaos.fuelsim(*args, "--out", reference).returncode == 0
     out = small_disk / "x.h5"
-    proc = chaos.start(*args, "--out", out)
-    while proc.poll() is None and not (journal_path(out).exists() and journal_path(out).stat().st_size > 1e6):
-        time.sleep(0.01)
-    filler = small_disk / "filler"
-    with contextlib.suppress(OSError), open(filler, "wb") as stream:
-        while True:
-            stream.write(bytes(1 << 16))
-    _, stderr = proc.communicate(timeout=300)
+    proc, stderr, filler = chaos.fill_disk_under(args, out, 1e6)
     assert proc.returncode == 2, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and "no space left on the device of" in lines[0] and "--resume" in lines[0]

@@ -12,8 +12,8 @@ import time
 
 import h5py
 import numpy as np
-import psutil
 import pytest
+from chaos import session_processes
 
 from fuelsim.io.journal import journal_path
 from fuelsim.io.reader import read_dataset
@@ -31,16 +31,6 @@ def fuelsim(*args, **kwargs):
 def contents(path) -> dict:
     with h5py.File(path) as f:
         return {k: f[k][()] for k in KEYS}
-
-
-def session_processes(sid: int) -> list[psutil.Process]:
-    """Every live process of session `sid` (a command and everything it started)."""
-    found = []
-    for proc in psutil.process_iter():
-        with contextlib.suppress(psutil.Error, ProcessLookupError, PermissionError):
-            if os.getsid(proc.pid) == sid and proc.status() != psutil.STATUS_ZOMBIE:
-                found.append(proc)
-    return found
 
 
 @pytest.fixture(scope="module")
