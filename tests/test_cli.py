@@ -165,3 +165,42 @@ def test_export_and_plot_refuse_a_tampered_file_in_one_line(tmp_path):
         assert len(lines) == 1 and "its content differs from its checksum" in lines[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.h5"]
     assert invoke("validate", out).exit_code == 1
+
+
+def test_info_exits_0_on_a_damaged_superblock_only_when_the_file_still_validates(tmp_path):
+    # Issue 8: info summarised a file with a damaged superblock; now it reads every dataset first.
+    from fuelsim.validation import validate_dataset
+
+    good = tmp_path / "good.h5"
+    assert invoke("run", "--runs", 2, "--out", good).exit_code == 0
+    original = good.read_bytes()
+    outcomes = set()
+    for at in range(0, 96, 4):  # the superblock and the root group's entry
+        damaged = bytearray(original)
+        damaged[at] ^= 0x80
+        path = tmp_path / "damaged.h5"
+        path.write_bytes(bytes(damaged))
+        result = invoke("info", path)
+        assert result.exit_code in (0, 2) and "Traceback" not in result.output
+        if result.exit_code == 2:
+            assert len(result.output.strip().splitlines()) == 1
+        assert (result.exit_code == 0) == validate_dataset(path).ok, at
+        outcomes.add(result.exit_code)
+    assert outcomes == {0, 2}  # both kinds of damage occur in this range
+
+
+def test_help_version_completion_and_a_mistyped_option(tmp_path):
+    help_text = CliRunner().invoke(app, ["run", "--help"], env={"COLUMNS": "220"}).output
+    for default in ("[default: 1000]", "[default: healthy]", "(default: data/FAULT.h5)", "[default: trapezoid]"):
+        assert default in help_text  # rich once read the brackets as markup and dropped them
+    exe = os.path.join(os.path.dirname(sys.executable), "fuelsim")
+    version = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=120)
+    assert version.returncode == 0 and re.fullmatch(r"fuelsim \d+\.\d+\.\d+\n", version.stdout)
+    assert "--install-completion" in CliRunner().invoke(app, ["--help"], env={"COLUMNS": "220"}).output
+    typo = subprocess.run([exe, "run", "--fualt", "x"], capture_output=True, text=True, timeout=120)
+    assert typo.returncode == 2 and typo.stderr.count("\n") == 1
+    assert typo.stderr.startswith("error: No such option: --fualt") and "--fault" in typo.stderr
+    missing = subprocess.run(
+        [exe, "validate", str(tmp_path / "nosuch.h5")], capture_output=True, text=True, timeout=120
+    )
+    assert missing.returncode == 2 and missing.stderr.strip().endswith("nosuch.h5: no such file")
