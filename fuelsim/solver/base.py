@@ -60,6 +60,15 @@ class Trajectory:
     signals: np.ndarray  # (n_samples, n_signals), the declared output units
 
 
+@dataclass(frozen=True)
+class Sensitivities:
+    """A run and the Jacobian of its signals wrt the columns of a seed matrix S (parameters x k):
+    jacobian[j, i, c] = d signals[j, i] / d theta_c where p = p0 + S theta."""
+
+    trajectory: Trajectory
+    jacobian: np.ndarray  # (n_samples, n_signals, k)
+
+
 class Solver(abc.ABC):
     """A back-end: construct with a model and its options, then `simulate` runs."""
 
@@ -77,6 +86,11 @@ class Solver(abc.ABC):
     @abc.abstractmethod
     def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
         """One run: parameter vector p (the model's order) and its inputs; SolverError if it fails."""
+
+    def sensitivities(self, p: np.ndarray, inputs: InputTrajectory, seeds: np.ndarray) -> Sensitivities:
+        """One run and its signals' derivatives along the columns of `seeds` (parameters x k), for
+        back-ends whose capabilities say `differentiable`."""
+        raise ParameterError(f"solver {self.name} gives no sensitivities; use one that is differentiable")
 
     def libraries(self) -> dict[str, str]:
         """Compiled libraries another process can load this solver from instead of building it."""
@@ -173,6 +187,15 @@ def map_over_intervals(step: ca.Function, name: str, n: int) -> ca.Function:
     return ca.Function(
         name, [xz0, w, p], [outputs[0][:, -1], *outputs[1:]], ["xz0", "W", "p"], ["xz_last", *step.name_out()[1:]]
     )
+
+
+def check_seeds(model: Model, seeds: np.ndarray) -> np.ndarray:
+    """`seeds` as a float (parameters x k) matrix with 1 <= k; ParameterError otherwise."""
+    seeds = np.asarray(seeds, dtype=float)
+    n_p = model.p.numel()
+    if seeds.ndim != 2 or seeds.shape[0] != n_p or seeds.shape[1] < 1 or not np.isfinite(seeds).all():
+        raise ParameterError(f"seeds must be a finite ({n_p} x k) matrix with k >= 1, got shape {seeds.shape}")
+    return seeds
 
 
 def split_samples(model: Model, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

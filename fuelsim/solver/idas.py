@@ -28,8 +28,10 @@ from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver.base import (
     Capabilities,
     Options,
+    Sensitivities,
     Solver,
     Trajectory,
+    check_seeds,
     consistent_pressures,
     initial_guess,
     interval_input,
@@ -73,7 +75,7 @@ class IdasSolver(Solver):
 
     name = "idas"
     version = 2  # 2: the mixture density through exp/log (rounding-level changes, below 1e-12)
-    capabilities = Capabilities(compiled=False, differentiable=False, time_varying_parameters=False)
+    capabilities = Capabilities(compiled=False, differentiable=True, time_varying_parameters=False)
     options_class = IdasOptions
 
     def __init__(self, model: Model, options: IdasOptions | None = None, jit: bool = True):
@@ -155,6 +157,39 @@ class IdasSolver(Solver):
             signals.append(np.asarray(y))
         states, unknowns = split_samples(self.model, np.hstack(samples).T)
         return Trajectory(state=states, algebraic=unknowns, signals=np.hstack(signals).T)
+
+    def sensitivities(self, p: np.ndarray, inputs: InputTrajectory, seeds: np.ndarray) -> Sensitivities:
+        """The run with IDAS's forward sensitivities, interval by interval (the cross-check of record
+        for the compiled ones; about 12x a plain IDAS run, whose blocks of intervals can fail in the
+        sensitivity corrector where single intervals do not)."""
+        p, seeds = np.asarray(p, dtype=float), check_seeds(self.model, seeds)
+        k = seeds.shape[1]
+        forward = self.step.forward(k)
+        nx = self.model.x.numel()
+        w = inputs.as_matrix()
+        xz = initial_guess(self.model, p)
+        dxz = np.zeros((xz.size, k))  # the z rows seed only Newton's guess: their derivative is not used
+        dxz[:nx] = self._initial_state_jacobian(p) @ seeds
+        samples, signals, jacobian = [], [], []
+        for j in range(w.shape[1]):
+            try:
+                with _quiet_stderr():
+                    xz_end, xz_sample, y = self.step(xz, w[:, j], p)
+                    d_end, _, d_y = forward(xz, w[:, j], p, xz_end, xz_sample, y, dxz, np.zeros((4, k)), seeds)
+            except RuntimeError as exc:
+                t_fail = j * SAMPLE_TIME_S
+                raise SolverError(f"IDAS sensitivities failed at t = {t_fail:.3f} s ({_reason(exc)})") from None
+            xz, dxz = np.asarray(xz_end).ravel(), np.asarray(d_end)
+            samples.append(np.asarray(xz_sample).ravel())
+            signals.append(np.asarray(y).ravel())
+            jacobian.append(np.asarray(d_y))
+        states, unknowns = split_samples(self.model, np.array(samples))
+        return Sensitivities(Trajectory(states, unknowns, np.array(signals)), np.array(jacobian))
+
+    def _initial_state_jacobian(self, p: np.ndarray) -> np.ndarray:
+        q = ca.SX.sym("p", self.model.p.numel())
+        jac = ca.Function("initial_state_jacobian", [q], [ca.jacobian(self.model.initial_state(q), q)])
+        return np.asarray(jac(p))
 
     def _failing_interval(self, xz: np.ndarray, block: np.ndarray, p: np.ndarray) -> int:
         """Replay a failed block interval by interval to find where it fails (only after a failure)."""

@@ -31,8 +31,10 @@ from fuelsim.solver.base import (
     NEWTON_SOLVES,
     Capabilities,
     Options,
+    Sensitivities,
     Solver,
     Trajectory,
+    check_seeds,
     initial_guess,
     register,
     split_samples,
@@ -76,8 +78,41 @@ class StepFunctions:
     interval: ca.Function
 
 
-def step_functions(model: Model, newton_name: str = "robust") -> StepFunctions:
-    """Build the trapezoid's step for `model`, with `newton_name` ("robust" or "plain") as the fallback."""
+@dataclass(frozen=True)
+class Residual:
+    """The trapezoid's equations for one 5 ms step, in symbols (SX), parameters hoisted into e.
+
+    trap(v; q, c, e) = [x1 - x0 - dt/2 (f0 + f1 + c); g(x1, z1, u1)] with v = [x1; z1] the unknowns
+    and q = [x0; f0; u1] what changes between intervals; f1, y1 and gnorm are the derivative, the
+    signals and max|g| at v; jump is the input's jump at the step's end (see `step_functions`).
+    """
+
+    x0: ca.SX
+    f0: ca.SX
+    c: ca.SX
+    x1: ca.SX
+    z1: ca.SX
+    u1: ca.SX
+    jump: ca.SX
+    e: ca.SX
+    parametric: ca.Function
+    trap: ca.SX
+    g: ca.SX
+    f1: ca.SX
+    y1: ca.SX
+    gnorm: ca.SX
+
+    @property
+    def v(self) -> ca.SX:
+        return ca.vertcat(self.x1, self.z1)
+
+    @property
+    def q(self) -> ca.SX:
+        return ca.vertcat(self.x0, self.f0, self.u1)
+
+
+def trapezoid_residual(model: Model) -> Residual:
+    """The step's equations for `model` (docs/model.md section 6.4)."""
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     dt = SAMPLE_TIME_S
     x0, f0, c = ca.SX.sym("x0", nx), ca.SX.sym("f0", nx), ca.SX.sym("c", nx)
@@ -87,7 +122,17 @@ def step_functions(model: Model, newton_name: str = "robust") -> StepFunctions:
     trap = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1 + c), g1)
     y1 = model.signals(x1, z1, u1, model.p)
     (trap, g, f1e, y1e, gnorm), e, parametric = _hoisted(model, [trap, g1, f1, y1, ca.norm_inf(g1)])
-    v, q = ca.vertcat(x1, z1), ca.vertcat(x0, f0, u1)  # the unknowns, and what changes between intervals
+    return Residual(x0, f0, c, x1, z1, u1, jump, e, parametric, trap, g, f1e, y1e, gnorm)
+
+
+def step_functions(model: Model, newton_name: str = "robust") -> StepFunctions:
+    """Build the trapezoid's step for `model`, with `newton_name` ("robust" or "plain") as the fallback."""
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    dt = SAMPLE_TIME_S
+    r = trapezoid_residual(model)
+    x1, z1, u1, jump, c, e = r.x1, r.z1, r.u1, r.jump, r.c, r.e
+    trap, g, f1e, y1e, gnorm, parametric = r.trap, r.g, r.f1, r.y1, r.gnorm, r.parametric
+    v, q = r.v, r.q  # the unknowns, and what changes between intervals
     jac_v, jac_u = ca.jacobian(trap, v), ca.jacobian(trap, u1)
     predictor = ca.solve(jac_v, jac_u)  # P: v moves by -P du when the input does
     # The x-row of the Jacobians holds f's derivatives: d(x-row)/dv = [1 0 ...] - dt/2 f_v, d/du1 = -dt/2 f_u.
@@ -219,7 +264,7 @@ class TrapezoidSolver(Solver):
 
     name = "trapezoid"
     version = 2  # 2: one Newton solve per interval, parametric terms hoisted (docs/model.md 6.4)
-    capabilities = Capabilities(compiled=True, differentiable=False, time_varying_parameters=False)
+    capabilities = Capabilities(compiled=True, differentiable=True, time_varying_parameters=False)
     options_class = TrapezoidOptions
 
     def __init__(
@@ -231,6 +276,8 @@ class TrapezoidSolver(Solver):
     ):
         super().__init__(model, options or TrapezoidOptions())
         self._libraries: dict[str, str] = {}
+        self._compile = compile
+        self._sensitivity_runs: dict[int, ca.Function] = {}
         if functions is None:
             n_checked = len(range(0, N_SAMPLES, STIFFNESS_EVERY))
             if compile:
@@ -281,8 +328,8 @@ class TrapezoidSolver(Solver):
         step, tol = attrs.get("solver_step_s"), attrs.get("newton_abstol")
         return f"{super().describe(attrs)}, fixed step {step} s, Newton abstol {tol}"
 
-    def _run(self, run: ca.Function, p: np.ndarray, u: np.ndarray):
-        samples, signals, diagnostics = evaluate(run, initial_guess(self.model, p), u, p)
+    def _run(self, run: ca.Function, p: np.ndarray, u: np.ndarray, *extra: np.ndarray):
+        samples, signals, diagnostics, *more = evaluate(run, initial_guess(self.model, p), u, p, *extra)
         residual, steps = diagnostics[:, 0], diagnostics[:, 1]
         fallbacks = np.flatnonzero(steps > NEWTON_LEVELS)
         if fallbacks.size and log.isEnabledFor(logging.INFO):
@@ -295,18 +342,16 @@ class TrapezoidSolver(Solver):
             )
         # norm_inf skips NaN (it is built on fmax), so a non-finite sample counts as unconverged too.
         converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
-        return samples, signals, residual, np.flatnonzero(~converged)
-
-    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
-        p = np.asarray(p, dtype=float)
-        u = inputs.at_samples()
-        samples, signals, residual, bad = self._run(self.run, p, u)
+        bad = np.flatnonzero(~converged)
         if bad.size:
             t = bad[0] * SAMPLE_TIME_S
             raise SolverError(
                 f"trapezoid: Newton did not converge at t = {t:.3f} s (residual {residual[bad[0]]:.3g} in g/s "
                 "or bar); use --solver idas"
             )
+        return self._checked_trajectory(p, u, samples, signals), more
+
+    def _checked_trajectory(self, p: np.ndarray, u: np.ndarray, samples: np.ndarray, signals: np.ndarray):
         states, unknowns = split_samples(self.model, samples)
         every = slice(0, None, STIFFNESS_EVERY)
         (stiffness,) = evaluate(self.stiffness, states[every], unknowns[every], u[every, : self.model.u.numel()], p)
@@ -318,3 +363,29 @@ class TrapezoidSolver(Solver):
                 f"(|lambda| dt = {stiffness.ravel()[stiff[0]]:.3g}); use --solver idas"
             )
         return Trajectory(state=states, algebraic=unknowns, signals=signals)
+
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
+        p = np.asarray(p, dtype=float)
+        return self._run(self.run, p, inputs.at_samples())[0]
+
+    def sensitivities(self, p: np.ndarray, inputs: InputTrajectory, seeds: np.ndarray) -> Sensitivities:
+        """The run and its signals' derivatives along the columns of `seeds`, carried through the
+        compiled run (fuelsim.solver.sensitivities), with the same checks as `simulate`."""
+        from fuelsim.solver.sensitivities import column_width
+
+        p, seeds = np.asarray(p, dtype=float), check_seeds(self.model, seeds)
+        k = seeds.shape[1]
+        width = column_width(k)
+        padded = np.zeros((seeds.shape[0], width))
+        padded[:, :k] = seeds
+        trajectory, (dy,) = self._run(self._sensitivity_run(width), p, inputs.at_samples(), padded.T)
+        n_signals = trajectory.signals.shape[1]
+        jacobian = dy.reshape(dy.shape[0], width, n_signals).transpose(0, 2, 1)[:, :, :k]
+        return Sensitivities(trajectory, np.ascontiguousarray(jacobian))
+
+    def _sensitivity_run(self, width: int) -> ca.Function:
+        if width not in self._sensitivity_runs:
+            from fuelsim.solver.sensitivities import sensitivity_function
+
+            self._sensitivity_runs[width] = sensitivity_function(self.model, width, self._compile)
+        return self._sensitivity_runs[width]

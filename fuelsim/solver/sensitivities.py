@@ -1,0 +1,186 @@
+"""Forward sensitivities of the trapezoid run: the signals' Jacobian wrt parameters (docs/model.md 6.5).
+
+The sensitivities are carried through the run as extra loop state, alongside the solution, instead
+of differentiating the whole run (which recomputes the run inside the derivative: 7x its cost).
+For a seed matrix S (parameters x k, the columns the caller wants), each step differentiates its
+own equations at the converged point v = [x1; z1]:
+
+    trap_v dv = -(trap_x0 dx0 + trap_f0 df0 + trap_e dE)    dE = e_p S: the hoisted parameter terms
+    df = f_v dv + f_e dE,   dy = y_v dv + y_e dE,
+
+and the first sample g(x0, z0, u0, e) = 0 likewise with dx0 = x0_p S. `trap_v` is the step's own
+Jacobian, so the linear solves are generated for its sparsity as in the run. The input's jump
+correction c (section 6.4) is held at its value: its parameter derivative is of second order in the
+5 ms step and below 1e-9 of every column (tests/solver/test_sensitivities.py). S is an input, so one
+compiled library per column count serves any parameter subset.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import casadi as ca
+import numpy as np
+
+from fuelsim.errors import ParameterError
+from fuelsim.model.declaration import Model
+from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
+from fuelsim.solver import trapezoid
+from fuelsim.solver.compiler import compile_cached, source_of
+from fuelsim.solver.trapezoid import step_functions, trapezoid_residual
+
+# Column counts compiled (each once, 10-30 s of gcc): a request for k columns runs the next one up,
+# its extra columns zero, so that a handful of libraries serve every parameter subset.
+COLUMN_WIDTHS = (1, 3, 8, 16)
+
+
+def column_width(k: int) -> int:
+    """The compiled column count that serves `k` columns."""
+    for width in COLUMN_WIDTHS:
+        if k <= width:
+            return width
+    raise ParameterError(f"sensitivities of {k} parameters at once; at most {COLUMN_WIDTHS[-1]}")
+
+
+def sensitivity_function(model: Model, width: int, compile: bool = True) -> ca.Function:
+    """The run with `width` sensitivity columns, compiled and cached (CasADi's VM without `compile`)."""
+    name = f"trapezoid_sensitivities{width}_robust"
+    if not compile:
+        return sensitivity_run_function(model, width)
+    material = [*trapezoid._run_key_material(model), source_of(sys.modules[__name__]), f"width={width}"]
+    return compile_cached(name, material, lambda: sensitivity_run_function(model, width)).function
+
+
+def _sensitivity_steps(model: Model, k: int) -> tuple[ca.Function, ca.Function]:
+    """(first, step) as SX functions of the solution and the incoming sensitivities.
+
+    first(x0, z0, u0, e, Sx0, dE) -> (Sz0, Sf0, dY0)
+    step(v1, u1, e, Sx0, Sf0, dE) -> (Sv1, Sf1, dY1)
+    """
+    r = trapezoid_residual(model)
+    nx = model.x.numel()
+    ne = r.e.numel()
+    v = r.v
+    sx0, sf0 = ca.SX.sym("Sx0", nx, k), ca.SX.sym("Sf0", nx, k)
+    de = ca.SX.sym("dE", ne, k)
+    dt = SAMPLE_TIME_S
+
+    # Directional derivatives (forward mode, one sweep per column) instead of full Jacobians times
+    # the seeds: the hoisted terms e number about a hundred, the columns at most 16.
+    trap_v = ca.jacobian(r.trap, v)
+    # trap's x-row is x1 - x0 - dt/2 (f0 + f1 + c): its x0 and f0 derivatives are -1 and -dt/2.
+    incoming = ca.vertcat(-sx0 - dt / 2 * sf0, ca.SX.zeros(model.z.numel(), k)) + ca.jtimes(r.trap, r.e, de)
+    sv1 = -ca.solve(trap_v, incoming)
+    fy = ca.vertcat(r.f1, r.y1)
+    dfy = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sv1, de))
+    step = ca.Function("sensitivity_step", [v, r.u1, r.e, sx0, sf0, de], ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]]))
+
+    g_z = ca.jacobian(r.g, r.z1)
+    sz0 = -ca.solve(g_z, ca.jtimes(r.g, ca.vertcat(r.x1, r.e), ca.vertcat(sx0, de)))
+    dfy0 = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sx0, sz0, de))
+    outputs = ca.cse([sz0, dfy0[:nx, :], dfy0[nx:, :]])
+    first = ca.Function("sensitivity_first", [r.x1, r.z1, r.u1, r.e, sx0, de], outputs)
+    return first, step
+
+
+BLOCK_INTERVALS = 80
+
+
+def _blocked_mapaccum(step: ca.Function, n: int, n_repeated: int) -> ca.Function:
+    """step(state, w, c1, ..) chained over n intervals: (state0, W, c1, ..) -> (outputs...), the
+    outputs after the state, one column per interval (the states themselves are not kept).
+
+    The last `n_repeated` inputs are the same for every interval. They are repeated inside blocks of
+    `BLOCK_INTERVALS` intervals rather than for the whole run: a whole-run copy of the ~500 seed
+    values per interval is 23 MB of memory traffic, which cost more than the sensitivities themselves.
+    """
+    block = min(BLOCK_INTERVALS, n)
+    inner = step.mapaccum("block_intervals", block, [0], [0])
+    state, w = ca.MX.sym("state", step.size1_in(0)), ca.MX.sym("W", step.size1_in(1), block)
+    constants = [ca.MX.sym(f"c{i}", step.size1_in(2 + i)) for i in range(n_repeated)]
+    outs = inner(state, w, *(ca.repmat(c, 1, block) for c in constants))
+    last = ca.Function("block", [state, w, *constants], [outs[0][:, -1], *outs[1:]])
+    n_blocks, rest = divmod(n, block)
+    outer = last.mapaccum("blocks", n_blocks, [0], [0])
+    state0, w_all = ca.MX.sym("state0", step.size1_in(0)), ca.MX.sym("W", step.size1_in(1), n)
+    consts = [ca.MX.sym(f"k{i}", step.size1_in(2 + i)) for i in range(n_repeated)]
+    reps = [ca.repmat(c, 1, n_blocks) for c in consts]
+    ends, *outs = outer(state0, w_all[:, : n_blocks * block], *reps)
+    pieces = [[o] for o in outs]
+    if rest:
+        tail = step.mapaccum("tail_intervals", rest, [0], [0])
+        tail_outs = tail(ends[:, -1], w_all[:, n_blocks * block :], *(ca.repmat(c, 1, rest) for c in consts))
+        for piece, extra in zip(pieces, tail_outs[1:], strict=True):
+            piece.append(extra)
+    return ca.Function("chained", [state0, w_all, *consts], [ca.horzcat(*piece) for piece in pieces])
+
+
+def sensitivity_run_function(model: Model, k: int, newton_name: str = "robust", n_samples: int = N_SAMPLES):
+    """run(xz0, U, P, S) -> (samples, y, diagnostics, dy): the trapezoid run and dy/dS.
+
+    As `trapezoid_run_function`, plus S (parameters x k seed matrix) and dy, whose column j holds
+    d vec(y_j)/dS (the signals of sample j, then their derivatives: signal-major, n_signals x k,
+    column-major over k).
+    """
+    fns = step_functions(model, newton_name)
+    first_sens, step_sens = _sensitivity_steps(model, k)
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    nv = nx + nz
+    ne = fns.parametric.size1_out(0)
+
+    # The interval of the run, with [vec(Sv); vec(Sf)] appended to its state and dE repeated.
+    n_state = fns.interval.size1_in(0)
+    state = ca.MX.sym("state", n_state + (nv + nx) * k)
+    uk, em, dem = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
+    plain_state = state[:n_state]
+    sv = ca.reshape(state[n_state : n_state + nv * k], nv, k)
+    sf = ca.reshape(state[n_state + nv * k :], nx, k)
+    next_state, v_next, y_next, diag = fns.interval(plain_state, uk, em)
+    sv1, sf1, dy1 = step_sens(v_next, uk[:nu], em, sv[:nx, :], sf, ca.reshape(dem, ne, k))
+    interval = ca.Function(
+        "sensitivity_interval",
+        [state, uk, em, dem],
+        [ca.vertcat(next_state, ca.vec(sv1), ca.vec(sf1)), v_next, y_next, diag, ca.vec(dy1)],
+    )
+    chained = _blocked_mapaccum(interval, n_samples - 1, n_repeated=2)
+
+    xz0, u_all = ca.MX.sym("xz0", nv), ca.MX.sym("U", 2 * nu, n_samples)
+    p, seeds = ca.MX.sym("p", model.p.numel()), ca.MX.sym("S", model.p.numel(), k)
+    ev = fns.parametric(p)
+    de = ca.mtimes(ca.jacobian(ev, p), seeds)
+    sx0 = ca.mtimes(ca.jacobian(model.initial_state(p), p), seeds)
+    u_first = u_all[:nu, 0]
+    z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
+    f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
+    sz_first, sf_first, dy_first = first_sens(xz0[:nx], z_first, u_first, ev, sx0, de)
+    start = ca.vertcat(
+        xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(nv * nu), ca.vec(ca.vertcat(sx0, sz_first)), ca.vec(sf_first)
+    )
+    samples, y, r, dy = chained(start, u_all[:, 1:], ev, ca.vec(de))
+    return ca.Function(
+        f"trapezoid_sensitivities{k}_{newton_name}",
+        [xz0, u_all, p, seeds],
+        [
+            ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
+            ca.horzcat(y_first, y),
+            ca.horzcat(ca.vertcat(r_first, 0), r),
+            ca.densify(ca.horzcat(ca.vec(dy_first), dy)),  # (signals without a dependence are structural zeros)
+        ],
+        ["xz0", "U", "p", "S"],
+        ["samples", "y", "diagnostics", "dy"],
+    )
+
+
+def column_errors(jacobian: np.ndarray, reference: np.ndarray, signals: np.ndarray) -> np.ndarray:
+    """Per column, the largest difference from the reference relative to the column's size, both in
+    units of each signal's own magnitude (max_t |y_i|; signals that are zero throughout count 1):
+
+        max_i max_t |J_i - R_i| / s_i  /  max_i max_t |R_i| / s_i
+
+    so that a parameter that moves one signal strongly and the others by rounding noise is judged
+    by the signal it moves, as a fit sees it."""
+    scale = np.abs(signals).max(axis=0)
+    scale = np.where(scale > 0, scale, 1.0)[None, :, None]
+    size = (np.abs(reference) / scale).max(axis=(0, 1))
+    error = (np.abs(jacobian - reference) / scale).max(axis=(0, 1))
+    return np.where(size > 0, error / np.where(size > 0, size, 1.0), np.where(error > 0, np.inf, 0.0))
