@@ -36,6 +36,7 @@ __all__ = [
     "fault_table",
     "generate_dataset",
     "generate_suite",
+    "sensor_model",
     "Suite",
     "options_for",
     "parameter_table",
@@ -58,6 +59,27 @@ def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None
     if problem := missing_input(path):
         raise ParameterError(problem)
     return validate(path, manifest=manifest, deep=deep)
+
+
+def sensor_model(spec: str | os.PathLike):
+    """The sensor model of `--sensor-noise` ("off": None, "default", or a TOML file)."""
+    from fuelsim.model.circuit import REFERENCE
+    from fuelsim.model.sensors import load_sensor_model
+
+    return load_sensor_model(spec, REFERENCE.signal_names)
+
+
+def sensor_noise_name(attrs: dict) -> str:
+    """How a dataset's signals were measured: "off" (exact) or the name of its sensor model."""
+    import json
+
+    text = attrs.get("sensor_noise")
+    if not text:
+        return "off"
+    try:
+        return str(json.loads(text)["name"])
+    except (ValueError, KeyError, TypeError):
+        return "unreadable"
 
 
 def fault_table() -> list[dict[str, object]]:

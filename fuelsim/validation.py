@@ -35,7 +35,7 @@ import h5py
 import numpy as np
 
 from fuelsim.checks import range_text
-from fuelsim.errors import SchemaError
+from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.files import sha256_file
 from fuelsim.io import schema
@@ -46,6 +46,7 @@ from fuelsim.model.fluid import mixture_density
 from fuelsim.model.inputs import DURATION_S, N_SAMPLES, SAMPLE_TIME_S, NoiseMode, time_grid_s
 from fuelsim.model.parameters import BY_NAME, DEFAULTS
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
+from fuelsim.model.sensors import SensorModel, from_json
 from fuelsim.model.topology import Balance, mass_balances
 from fuelsim.pipeline.runs import parameter_row, plan_run, run_seed, simulate_run
 
@@ -164,12 +165,20 @@ def _content_checks(f: h5py.File, deep: int) -> list[Check]:
         _time_grid_check(f),
         _labels_check(f, fault_ids, scan.drop_problems, recipe),
         _parameters_check(params, param_names, recipe),
-        scan.conservation,
+        _without_sensor_noise(f, scan.conservation),
         _integrity_check(f, scan.checksums),
     ]
     if deep:
         checks.append(_deep_check(f, recipe, deep, all(c.passed for c in checks)))
     return checks
+
+
+def _without_sensor_noise(f: h5py.File, conservation: Check) -> Check:
+    """The conservation check, unless the signals carry sensor noise: the mass balances hold for the
+    exact signals only (the re-simulation of --deep checks noisy files instead)."""
+    if "sensor_noise" not in f.attrs:
+        return conservation
+    return Check("conservation", True, "not applicable: the signals carry sensor noise (sensor_noise attribute)")
 
 
 def _schema_check(f: h5py.File) -> Check:
@@ -338,6 +347,7 @@ class _Recipe:
     healthy_runs: int
     fixed: dict
     noise: str
+    sensors: SensorModel | None = None
 
     @classmethod
     def of(cls, f: h5py.File) -> _Recipe | None:
@@ -350,10 +360,16 @@ class _Recipe:
         noise = attrs.get("noise") if attrs.get("noise") in [m.value for m in NoiseMode] else None
         if fixed is None or noise is None:
             return None
-        return cls(seed, fault, healthy, fixed, noise)
+        sensors = None
+        if "sensor_noise" in attrs:
+            try:
+                sensors = from_json(str(attrs["sensor_noise"]), SIGNAL_NAMES)
+            except ParameterError:
+                return None
+        return cls(seed, fault, healthy, fixed, noise, sensors)
 
     def plan(self, run: int):
-        return plan_run(run, self.seed, self.fault, self.healthy_runs, self.fixed, NoiseMode(self.noise))
+        return plan_run(run, self.seed, self.fault, self.healthy_runs, self.fixed, NoiseMode(self.noise), self.sensors)
 
 
 def _parse_fixed(text: str) -> dict | None:

@@ -26,7 +26,7 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
         f"casadi {attrs['casadi_version']}",
         f"fault       {attrs['fault']} (id {attrs['fault_id']}), healthy runs first: {attrs['healthy_runs']}",
         f"runs        {n_runs} x {n_samples} samples at {attrs['sample_rate_hz']:g} Hz, seed {attrs['seed']}, "
-        f"noise {attrs['noise']}",
+        f"noise {attrs['noise']}, sensor noise {api.sensor_noise_name(attrs)}",
         "solver      " + api.describe_solver(attrs),
         "labels      " + ", ".join(f"{k}: {v}" for k, v in summary["runs_per_label"].items()),
         "signals     " + ", ".join(f"{n} [{u}]" for n, u in summary["signals"]),

@@ -52,6 +52,14 @@ def run(
         typer.Option("--set", help="Fix a parameter for every run, NAME=VALUE in SI units (repeatable)."),
     ] = None,
     noise: Annotated[str, typer.Option(help="Motor noise: independent, legacy or off.")] = "independent",
+    sensor_noise: Annotated[
+        str,
+        typer.Option(
+            metavar="off|default|FILE.toml",
+            help="Measurement noise of the logged signals: off (as the reference), default (plausible "
+            "test-bench sensors, docs/model.md 7.3) or a TOML file of per-signal std, relative, quantum.",
+        ),
+    ] = "off",
     no_noise: Annotated[bool, typer.Option("--no-noise", help="Alias of --noise off.")] = False,
     healthy_runs: Annotated[
         int | None, typer.Option(help="Healthy runs before the fault starts (default: 50; all for healthy).")
@@ -88,6 +96,7 @@ def run(
         noise=_noise_mode(noise, no_noise),
         healthy_runs=healthy_runs,
         solver=api.options_for(solver, **tolerances),
+        sensors=api.sensor_model(sensor_noise),
     )
     execution = _execution(jobs, batch_size, executor, scheduler)
     started = time.perf_counter()

@@ -26,6 +26,7 @@ from fuelsim.io.output import DatasetOutput
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
+from fuelsim.model.sensors import SensorModel
 from fuelsim.pipeline.runs import DEFAULT_HEALTHY_RUNS, check_fixed, parameter_units, recorded_parameter_names
 from fuelsim.pipeline.sweep import DEFAULT_BATCH_SIZE, SweepSpec, check_execution, run_sweep
 from fuelsim.solver.backends import DEFAULT_OPTIONS, backend
@@ -45,6 +46,7 @@ class DatasetRequest:
     noise: inp.NoiseMode = inp.NoiseMode.independent
     healthy_runs: int | None = None
     solver: Options = DEFAULT_OPTIONS
+    sensors: SensorModel | None = None  # measurement noise (fuelsim.model.sensors); None: exact signals
 
     def __post_init__(self):
         check_int("runs", self.runs, 1, MAX_RUNS)
@@ -72,6 +74,7 @@ class DatasetRequest:
             noise=self.noise.value,
             solver=self.solver,
             parameter_names=recorded_parameter_names(self.fault, self.fixed),
+            sensor_noise=self.sensors.to_json() if self.sensors is not None else "",
         )
 
 
@@ -120,6 +123,8 @@ def dataset_attributes(request: DatasetRequest, command_line: str) -> dict[str, 
         "duration_s": inp.DURATION_S,
         **backend(request.solver.backend).attributes(request.solver),
         "fixed_parameters": ", ".join(f"{k}={v!r}" for k, v in request.fixed.items()),
+        # present only with sensor noise, so that files without it keep their former attributes
+        **({"sensor_noise": request.sensors.to_json()} if request.sensors is not None else {}),
         "fuelsim_version": __version__,
         "casadi_version": casadi.__version__,
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),

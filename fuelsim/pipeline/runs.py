@@ -17,6 +17,7 @@ from fuelsim.faults.catalogue import HEALTHY, Fault
 from fuelsim.model import inputs as inp
 from fuelsim.model.parameters import BY_NAME, PARAMETERS, ParameterSet, lookup
 from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS, draw_values
+from fuelsim.model.sensors import SensorModel
 from fuelsim.solver.base import Solver
 
 DEFAULT_HEALTHY_RUNS = 50  # the reference's fault files start with 50 healthy runs
@@ -30,13 +31,14 @@ def run_seed(dataset_seed: int, run_index: int) -> np.uint64:
 
 @dataclass(frozen=True)
 class RunPlan:
-    """Everything one run needs: its index, seed, fault, parameter values and noise mode."""
+    """Everything one run needs: its index, seed, fault, parameter values, noise mode and sensors."""
 
     index: int
     seed: np.uint64
     fault: Fault
     parameters: ParameterSet
     noise: inp.NoiseMode
+    sensors: SensorModel | None = None  # measurement noise of the logged signals (None: exact)
 
 
 def recorded_parameter_names(fault: Fault, fixed: Mapping[str, float]) -> tuple[str, ...]:
@@ -57,6 +59,7 @@ def plan_run(
     healthy_runs: int,
     fixed: Mapping[str, float],
     noise: inp.NoiseMode,
+    sensors: SensorModel | None = None,
 ) -> RunPlan:
     """The plan of run `index`: healthy for the first `healthy_runs` runs, `fault` after them."""
     seed = run_seed(dataset_seed, index)
@@ -69,7 +72,7 @@ def plan_run(
         parameters = ParameterSet(values)
     except ParameterError as exc:
         raise ParameterError(f"run {index} (seed {seed}): {exc}") from None
-    return RunPlan(index, seed, active, parameters, noise)
+    return RunPlan(index, seed, active, parameters, noise, sensors)
 
 
 def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile = inp.REFERENCE_THROTTLE) -> inp.InputTrajectory:
@@ -80,13 +83,17 @@ def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile = inp.REFERENCE_THRO
 
 
 def simulate_run(plan: RunPlan, solver: Solver) -> np.ndarray:
-    """Logged signals (n_samples, 13) of one run, after its fault's sensor transform."""
+    """Logged signals (n_samples, 13) of one run: measured by its sensors (if any), then its fault's
+    sensor transform (a dropped sensor logs exactly 0)."""
     try:
         trajectory = solver.simulate(np.array(plan.parameters.model_vector()), run_inputs(plan))
     except SolverError as exc:
         changed = ", ".join(f"{k}={v:g}" for k, v in plan.parameters.items() if v != BY_NAME[k].default)
         raise SolverError(f"run {plan.index} (seed {plan.seed}, fault {plan.fault.name}; {changed}): {exc}") from None
-    return plan.fault.apply_to_signals(trajectory.signals)
+    signals = trajectory.signals
+    if plan.sensors is not None:
+        signals = plan.sensors.measure(solver.model.signal_names, signals, int(plan.seed))
+    return plan.fault.apply_to_signals(signals)
 
 
 def parameter_row(plan: RunPlan, names: tuple[str, ...]) -> np.ndarray:

@@ -27,6 +27,7 @@ from fuelsim.errors import ParameterError, WorkerError
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.io.schema import encode_signal_chunk, signal_checksum
 from fuelsim.model.inputs import NoiseMode
+from fuelsim.model.sensors import from_json
 from fuelsim.pipeline.runs import parameter_row, plan_run, simulate_run
 from fuelsim.processes import child_context, exit_with_parent, prestart_children
 from fuelsim.solver.backends import get_solver, solver_from
@@ -49,6 +50,7 @@ class SweepSpec:
     solver: Options
     parameter_names: tuple[str, ...]
     libraries: tuple[tuple[str, str], ...] = ()  # compiled by the parent, for workers on this machine
+    sensor_noise: str = ""  # the sensor model as JSON (`SensorModel.to_json`), "" for exact signals
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,10 @@ def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
     crash_point("worker.run")
     solver = solver_from(spec.solver, spec.libraries)
     fault, noise, fixed = get_fault(spec.fault), NoiseMode(spec.noise), dict(spec.fixed)
-    plans = [plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise) for i in range(start, stop)]
+    sensors = from_json(spec.sensor_noise, solver.model.signal_names) if spec.sensor_noise else None
+    plans = [
+        plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise, sensors) for i in range(start, stop)
+    ]
     signals = [simulate_run(plan, solver) for plan in plans]
     return BatchResult(
         start=start,

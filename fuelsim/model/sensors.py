@@ -1,0 +1,159 @@
+"""Measurement noise of the logged signals: an optional sensor model (docs/model.md section 7.3).
+
+The reference logs its signals exactly (its only noise is on the motor speed, an input), so a fit
+to them is exact to rounding and says nothing about a real test bench. With a sensor model each
+logged sample y becomes round((y + std * n) / quantum) * quantum, with std = absolute + relative
+|y| in the signal's own unit and n a standard normal. The normals come from a generator of their
+own, seeded from the run seed and `SENSOR_STREAM`, so the runs' parameter draws and motor noise are
+unchanged and a dataset without sensor noise is the same bytes as before. Off by default.
+
+A sensor model is data: the built-in `default` (plausible accuracies of test-bench sensors), or a
+TOML file with one table per signal,
+
+    [p_Pump]
+    std = 2000.0        # absolute standard deviation, in the signal's unit (Pa)
+    relative = 0.001    # plus this fraction of |y|
+    quantum = 0.0       # resolution (0: none)
+
+Signals not listed are exact. The model is stored in each dataset as JSON (`sensor_noise`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fuelsim.errors import ParameterError
+
+SENSOR_STREAM = 0x5E4_5012  # the extra entropy word of the sensor generator (any fixed value)
+_KEYS = ("std", "relative", "quantum")
+_MAX_FILE_BYTES = 1 << 20
+
+
+@dataclass(frozen=True)
+class SensorAccuracy:
+    """One signal's sensor: absolute std (signal unit), relative std (of |y|) and resolution."""
+
+    signal: str
+    std: float = 0.0
+    relative: float = 0.0
+    quantum: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """The sensors of some signals, in signal order; `name` says where it came from."""
+
+    name: str
+    sensors: tuple[SensorAccuracy, ...]
+
+    def std(self, signal_names: Sequence[str], signals: np.ndarray) -> np.ndarray:
+        """The noise standard deviation of every sample (n_samples, n_signals); 0 for exact signals."""
+        std = np.zeros_like(signals, dtype=float)
+        for sensor in self.sensors:
+            j = signal_names.index(sensor.signal)
+            std[:, j] = sensor.std + sensor.relative * np.abs(signals[:, j])
+        return std
+
+    def resolution(self, signal_names: Sequence[str]) -> np.ndarray:
+        """Each signal's quantum (0 where exact or not quantised)."""
+        out = np.zeros(len(signal_names))
+        for sensor in self.sensors:
+            out[signal_names.index(sensor.signal)] = sensor.quantum
+        return out
+
+    def measure(self, signal_names: Sequence[str], signals: np.ndarray, run_seed: int) -> np.ndarray:
+        """The logged samples of one run: noise from the run's sensor generator, then quantisation."""
+        rng = np.random.default_rng([int(run_seed), SENSOR_STREAM])
+        noisy = signals + self.std(signal_names, signals) * rng.standard_normal(signals.shape)
+        for j, quantum in enumerate(self.resolution(signal_names)):
+            if quantum > 0:
+                noisy[:, j] = np.round(noisy[:, j] / quantum) * quantum
+        return noisy
+
+    def to_json(self) -> str:
+        """The model as stored in a dataset's `sensor_noise` attribute."""
+        table = {s.signal: {k: getattr(s, k) for k in _KEYS} for s in self.sensors}
+        return json.dumps({"name": self.name, "sensors": table}, sort_keys=True)
+
+
+def from_table(name: str, table: Mapping, signal_names: Sequence[str], where: str) -> SensorModel:
+    """A sensor model from {signal: {std, relative, quantum}}; ParameterError naming what is wrong."""
+    if not isinstance(table, Mapping):
+        raise ParameterError(f"{where}: expected one table per signal, got {type(table).__name__}")
+    sensors = []
+    for signal, entry in table.items():
+        if signal not in signal_names:
+            raise ParameterError(f"{where}: unknown signal {signal!r}; known: {', '.join(signal_names)}")
+        if not isinstance(entry, Mapping):
+            raise ParameterError(f"{where}: [{signal}] must be a table of {', '.join(_KEYS)}")
+        unknown = sorted(set(entry) - set(_KEYS))
+        if unknown:
+            raise ParameterError(f"{where}: [{signal}] has unknown key {unknown[0]!r}; allowed: {', '.join(_KEYS)}")
+        values = {}
+        for key in _KEYS:
+            value = entry.get(key, 0.0)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+                raise ParameterError(f"{where}: [{signal}] {key} = {value!r} must be a finite number >= 0")
+            values[key] = float(value)
+        if values["relative"] > 1:
+            raise ParameterError(f"{where}: [{signal}] relative = {values['relative']!r} is out of range [0, 1]")
+        sensors.append(SensorAccuracy(signal, **values))
+    order = {n: i for i, n in enumerate(signal_names)}
+    return SensorModel(name, tuple(sorted(sensors, key=lambda s: order[s.signal])))
+
+
+def from_json(text: str, signal_names: Sequence[str]) -> SensorModel:
+    """The model stored in a dataset (`to_json`); ParameterError if it is not one."""
+    try:
+        data = json.loads(text)
+        name, table = data["name"], data["sensors"]
+    except (ValueError, KeyError, TypeError):
+        raise ParameterError(f"sensor_noise attribute is not a sensor model: {text[:80]!r}") from None
+    return from_table(str(name), table, signal_names, "sensor_noise attribute")
+
+
+# Plausible accuracies of test-bench sensors (1 sigma), in SI units: pressure transducers about
+# 0.1 % of reading plus 0.02 bar; turbine flowmeters 0.5 % of reading; the small PRV and bypass flows
+# 1 % plus 1e-9 m^3/s; the motor-speed encoder 0.5 rad/s with 0.1 rad/s resolution; the throttle
+# command exact. (Orders of magnitude of datasheet values; docs/model.md section 7.3.)
+_DEFAULT = {
+    **{p: {"std": 2000.0, "relative": 0.001} for p in ("p_Pump", "p_FMU", "p_Shut")},
+    "p_Combustion": {"std": 1000.0, "relative": 0.001},
+    **{q: {"std": 1e-9, "relative": 0.01} for q in ("Flow_PRV", "Flow_Bypass")},
+    **{
+        q: {"std": 1e-6, "relative": 0.005}
+        for q in ("Flow_Pump", "Flow_Engine1", "Flow_Engine2", "Flow_Engine3", "Flow_Engine4")
+    },  # fmt: skip
+    "RPM_Motor": {"std": 0.5, "quantum": 0.1},
+}
+
+
+def default_sensor_model(signal_names: Sequence[str]) -> SensorModel:
+    return from_table("default", _DEFAULT, signal_names, "default sensor model")
+
+
+def load_sensor_model(spec: str | os.PathLike, signal_names: Sequence[str]) -> SensorModel | None:
+    """`--sensor-noise`: "off" (None), "default", or a TOML file of sensors (parsed, never evaluated)."""
+    text = os.fspath(spec)
+    if text == "off":
+        return None
+    if text == "default":
+        return default_sensor_model(signal_names)
+    path = Path(text)
+    if not path.is_file():
+        raise ParameterError(f"--sensor-noise {text!r}: not 'default', 'off' or an existing TOML file")
+    if path.stat().st_size > _MAX_FILE_BYTES:
+        raise ParameterError(f"--sensor-noise {text!r}: {path.stat().st_size} bytes, a sensor file has a few hundred")
+    try:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"--sensor-noise {text!r}: not valid TOML ({exc})") from None
+    return from_table(path.name, table, signal_names, f"--sensor-noise {path.name}")
