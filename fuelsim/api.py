@@ -32,15 +32,20 @@ __all__ = [
     "dataset_info",
     "default_output_path",
     "describe_solver",
+    "diagnose_run",
+    "diagnose_runs",
     "export_dataset",
     "fault_table",
     "generate_dataset",
     "generate_suite",
+    "identify_run",
     "sensor_model",
     "Suite",
     "options_for",
     "parameter_table",
     "plot_run",
+    "run_selection",
+    "run_sensitivities",
     "validate_dataset",
 ]
 
@@ -67,6 +72,127 @@ def sensor_model(spec: str | os.PathLike):
     from fuelsim.model.sensors import load_sensor_model
 
     return load_sensor_model(spec, REFERENCE.signal_names)
+
+
+def _measurement(path, run: int, sensor_noise: str | None):
+    from fuelsim.inference.measurements import load_measurement
+
+    return load_measurement(path, run, None if sensor_noise is None else sensor_model(sensor_noise))
+
+
+def _differentiable(solver: str):
+    from fuelsim.solver.backends import get_solver
+
+    options = options_for(solver)
+    if not BACKENDS[solver].capabilities.differentiable:
+        raise ParameterError(f"solver {solver} gives no sensitivities; identify and diagnose need a differentiable one")
+    return options, get_solver(options)
+
+
+def run_sensitivities(
+    params: list[str],
+    fault: str = "healthy",
+    seed: int = 0,
+    run: int = 0,
+    fixed: dict[str, float] | None = None,
+    solver: str = "trapezoid",
+):
+    """One run of `fault` (run `run` of a dataset with seed `seed`, motor noise independent, exact
+    signals) and the Jacobian of its signals wrt the model parameters `params`, per unit of their
+    logarithm: jacobian[i, j, c] = d signals[i, j] / d ln(params[c]). Returns
+    (`fuelsim.solver.base.Sensitivities`, the parameter vector p, the run's inputs)."""
+    import numpy as np
+
+    from fuelsim.faults.catalogue import get_fault
+    from fuelsim.inference.identify import check_fitted
+    from fuelsim.model.inputs import NoiseMode
+    from fuelsim.pipeline.runs import check_fixed, plan_run, run_inputs
+
+    names = check_fitted(list(params))
+    plan = plan_run(run, seed, get_fault(fault), 0, check_fixed(fixed or {}), NoiseMode.independent)
+    _, the_solver = _differentiable(solver)
+    p = np.array(plan.parameters.model_vector())
+    seeds = np.zeros((p.size, len(names)))
+    for c, name in enumerate(names):
+        i = the_solver.model.parameter_names.index(name)
+        seeds[i, c] = p[i]
+    inputs = run_inputs(plan)
+    return the_solver.sensitivities(p, inputs, seeds), p, inputs
+
+
+def identify_run(
+    path: str | os.PathLike,
+    run: int,
+    params: list[str],
+    start: dict[str, float] | None = None,
+    fixed: dict[str, float] | None = None,
+    signals: list[str] | None = None,
+    t_from_s: float = 0.0,
+    t_to_s: float = 30.0,
+    sensor_noise: str | None = None,
+    solver: str = "trapezoid",
+    max_iterations: int = 30,
+):
+    """`fuelsim identify`: fit `params` to run `run` of a dataset (HDF5 or reference CSV), as a
+    `fuelsim.inference.identify.Identification`. `sensor_noise` overrides the weights' sensor model."""
+    from fuelsim.checks import check_int
+    from fuelsim.inference.identify import identify
+
+    check_int("--max-iterations", max_iterations, 1, 1000)
+    measurement = _measurement(path, run, sensor_noise)
+    _, the_solver = _differentiable(solver)
+    window = (t_from_s, t_to_s)
+    return identify(measurement, the_solver, params, start, fixed, signals, window, max_iterations=max_iterations)
+
+
+def diagnose_run(path: str | os.PathLike, run: int, sensor_noise: str | None = None, solver: str = "trapezoid"):
+    """`fuelsim diagnose --run K`: the catalogue's faults ranked by posterior probability for one run."""
+    from fuelsim.inference.diagnose import diagnose
+
+    measurement = _measurement(path, run, sensor_noise)
+    _, the_solver = _differentiable(solver)
+    return diagnose(measurement, the_solver)
+
+
+def diagnose_runs(
+    path: str | os.PathLike,
+    runs: str,
+    jobs: int = 1,
+    sensor_noise: str | None = None,
+    solver: str = "trapezoid",
+    progress: Callable[[int], None] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+):
+    """`fuelsim diagnose --runs a:b`: every selected run diagnosed on `jobs` processes, as a
+    `fuelsim.inference.survey.Survey` (its `confusion()` is the confusion table)."""
+    from fuelsim.checks import check_int
+    from fuelsim.inference.survey import survey
+
+    check_int("--jobs", jobs, 1, 1024)
+    if problem := missing_input(path):
+        raise ParameterError(problem)
+    selected = run_selection(path, runs)
+    options, _ = _differentiable(solver)
+    sensors = None if sensor_noise is None else sensor_model(sensor_noise)
+    return survey(path, selected, options, sensors, jobs, progress, cancelled)
+
+
+def run_selection(path: str | os.PathLike, runs: str) -> list[int]:
+    """The runs "a:b" or "k" selects from an HDF5 dataset or a reference-layout CSV."""
+    from fuelsim.io.export import parse_runs
+    from fuelsim.model.inputs import N_SAMPLES
+
+    if problem := missing_input(path):
+        raise ParameterError(problem)
+    if str(path).lower().endswith(".csv"):
+        with open(path, "rb") as fh:
+            n_runs = max(sum(1 for _ in fh) - 1, 0) // N_SAMPLES
+    else:
+        with Dataset(path) as ds:
+            n_runs = ds.n_runs
+    if n_runs == 0:
+        raise ParameterError(f"{path} holds no complete run")
+    return list(parse_runs(runs, n_runs))
 
 
 def sensor_noise_name(attrs: dict) -> str:

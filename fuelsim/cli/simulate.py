@@ -57,7 +57,7 @@ def run(
         typer.Option(
             metavar="off|default|FILE.toml",
             help="Measurement noise of the logged signals: off (as the reference), default (plausible "
-            "test-bench sensors, docs/model.md 7.3) or a TOML file of per-signal std, relative, quantum.",
+            "test-bench sensors, docs/model.md 7.1) or a TOML file of per-signal std, relative, quantum.",
         ),
     ] = "off",
     no_noise: Annotated[bool, typer.Option("--no-noise", help="Alias of --noise off.")] = False,

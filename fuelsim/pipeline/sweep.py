@@ -106,7 +106,7 @@ def batches(n_runs: int, batch_size: int) -> list[tuple[int, int]]:
     return [(start, min(start + batch_size, n_runs)) for start in range(0, n_runs, batch_size)]
 
 
-def _start_worker(log_level: int) -> None:
+def start_worker(log_level: int) -> None:
     """In each worker: exit with the fork server (see `worker_process`); log like the main process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     exit_with_parent()
@@ -171,7 +171,7 @@ def _process_sweep(spec: SweepSpec, ranges: list[tuple[int, int]], jobs: int) ->
     compiles or loads the solver, and then load its libraries instead of building their own."""
     context = child_context()
     level = logging.getLogger("fuelsim").getEffectiveLevel()
-    with cf.ProcessPoolExecutor(jobs, mp_context=context, initializer=_start_worker, initargs=(level,)) as pool:
+    with cf.ProcessPoolExecutor(jobs, mp_context=context, initializer=start_worker, initargs=(level,)) as pool:
         try:
             spec = _with_libraries(spec)
             yield from _ordered(

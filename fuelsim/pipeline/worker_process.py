@@ -20,6 +20,7 @@ from fuelsim.processes import exit_with_parent
 signal.signal(signal.SIGINT, signal.SIG_IGN)
 exit_with_parent()  # the fork server's own watch (threads do not survive into the forked children)
 
-# The children's code, imported once, before any fork: sweep workers and the dataset builder.
+# The children's code, imported once, before any fork: sweep workers, the dataset builder, diagnoses.
+import fuelsim.inference.survey  # noqa: E402, F401
 import fuelsim.io.builder  # noqa: E402, F401
 import fuelsim.pipeline.sweep  # noqa: E402, F401

@@ -92,6 +92,11 @@ class Solver(abc.ABC):
         back-ends whose capabilities say `differentiable`."""
         raise ParameterError(f"solver {self.name} gives no sensitivities; use one that is differentiable")
 
+    def prepare_sensitivities(self, k: int) -> None:
+        """Build (or load from the cache) what `sensitivities` needs for k columns, ahead of use (so
+        that worker processes find it in the compile cache); nothing to do for most back-ends."""
+        return None
+
     def libraries(self) -> dict[str, str]:
         """Compiled libraries another process can load this solver from instead of building it."""
         return {}

@@ -1,4 +1,4 @@
-"""Forward sensitivities of the trapezoid run: the signals' Jacobian wrt parameters (docs/model.md 6.5).
+"""Forward sensitivities of the trapezoid run: the signals' Jacobian wrt parameters (docs/model.md 6.7).
 
 The sensitivities are carried through the run as extra loop state, alongside the solution, instead
 of differentiating the whole run (which recomputes the run inside the derivative: 7x its cost).

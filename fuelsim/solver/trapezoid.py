@@ -383,6 +383,11 @@ class TrapezoidSolver(Solver):
         jacobian = dy.reshape(dy.shape[0], width, n_signals).transpose(0, 2, 1)[:, :, :k]
         return Sensitivities(trajectory, np.ascontiguousarray(jacobian))
 
+    def prepare_sensitivities(self, k: int) -> None:
+        from fuelsim.solver.sensitivities import column_width
+
+        self._sensitivity_run(column_width(k))
+
     def _sensitivity_run(self, width: int) -> ca.Function:
         if width not in self._sensitivity_runs:
             from fuelsim.solver.sensitivities import sensitivity_function

@@ -1,0 +1,130 @@
+"""Diagnosing many runs of a dataset in parallel, and the confusion table of the results
+(docs/model.md section 11.4).
+
+Runs are independent, so they go to forkserver worker processes (`fuelsim.processes`), each loading
+the compiled run and sensitivity functions from the compile cache that this process fills first.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import functools
+import logging
+import os
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from fuelsim.errors import WorkerError
+from fuelsim.faults.catalogue import FAULTS
+from fuelsim.inference.diagnose import Diagnosis, diagnose
+from fuelsim.inference.measurements import load_measurement
+from fuelsim.model.sensors import SensorModel
+from fuelsim.solver.base import Options
+
+
+@dataclass(frozen=True)
+class Survey:
+    """Diagnoses of `runs`, with each run's true fault where the file records it (None for CSV)."""
+
+    source: str
+    diagnoses: tuple[Diagnosis, ...]
+    truth: tuple[str | None, ...]
+    seconds_per_diagnosis: float  # wall time / runs
+
+    def confusion(self) -> dict[str, dict[str, int]]:
+        """{true fault: {diagnosed fault: runs}}, rows and columns in catalogue order where present."""
+        counts = Counter((t, d.best) for t, d in zip(self.truth, self.diagnoses, strict=True))
+        order = [f.name for f in FAULTS]
+        rows = sorted({t or "unknown" for t in self.truth}, key=lambda n: order.index(n) if n in order else len(order))
+        columns = [n for n in order if any(d.best == n for d in self.diagnoses)]
+        return {r: {c: counts[(None if r == "unknown" else r, c)] for c in columns} for r in rows}
+
+    def accuracy(self) -> float | None:
+        known = [(t, d.best) for t, d in zip(self.truth, self.diagnoses, strict=True) if t is not None]
+        return sum(t == b for t, b in known) / len(known) if known else None
+
+    def to_json(self) -> dict:
+        return {
+            "source": self.source,
+            "runs": [{**d.to_json(), "true_fault": t} for d, t in zip(self.diagnoses, self.truth, strict=True)],
+            "confusion": self.confusion(),
+            "accuracy": self.accuracy(),
+            "seconds_per_diagnosis": self.seconds_per_diagnosis,
+        }
+
+
+def true_faults(path: str | os.PathLike, runs: Sequence[int]) -> list[str | None]:
+    """Each run's fault as the dataset labels it (None for a CSV, which carries no labels)."""
+    if str(path).lower().endswith(".csv"):
+        return [None] * len(runs)
+    from fuelsim.io.reader import Dataset
+
+    with Dataset(path) as ds:
+        return [str(ds.fault_names[r]) for r in runs]
+
+
+@functools.lru_cache(maxsize=2)
+def _solver(options: Options):
+    from fuelsim.solver.backends import get_solver
+
+    return get_solver(options)
+
+
+def diagnose_one(path: str, run: int, options: Options, sensors: SensorModel | None) -> Diagnosis:
+    """One run's diagnosis (in a worker: the solver built once per process, from the cache)."""
+    return diagnose(load_measurement(path, run, sensors), _solver(options))
+
+
+def survey(
+    path: str | os.PathLike,
+    runs: Sequence[int],
+    options: Options,
+    sensors: SensorModel | None = None,
+    jobs: int = 1,
+    progress: Callable[[int], None] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+) -> Survey:
+    """Diagnose `runs` of `path` on `jobs` processes; results in run order."""
+    import time
+
+    from fuelsim.pipeline.sweep import start_worker
+    from fuelsim.processes import child_context
+
+    started = time.perf_counter()
+    level = logging.getLogger("fuelsim").getEffectiveLevel()
+    truth = true_faults(path, runs)
+    solver = _solver(options)
+    solver.prepare_sensitivities(3)  # compiled here once; the workers load it from the cache
+    results: list[Diagnosis] = []
+    if jobs == 1 or len(runs) == 1:
+        for run in runs:
+            if cancelled is not None and cancelled():
+                raise KeyboardInterrupt
+            results.append(diagnose_one(str(path), run, options, sensors))
+            if progress is not None:
+                progress(1)
+    else:
+        pool = cf.ProcessPoolExecutor(
+            min(jobs, len(runs)), mp_context=child_context(), initializer=start_worker, initargs=(level,)
+        )
+        try:
+            futures = [pool.submit(diagnose_one, str(path), run, options, sensors) for run in runs]
+            for future in futures:
+                while True:
+                    try:
+                        results.append(future.result(timeout=0.2))
+                        break
+                    except cf.TimeoutError:
+                        if cancelled is not None and cancelled():
+                            raise KeyboardInterrupt from None
+                if progress is not None:
+                    progress(1)
+        except cf.process.BrokenProcessPool:
+            raise WorkerError(
+                "a worker process died before returning its diagnosis (killed, or out of memory?)"
+            ) from None
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+    elapsed = time.perf_counter() - started
+    return Survey(str(path), tuple(results), tuple(truth), elapsed / max(len(runs), 1))
