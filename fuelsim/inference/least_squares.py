@@ -103,14 +103,19 @@ class FitResult:
         return self.chi_squared + float(self.prior_residuals @ self.prior_residuals)
 
     def covariance_theta(self) -> np.ndarray:
-        """(J^T J)^-1 in the coordinates (the Laplace covariance with priors); inf where singular."""
+        """(J^T J)^-1 in the coordinates (the Laplace covariance with priors), over the coordinates
+        not held at a bound (their rows and columns NaN: an estimate on a bound has no symmetric
+        error); inf where J^T J is singular (a parameter the data do not determine)."""
         hessian = self.jacobian.T @ self.jacobian
-        try:
-            if np.linalg.cond(hessian) > 1e14:
-                raise np.linalg.LinAlgError
-            return np.linalg.inv(hessian)
-        except np.linalg.LinAlgError:
-            return np.full_like(hessian, np.inf)
+        inside = ~np.array(self.at_bound, dtype=bool)
+        covariance = np.full_like(hessian, np.nan)
+        block = hessian[np.ix_(inside, inside)]
+        if block.size:
+            if np.linalg.cond(block) > 1e14:
+                covariance[np.ix_(inside, inside)] = np.inf
+            else:
+                covariance[np.ix_(inside, inside)] = np.linalg.inv(block)
+        return covariance
 
     def log_det_hessian(self) -> float:
         sign, log_det = np.linalg.slogdet(self.jacobian.T @ self.jacobian)

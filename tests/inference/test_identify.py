@@ -125,6 +125,9 @@ def test_levenberg_marquardt_on_a_known_problem_rejects_failed_trials_and_report
     assert result.values[0] == pytest.approx(1.0)
     assert result.at_bound == (True, False)
     assert len(calls) > 3  # the failed trial was rejected and the fit went on
+    covariance = result.covariance_theta()  # no symmetric error on a bound; the rest from its own block
+    assert np.isnan(covariance[0]).all() and np.isnan(covariance[:, 0]).all()
+    assert np.isfinite(covariance[1, 1]) and covariance[1, 1] > 0
     prior = levenberg_marquardt(residuals, coordinates, [0.6, 2.0], priors=[None, Prior(0.2, 1e-4)])
     assert prior.values[1] == pytest.approx(2.0, abs=1e-2)  # pinned by a tight prior on b / 10
 
