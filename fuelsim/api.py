@@ -35,6 +35,7 @@ __all__ = [
     "diagnose_run",
     "diagnose_runs",
     "export_dataset",
+    "fault_kind_table",
     "fault_table",
     "generate_dataset",
     "generate_suite",
@@ -211,6 +212,32 @@ def sensor_noise_name(attrs: dict) -> str:
 def fault_table() -> list[dict[str, object]]:
     """The fault catalogue as rows (id, name, component, change)."""
     return [{"id": f.id, "name": f.name, "component": f.component or "-", "change": f.change} for f in FAULTS]
+
+
+def fault_kind_table() -> list[dict[str, object]]:
+    """Every fault kind: component, kind, magnitude unit, range, no-fault value, what it changes,
+    the paper's health variable and the signals it can influence; presets name their kind."""
+    from fuelsim.faults.kinds import KINDS, PRESET_KINDS
+
+    presets: dict[str, list[str]] = {}
+    for name, (key, *_) in PRESET_KINDS.items():
+        presets.setdefault(key, []).append(name)
+    return [
+        {
+            "component": k.component,
+            "kind": k.kind,
+            "unit": k.magnitude_unit(),
+            "lower": k.lower,
+            "upper": k.upper,
+            "neutral": k.neutral,
+            "changes": k.parameter or ("motor speed input" if k.target == "speed" else "one logged signal"),
+            "health": k.health or "-",
+            "influences": list(k.influences()),
+            "presets": presets.get(k.key, []),
+            "description": k.description,
+        }
+        for k in KINDS
+    ]
 
 
 def parameter_table() -> list[dict[str, object]]:

@@ -2,17 +2,48 @@
 
 from __future__ import annotations
 
+import typer
+
 from fuelsim.cli.app import app, cli_errors, print_table
 
 
 @app.command()
 @cli_errors
-def faults() -> None:
-    """The fault catalogue: id, name, faulty component and what changes."""
+def faults(
+    kinds: bool = typer.Option(False, "--kinds", help="List the fault kinds (component, magnitude unit and range)."),
+) -> None:
+    """The fault catalogue (the paper's presets): id, name, faulty component and what changes; with
+    --kinds every kind of fault with its magnitude's unit and range and the signals it can influence."""
     from fuelsim import api
 
-    keys = ("id", "name", "component", "change")
-    print_table(keys, [[str(row[k]) for k in keys] for row in api.fault_table()])
+    if not kinds:
+        keys = ("id", "name", "component", "change")
+        print_table(keys, [[str(row[k]) for k in keys] for row in api.fault_table()])
+        return
+    rows = []
+    for row in api.fault_kind_table():
+        influences = row["influences"]
+        rows.append(
+            [
+                f"{row['component']}.{row['kind']}",
+                str(row["unit"]),
+                "-" if row["lower"] == row["upper"] else f"[{row['lower']:g}, {row['upper']:g}]",
+                f"{row['neutral']:g}",
+                str(row["changes"]),
+                str(row["health"]),
+                _influence_text(influences),
+                ", ".join(row["presets"]) or "-",
+            ]
+        )
+    print_table(("kind", "magnitude unit", "range", "no fault", "changes", "health", "influences", "presets"), rows)
+
+
+def _influence_text(influences: list[str]) -> str:
+    from fuelsim.model.circuit import SIGNAL_NAMES
+
+    if len(influences) == len(SIGNAL_NAMES):
+        return "the signal it is on"
+    return "all but " + ", ".join(n for n in SIGNAL_NAMES if n not in influences)
 
 
 @app.command()

@@ -7,6 +7,7 @@ run can be recomputed alone, in any order, on any worker, with the same bytes.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -14,6 +15,9 @@ import numpy as np
 
 from fuelsim.errors import ParameterError, SolverError
 from fuelsim.faults.catalogue import HEALTHY, Fault
+from fuelsim.faults.kinds import FaultSpec
+from fuelsim.faults.profiles import FROM_START, Profile
+from fuelsim.faults.timeline import FaultTimeline
 from fuelsim.model import inputs as inp
 from fuelsim.model.parameters import BY_NAME, PARAMETERS, ParameterSet, lookup
 from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS, draw_values
@@ -31,7 +35,10 @@ def run_seed(dataset_seed: int, run_index: int) -> np.uint64:
 
 @dataclass(frozen=True)
 class RunPlan:
-    """Everything one run needs: its index, seed, fault, parameter values, noise mode and sensors."""
+    """Everything one run needs: its index, seed, fault, parameter values, noise mode and sensors.
+
+    `parameters` are the faulty values (the ones stored with the run); a fault with an onset or a
+    time profile also keeps the run's `healthy` values, which it starts from (fuelsim.faults.profiles)."""
 
     index: int
     seed: np.uint64
@@ -39,6 +46,23 @@ class RunPlan:
     parameters: ParameterSet
     noise: inp.NoiseMode
     sensors: SensorModel | None = None  # measurement noise of the logged signals (None: exact)
+    profile: Profile = FROM_START
+    healthy: ParameterSet | None = None  # the run's values without its fault (only with a profile)
+
+    extra: tuple[FaultSpec, ...] = ()  # further faults of the run, applied after the preset
+
+    @property
+    def timeline(self) -> FaultTimeline:
+        """How the run's faults act over its samples (fuelsim.faults.timeline)."""
+        return FaultTimeline(self.fault, self.profile, self.healthy or self.parameters, self.parameters, self.extra)
+
+    def fault_active(self) -> np.ndarray:
+        """Per sample, is any fault of the run acting? All False for a healthy run."""
+        return self.timeline.active().any(axis=1)
+
+    def schedule(self) -> np.ndarray | None:
+        """The model parameter vector at every sample (n_samples x n_p), or None when it is constant."""
+        return self.timeline.schedule()
 
 
 def recorded_parameter_names(fault: Fault, fixed: Mapping[str, float]) -> tuple[str, ...]:
@@ -60,40 +84,57 @@ def plan_run(
     fixed: Mapping[str, float],
     noise: inp.NoiseMode,
     sensors: SensorModel | None = None,
+    profile: Profile = FROM_START,
+    extra: tuple[FaultSpec, ...] = (),
 ) -> RunPlan:
-    """The plan of run `index`: healthy for the first `healthy_runs` runs, `fault` after them."""
+    """The plan of run `index`: healthy for the first `healthy_runs` runs, `fault` after them, acting
+    with `profile` (default: from the start, as in the paper); the `extra` faults act in every run."""
     seed = run_seed(dataset_seed, index)
     active = fault if index >= healthy_runs else HEALTHY
     normals = np.random.default_rng(int(seed)).standard_normal(NORMALS_PER_RUN)
-    values = draw_values(REFERENCE_DRAWS + active.draws, normals)
-    values.update(active.parameters)
-    values.update(fixed)
-    try:
-        parameters = ParameterSet(values)
-    except ParameterError as exc:
-        raise ParameterError(f"run {index} (seed {seed}): {exc}") from None
-    return RunPlan(index, seed, active, parameters, noise, sensors)
+
+    def parameter_set(fault_: Fault) -> ParameterSet:
+        values = draw_values(REFERENCE_DRAWS + fault_.draws, normals)
+        values.update(fault_.parameters)
+        values.update(fixed)
+        try:
+            return ParameterSet(values)
+        except ParameterError as exc:
+            raise ParameterError(f"run {index} (seed {seed}): {exc}") from None
+
+    parameters = parameter_set(active)
+    timed = active.id != HEALTHY.id and not profile.from_start
+    healthy = parameter_set(HEALTHY) if timed else None
+    return RunPlan(index, seed, active, parameters, noise, sensors, profile, healthy, tuple(extra))
 
 
 def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile = inp.REFERENCE_THROTTLE) -> inp.InputTrajectory:
     """The run's input signals; the noise continues the run's generator after the parameter draws."""
     rng = np.random.default_rng(int(plan.seed))
     rng.standard_normal(NORMALS_PER_RUN)
-    return inp.build_inputs(plan.parameters, inp.standard_noise(plan.noise, rng), throttle)
+    timeline = plan.timeline
+    inputs = inp.build_inputs(timeline.input_parameters(), inp.standard_noise(plan.noise, rng), throttle)
+    factor = timeline.speed_factor()
+    if factor is None:
+        return inputs
+    return dataclasses.replace(
+        inputs, speed_rad_s=inputs.speed_rad_s * factor, speed_slope_rad_s2=inputs.speed_slope_rad_s2 * factor
+    )
 
 
 def simulate_run(plan: RunPlan, solver: Solver) -> np.ndarray:
     """Logged signals (n_samples, 13) of one run: measured by its sensors (if any), then its fault's
     sensor transform (a dropped sensor logs exactly 0)."""
+    schedule = plan.schedule()
     try:
-        trajectory = solver.simulate(np.array(plan.parameters.model_vector()), run_inputs(plan))
+        trajectory = solver.simulate(np.array(plan.parameters.model_vector()), run_inputs(plan), schedule)
     except SolverError as exc:
         changed = ", ".join(f"{k}={v:g}" for k, v in plan.parameters.items() if v != BY_NAME[k].default)
         raise SolverError(f"run {plan.index} (seed {plan.seed}, fault {plan.fault.name}; {changed}): {exc}") from None
     signals = trajectory.signals
     if plan.sensors is not None:
         signals = plan.sensors.measure(solver.model.signal_names, signals, int(plan.seed))
-    return plan.fault.apply_to_signals(signals)
+    return plan.timeline.apply_to_signals(signals, int(plan.seed))
 
 
 def parameter_row(plan: RunPlan, names: tuple[str, ...]) -> np.ndarray:

@@ -84,8 +84,12 @@ class Solver(abc.ABC):
         self.options = options
 
     @abc.abstractmethod
-    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
-        """One run: parameter vector p (the model's order) and its inputs; SolverError if it fails."""
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory, schedule: np.ndarray | None = None) -> Trajectory:
+        """One run: parameter vector p (the model's order) and its inputs; SolverError if it fails.
+
+        `schedule` (n_samples x n_p), for back-ends whose capabilities say `time_varying_parameters`,
+        gives the parameter vector just after each sample instead (row 0 sets the initial state;
+        `check_schedule`); p is then ignored. A fault with an onset is such a schedule."""
 
     def sensitivities(self, p: np.ndarray, inputs: InputTrajectory, seeds: np.ndarray) -> Sensitivities:
         """One run and its signals' derivatives along the columns of `seeds` (parameters x k), for
@@ -201,6 +205,15 @@ def check_seeds(model: Model, seeds: np.ndarray) -> np.ndarray:
     if seeds.ndim != 2 or seeds.shape[0] != n_p or seeds.shape[1] < 1 or not np.isfinite(seeds).all():
         raise ParameterError(f"seeds must be a finite ({n_p} x k) matrix with k >= 1, got shape {seeds.shape}")
     return seeds
+
+
+def check_schedule(model: Model, schedule: np.ndarray, n_samples: int) -> np.ndarray:
+    """`schedule` as a finite float (n_samples x n_p) C-ordered matrix; ParameterError otherwise."""
+    schedule = np.ascontiguousarray(schedule, dtype=float)
+    shape = (n_samples, model.p.numel())
+    if schedule.shape != shape or not np.isfinite(schedule).all():
+        raise ParameterError(f"a parameter schedule must be a finite {shape} matrix, got shape {schedule.shape}")
+    return schedule
 
 
 def split_samples(model: Model, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -31,6 +31,7 @@ from fuelsim.solver.base import (
     Sensitivities,
     Solver,
     Trajectory,
+    check_schedule,
     check_seeds,
     consistent_pressures,
     initial_guess,
@@ -75,7 +76,7 @@ class IdasSolver(Solver):
 
     name = "idas"
     version = 2  # 2: the mixture density through exp/log (rounding-level changes, below 1e-12)
-    capabilities = Capabilities(compiled=False, differentiable=True, time_varying_parameters=False)
+    capabilities = Capabilities(compiled=False, differentiable=True, time_varying_parameters=True)
     options_class = IdasOptions
 
     def __init__(self, model: Model, options: IdasOptions | None = None, jit: bool = True):
@@ -86,7 +87,8 @@ class IdasSolver(Solver):
         with jit_workspace() if self.jit_options else contextlib.nullcontext():
             fast = self._interval_step(self.options, FIRST_STEP_S)
             careful = self._interval_step(self.options, None)
-        self.step = careful
+        self.step, self.fast_step = careful, fast
+        self._varying: tuple[ca.Function, ca.Function] | None = None
         self.fast_block = map_over_intervals(fast, "fast_block", BLOCK_INTERVALS)
         self.careful_block = map_over_intervals(careful, "careful_block", BLOCK_INTERVALS)
 
@@ -133,24 +135,34 @@ class IdasSolver(Solver):
             ["xz_end", "xz_sample", "y"],
         )
 
-    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
-        """Integrate one run; SolverError names the time reached if IDAS or the Newton solve fails."""
-        p = np.asarray(p, dtype=float)
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory, schedule: np.ndarray | None = None) -> Trajectory:
+        """Integrate one run; SolverError names the time reached if IDAS or the Newton solve fails.
+
+        With a `schedule`, interval k (its sample and the integration to the next) runs with row k."""
+        if schedule is None:
+            p = np.asarray(p, dtype=float)
+            fast, careful = self.fast_block, self.careful_block
+        else:
+            schedule = check_schedule(self.model, schedule, N_SAMPLES)
+            p = schedule[0]
+            fast, careful = self._varying_blocks()
         w = inputs.as_matrix()
         xz = initial_guess(self.model, p)
         samples, signals = [], []
         for start in range(0, N_SAMPLES, BLOCK_INTERVALS):
             block = w[:, start : start + BLOCK_INTERVALS]
+            pk = p if schedule is None else schedule[start : start + BLOCK_INTERVALS].T
             try:
                 with _quiet_stderr():  # CasADi dumps every failed call's inputs to stderr
-                    xz_end, xz_samples, y = self.fast_block(xz, block, p)
+                    xz_end, xz_samples, y = fast(xz, block, pk)
             except RuntimeError:
                 log.info("idas: block from t = %.3f s redone with IDAS's own initial step", start * SAMPLE_TIME_S)
                 try:
                     with _quiet_stderr():
-                        xz_end, xz_samples, y = self.careful_block(xz, block, p)
+                        xz_end, xz_samples, y = careful(xz, block, pk)
                 except RuntimeError as exc:
-                    t_fail = (start + self._failing_interval(xz, block, p)) * SAMPLE_TIME_S
+                    failing = self._failing_interval(xz, block, p if schedule is None else pk.T)
+                    t_fail = (start + failing) * SAMPLE_TIME_S
                     raise SolverError(f"IDAS failed at t = {t_fail:.3f} s ({_reason(exc)})") from None
             xz = np.asarray(xz_end).ravel()
             samples.append(np.asarray(xz_samples))
@@ -191,12 +203,27 @@ class IdasSolver(Solver):
         jac = ca.Function("initial_state_jacobian", [q], [ca.jacobian(self.model.initial_state(q), q)])
         return np.asarray(jac(p))
 
+    def _varying_blocks(self) -> tuple[ca.Function, ca.Function]:
+        """(fast, careful) blocks whose parameters have a column per interval (built on first use)."""
+        if self._varying is None:
+            blocks = []
+            for name, step in (("fast", self.fast_step), ("careful", self.step)):
+                chained = step.mapaccum(f"{name}_intervals", BLOCK_INTERVALS, [0], [0])
+                xz0 = ca.MX.sym("xz0", step.size1_in(0))
+                w = ca.MX.sym("W", step.size1_in(1), BLOCK_INTERVALS)
+                p = ca.MX.sym("P", step.size1_in(2), BLOCK_INTERVALS)
+                out = chained(xz0, w, p)
+                blocks.append(ca.Function(f"{name}_varying_block", [xz0, w, p], [out[0][:, -1], *out[1:]]))
+            self._varying = tuple(blocks)
+        return self._varying
+
     def _failing_interval(self, xz: np.ndarray, block: np.ndarray, p: np.ndarray) -> int:
-        """Replay a failed block interval by interval to find where it fails (only after a failure)."""
+        """Replay a failed block interval by interval to find where it fails (only after a failure);
+        p is one parameter vector, or one row per interval."""
         for k in range(block.shape[1]):
             try:
                 with _quiet_stderr():
-                    xz = np.asarray(self.step(xz, block[:, k], p)[0]).ravel()
+                    xz = np.asarray(self.step(xz, block[:, k], p if p.ndim == 1 else p[k])[0]).ravel()
             except RuntimeError:
                 return k
         return block.shape[1]

@@ -34,6 +34,7 @@ from fuelsim.solver.base import (
     Sensitivities,
     Solver,
     Trajectory,
+    check_schedule,
     check_seeds,
     initial_guess,
     register,
@@ -169,8 +170,14 @@ def step_functions(model: Model, newton_name: str = "robust") -> StepFunctions:
     return StepFunctions(parametric, first, sample, interval)
 
 
-def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES) -> ca.Function:
+def trapezoid_run_function(
+    model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES, varying: bool = False
+) -> ca.Function:
     """run(xz0, U, P) -> (samples, y, diagnostics) over `n_samples` grid points, as one CasADi function.
+
+    With `varying`, the third input is E (n_e x n_samples): the parameter-only terms of the
+    parameters just after each sample (`parametric_map`), so that parameters can change from one
+    interval to the next (a fault with an onset) with the same step as the constant run.
 
     xz0 = [x(0); z guess]; U = per grid point the inputs just after it and their jump there (one
     column per sample, `InputTrajectory.at_samples`); P = p. Sample 0 is the network solved for z at
@@ -182,27 +189,40 @@ def trapezoid_run_function(model: Model, newton_name: str = "robust", n_samples:
     fns = step_functions(model, newton_name)
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     chained = fns.interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
-    xz0, u_all, p = ca.MX.sym("xz0", nx + nz), ca.MX.sym("U", 2 * nu, n_samples), ca.MX.sym("p", model.p.numel())
-    ev = fns.parametric(p)
+    xz0, u_all = ca.MX.sym("xz0", nx + nz), ca.MX.sym("U", 2 * nu, n_samples)
+    if varying:
+        p = ca.MX.sym("E", fns.parametric.size1_out(0), n_samples)
+        ev, e_rest = p[:, 0], p[:, 1:]
+    else:
+        p = ca.MX.sym("p", model.p.numel())
+        ev = fns.parametric(p)
+        e_rest = ca.repmat(ev, 1, n_samples - 1)
     u_first = u_all[:nu, 0]
     z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
     f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
     start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros((nx + nz) * nu))
-    _, samples, y, r = chained(start, u_all[:, 1:], ca.repmat(ev, 1, n_samples - 1))
+    _, samples, y, r = chained(start, u_all[:, 1:], e_rest)
     return ca.Function(
-        f"trapezoid_run_{newton_name}",
+        f"trapezoid_run_{'varying_' if varying else ''}{newton_name}",
         [xz0, u_all, p],
         [
             ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
             ca.horzcat(y_first, y),
             ca.horzcat(ca.vertcat(r_first, 0), r),
         ],
-        ["xz0", "U", "p"],
+        ["xz0", "U", "E" if varying else "p"],
         ["samples", "y", "diagnostics"],
     )
 
 
+def parametric_map(model: Model, n_samples: int = N_SAMPLES) -> ca.Function:
+    """P (n_p x n_samples) -> E: the parameter-only terms of each sample's parameters (a varying run's input)."""
+    parametric = trapezoid_residual(model).parametric
+    return parametric.map("parametric_map", "serial", n_samples, [], [])
+
+
 RUN_NAME = "trapezoid_run_robust"
+VARYING_RUN_NAME = "trapezoid_run_varying_robust"
 
 
 def _run_key_material(model: Model) -> list[str]:
@@ -210,8 +230,9 @@ def _run_key_material(model: Model) -> list[str]:
     return [model.dae.serialize(), model.signals.serialize(), source_of(sys.modules[__name__], newton, base)]
 
 
-def stiffness_function(model: Model, n_points: int) -> ca.Function:
-    """|lambda| dt of the reduced ODE x' = f(x, z(x)) at n_points samples: (X, Z, U, p) -> 1 x n_points.
+def stiffness_function(model: Model, n_points: int, varying: bool = False) -> ca.Function:
+    """|lambda| dt of the reduced ODE x' = f(x, z(x)) at n_points samples: (X, Z, U, p) -> 1 x n_points
+    (with `varying`, P has a column per point too).
 
     lambda = f_x - f_z g_z^-1 g_x; for several states the row-sum norm, which bounds every eigenvalue.
     """
@@ -219,6 +240,8 @@ def stiffness_function(model: Model, n_points: int) -> ca.Function:
     ode, alg = model.ode, model.alg
     lam = ca.jacobian(ode, xs) - ca.mtimes(ca.jacobian(ode, zs), ca.solve(ca.jacobian(alg, zs), ca.jacobian(alg, xs)))
     one = ca.Function("stiffness", [xs, zs, us, p], [ca.mmax(ca.sum2(ca.fabs(lam))) * SAMPLE_TIME_S])
+    if varying:
+        return one.map("stiffness_varying_map", "serial", n_points, [], [])
     return one.map("stiffness_map", "serial", n_points, [3], [])
 
 
@@ -264,7 +287,7 @@ class TrapezoidSolver(Solver):
 
     name = "trapezoid"
     version = 2  # 2: one Newton solve per interval, parametric terms hoisted (docs/model.md 6.4)
-    capabilities = Capabilities(compiled=True, differentiable=True, time_varying_parameters=False)
+    capabilities = Capabilities(compiled=True, differentiable=True, time_varying_parameters=True)
     options_class = TrapezoidOptions
 
     def __init__(
@@ -278,6 +301,7 @@ class TrapezoidSolver(Solver):
         self._libraries: dict[str, str] = {}
         self._compile = compile
         self._sensitivity_runs: dict[int, ca.Function] = {}
+        self._varying: dict[str, ca.Function] | None = None
         if functions is None:
             n_checked = len(range(0, N_SAMPLES, STIFFNESS_EVERY))
             if compile:
@@ -328,8 +352,12 @@ class TrapezoidSolver(Solver):
         step, tol = attrs.get("solver_step_s"), attrs.get("newton_abstol")
         return f"{super().describe(attrs)}, fixed step {step} s, Newton abstol {tol}"
 
-    def _run(self, run: ca.Function, p: np.ndarray, u: np.ndarray, *extra: np.ndarray):
-        samples, signals, diagnostics, *more = evaluate(run, initial_guess(self.model, p), u, p, *extra)
+    def _run(self, run: ca.Function, p: np.ndarray, u: np.ndarray, *extra: np.ndarray, varying=None):
+        """Evaluate a run function and check it (every sample converged and finite, stiffness). With
+        `varying` = (schedule, its parametric terms) the varying run, from the parameters of the
+        schedule's first row (p), checked with each sample's own."""
+        third = p if varying is None else varying[1]
+        samples, signals, diagnostics, *more = evaluate(run, initial_guess(self.model, p), u, third, *extra)
         residual, steps = diagnostics[:, 0], diagnostics[:, 1]
         fallbacks = np.flatnonzero(steps > NEWTON_LEVELS)
         if fallbacks.size and log.isEnabledFor(logging.INFO):
@@ -349,12 +377,18 @@ class TrapezoidSolver(Solver):
                 f"trapezoid: Newton did not converge at t = {t:.3f} s (residual {residual[bad[0]]:.3g} in g/s "
                 "or bar); use --solver idas"
             )
-        return self._checked_trajectory(p, u, samples, signals), more
+        return self._checked_trajectory(p if varying is None else varying[0], u, samples, signals), more
 
     def _checked_trajectory(self, p: np.ndarray, u: np.ndarray, samples: np.ndarray, signals: np.ndarray):
+        """The trajectory of checked samples; p is the parameter vector, or the schedule's rows."""
         states, unknowns = split_samples(self.model, samples)
         every = slice(0, None, STIFFNESS_EVERY)
-        (stiffness,) = evaluate(self.stiffness, states[every], unknowns[every], u[every, : self.model.u.numel()], p)
+        nu = self.model.u.numel()
+        if p.ndim == 1:
+            (stiffness,) = evaluate(self.stiffness, states[every], unknowns[every], u[every, :nu], p)
+        else:
+            stiffness_map = self._varying_functions()["stiffness"]
+            (stiffness,) = evaluate(stiffness_map, states[every], unknowns[every], u[every, :nu], p[every])
         stiff = np.flatnonzero(~(stiffness.ravel() <= STIFFNESS_LIMIT))
         if stiff.size:
             t = stiff[0] * STIFFNESS_EVERY * SAMPLE_TIME_S
@@ -364,9 +398,34 @@ class TrapezoidSolver(Solver):
             )
         return Trajectory(state=states, algebraic=unknowns, signals=signals)
 
-    def simulate(self, p: np.ndarray, inputs: InputTrajectory) -> Trajectory:
-        p = np.asarray(p, dtype=float)
-        return self._run(self.run, p, inputs.at_samples())[0]
+    def simulate(self, p: np.ndarray, inputs: InputTrajectory, schedule: np.ndarray | None = None) -> Trajectory:
+        if schedule is None:
+            p = np.asarray(p, dtype=float)
+            return self._run(self.run, p, inputs.at_samples())[0]
+        schedule = check_schedule(self.model, schedule, N_SAMPLES)
+        functions = self._varying_functions()
+        (terms,) = evaluate(functions["parametric"], schedule)
+        return self._run(functions["run"], schedule[0], inputs.at_samples(), varying=(schedule, terms))[0]
+
+    def _varying_functions(self) -> dict[str, ca.Function]:
+        """The run with per-sample parameters, its parametric map and stiffness check, built (compiled
+        and cached, like the run) on first use: most runs never need them."""
+        if self._varying is None:
+            model, n_checked = self.model, len(range(0, N_SAMPLES, STIFFNESS_EVERY))
+            builders = {
+                "run": (VARYING_RUN_NAME, lambda: trapezoid_run_function(model, varying=True)),
+                "parametric": ("parametric_map", lambda: parametric_map(model)),
+                "stiffness": ("stiffness_varying_map", lambda: stiffness_function(model, n_checked, varying=True)),
+            }
+            if self._compile:
+                material = _run_key_material(model)
+                self._varying = {
+                    key: compile_cached(name, [*material, name], build).function
+                    for key, (name, build) in builders.items()
+                }
+            else:
+                self._varying = {key: build() for key, (_, build) in builders.items()}
+        return self._varying
 
     def sensitivities(self, p: np.ndarray, inputs: InputTrajectory, seeds: np.ndarray) -> Sensitivities:
         """The run and its signals' derivatives along the columns of `seeds`, carried through the

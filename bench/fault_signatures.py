@@ -1,0 +1,58 @@
+"""What every fault kind does to the logged signals: run by hand, prints a table.
+
+    .venv/bin/python bench/fault_signatures.py [--signal p_Shut]
+
+Each kind acts from t = 0 at its preset magnitude where the paper has one, else a mid-range one
+(sensor kinds on `--signal`), on one run without motor noise; the table gives each signal's change
+against the healthy run at the throttle plateaus 0.2 (t = 10 s) and 0.9 (t = 16 s), relative to the
+healthy value (signals that move by less than 1e-6 are left out).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from fuelsim.faults.catalogue import HEALTHY
+from fuelsim.faults.kinds import KINDS, PRESET_KINDS, FaultSpec
+from fuelsim.model.circuit import SIGNAL_NAMES
+from fuelsim.model.inputs import NoiseMode
+from fuelsim.pipeline.runs import plan_run, simulate_run
+from fuelsim.solver.backends import get_solver
+from fuelsim.solver.base import options_for
+
+MIDDLE = {"motor.speed_droop": 0.05, "bypass_valve.setpoint_drift": 5e5, "injector.clogging": 0.2,
+          "sov.partial_closure": 0.3, "check_valve.stuck": 2e5, "sensor.bias": 1e5, "sensor.drift": 1e4,
+          "sensor.noise": 5e4, "sensor.gain": 1.1, "pump.leakage": 0.1}  # fmt: skip
+PLATEAUS = {"0.2": 2000, "0.9": 3200}  # samples at 10 s and 16 s
+
+
+def magnitude(key: str):
+    for preset_key, value, *_ in PRESET_KINDS.values():
+        if preset_key == key and isinstance(value, float):
+            return value
+    return MIDDLE.get(key)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--signal", default="p_Shut")
+    args = parser.parse_args()
+    solver = get_solver(options_for("trapezoid"))
+    healthy = simulate_run(plan_run(0, 0, HEALTHY, 0, {}, NoiseMode.off), solver)
+    print(f"{'kind':28s} {'magnitude':>10s}  theta  signal shifts (relative to healthy)")
+    for kind in KINDS:
+        m = magnitude(kind.key)
+        spec = FaultSpec(kind, m, signal=args.signal if kind.target == "signal" else None)
+        y = simulate_run(plan_run(0, 0, HEALTHY, 0, {}, NoiseMode.off, extra=(spec,)), solver)
+        for theta, i in PLATEAUS.items():
+            shift = (y[i] - healthy[i]) / np.where(healthy[i] != 0, np.abs(healthy[i]), 1.0)
+            moved = [f"{SIGNAL_NAMES[j]} {shift[j]:+.2%}" for j in np.argsort(-np.abs(shift)) if abs(shift[j]) > 1e-6]
+            label = kind.key if theta == "0.2" else ""
+            text = "-" if m is None else f"{m:g}"
+            print(f"{label:28s} {text if label else '':>10s}  {theta:5s}  {', '.join(moved[:6]) or 'none'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,126 @@
+"""How the faults of one run act over its samples: parameter schedule, inputs and sensor transforms
+(docs/model.md sections 8.3 and 8.4).
+
+A run has at most one catalogue preset (the paper's faults, with their draws and the profile it
+acts with) and any number of further `FaultSpec`s, applied in order after it. Parameter kinds blend
+their parameter from its value so far to the kind's law of it; the motor's kinds change the speed
+input (and its noise power); sensor kinds transform one logged signal after the measurement. A run
+whose faults all act from the start on parameters alone needs no schedule: the plain run (so the
+presets give today's datasets byte for byte).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from fuelsim.faults.catalogue import HEALTHY, Fault
+from fuelsim.faults.kinds import FaultSpec
+from fuelsim.faults.profiles import Profile, blend
+from fuelsim.model import inputs as inp
+from fuelsim.model.circuit import REFERENCE
+from fuelsim.model.parameters import BY_NAME, MODEL_PARAMETERS, ParameterSet
+
+_MODEL_INDEX = {p.name: i for i, p in enumerate(MODEL_PARAMETERS)}
+SENSOR_FAULT_STREAM = 0x5E4_FA17  # the extra entropy word of the extra-noise sensor faults
+
+
+@dataclass(frozen=True)
+class FaultTimeline:
+    """The faults of a run: its preset (HEALTHY for none) with `profile`, the values without and
+    with the preset, and further faults `extra`."""
+
+    preset: Fault
+    profile: Profile
+    healthy: ParameterSet
+    faulty: ParameterSet
+    extra: tuple[FaultSpec, ...] = ()
+
+    @property
+    def timed_preset(self) -> bool:
+        return self.preset.id != HEALTHY.id and not self.profile.from_start
+
+    def active(self) -> np.ndarray:
+        """(n_samples, n_faults) bool: each fault acting at each sample (a > 0), the preset first."""
+        columns = [] if self.preset.id == HEALTHY.id else [self.profile.activation() > 0]
+        columns += [spec.activation() > 0 for spec in self.extra]
+        return np.column_stack(columns) if columns else np.zeros((inp.N_SAMPLES, 0), dtype=bool)
+
+    def _model_specs(self) -> list[FaultSpec]:
+        return [s for s in self.extra if s.kind.target == "parameter" and s.kind.parameter in _MODEL_INDEX]
+
+    def schedule(self) -> np.ndarray | None:
+        """The model parameter vector at every sample (n_samples x n_p), or None when constant."""
+        specs = self._model_specs()
+        if not self.timed_preset and not specs:
+            return None
+        healthy, faulty = self.healthy.model_vector(), self.faulty.model_vector()
+        if self.timed_preset:
+            a = self.profile.activation()
+            columns = [
+                blend(h, f, a) if h != f else np.full(inp.N_SAMPLES, h) for h, f in zip(healthy, faulty, strict=True)
+            ]
+        else:
+            columns = [np.full(inp.N_SAMPLES, f) for f in faulty]
+        for spec in specs:
+            for name in spec.kind.parameters:
+                i = _MODEL_INDEX[name]
+                current = columns[i]
+                columns[i] = blend(current, spec.kind.law.apply(current, spec.magnitude), spec.activation())
+                for extreme in (np.min(columns[i]), np.max(columns[i])):
+                    BY_NAME[name].check(float(extreme))
+        return np.column_stack(columns)
+
+    def input_parameters(self) -> Mapping[str, object]:
+        """The parameters that shape the inputs, with the noise power per sample where it changes."""
+        power = self.faulty["noise_power"]
+        if self.timed_preset and self.healthy["noise_power"] != power:
+            power = blend(self.healthy["noise_power"], power, self.profile.activation())
+        for spec in self.extra:
+            if spec.kind.parameter == "noise_power":
+                current = np.broadcast_to(power, inp.N_SAMPLES)
+                power = blend(current, spec.kind.law.apply(current, spec.magnitude), spec.activation())
+        if np.ndim(power) == 0 and power == self.faulty["noise_power"]:
+            return self.faulty
+        return {**self.faulty, "noise_power": power}
+
+    def speed_factor(self) -> np.ndarray | None:
+        """Per sample, the factor on the motor speed (and its slope), or None: no speed fault."""
+        factor = None
+        for spec in self.extra:
+            if spec.kind.target == "speed":
+                one = spec.kind.law.apply(np.ones(inp.N_SAMPLES), spec.magnitude)
+                step = blend(np.ones(inp.N_SAMPLES), one, spec.activation())
+                factor = step if factor is None else factor * step
+        return factor
+
+    def apply_to_signals(self, signals: np.ndarray, run_seed: int) -> np.ndarray:
+        """The logged signals after the preset's sensor transform and every sensor fault, in order."""
+        out = self.preset.apply_to_signals(signals, self.profile.activation() > 0 if self.timed_preset else None)
+        rng = None
+        t = inp.time_grid_s()
+        for spec in self.extra:
+            if spec.kind.target != "signal":
+                continue
+            j = REFERENCE.index("output", spec.signal)
+            a = spec.activation()
+            on = a > 0
+            kind = spec.kind.kind
+            if kind == "bias":
+                out[:, j] = out[:, j] + a * spec.magnitude
+            elif kind == "drift":
+                out[:, j] = np.where(on, out[:, j] + spec.magnitude * (t - spec.profile.onset_s), out[:, j])
+            elif kind == "gain":
+                out[:, j] = out[:, j] * (1.0 + a * (spec.magnitude - 1.0))
+            elif kind == "dropout":
+                out[on, j] = 0.0
+            elif kind == "stuck":
+                first = int(np.argmax(on)) if on.any() else None
+                if first is not None:
+                    out[on, j] = out[first, j]
+            elif kind == "noise":
+                rng = rng or np.random.default_rng([int(run_seed), SENSOR_FAULT_STREAM])
+                out[:, j] = out[:, j] + a * spec.magnitude * rng.standard_normal(len(t))
+        return out
