@@ -47,6 +47,7 @@ __all__ = [
     "plot_run",
     "run_selection",
     "run_sensitivities",
+    "topology",
     "validate_dataset",
 ]
 
@@ -238,6 +239,23 @@ def fault_kind_table() -> list[dict[str, object]]:
         }
         for k in KINDS
     ]
+
+
+def topology(fmt: str = "json", out: str | os.PathLike | None = None, overwrite: bool = False) -> str:
+    """`fuelsim topology`: the system description (json) or the graph (dot) of the circuit; written
+    to `out` (atomically) when given, returned as text either way."""
+    from fuelsim.checks import check_choice
+    from fuelsim.files import atomic_output, check_output_file, output_path
+    from fuelsim.model.circuit import REFERENCE
+    from fuelsim.model.system import system_dot, system_json
+
+    check_choice("--format", fmt, ("json", "dot"))
+    text = system_json(REFERENCE) if fmt == "json" else system_dot(REFERENCE)
+    if out is not None:
+        target = check_output_file(output_path(out), overwrite)
+        with atomic_output(target) as tmp:
+            Path(tmp).write_text(text + ("\n" if not text.endswith("\n") else ""), encoding="utf-8")
+    return text
 
 
 def parameter_table() -> list[dict[str, object]]:

@@ -64,3 +64,21 @@ def params() -> None:
         for row in api.parameter_table()
     ]
     print_table(("name", "unit", "default", "range", "drawn", "description"), rows)
+
+
+@app.command()
+@cli_errors
+def topology(
+    fmt: str = typer.Option("json", "--format", help="json (the system description) or dot (Graphviz)."),
+    out: str | None = typer.Option(None, "--out", metavar="PATH", help="Write to this file instead of stdout."),
+    overwrite: bool = typer.Option(False, help="Replace an existing output file."),
+) -> None:
+    """The circuit for model-based diagnosis: nodes, components with their health variable, sensors,
+    connections and every component's law as an expression of named variables (docs/model.md 2.1)."""
+    from fuelsim import api
+
+    text = api.topology(fmt, out, overwrite)
+    if out is None:
+        typer.echo(text.rstrip("\n"))
+    else:
+        typer.echo(f"wrote {out}")
