@@ -39,6 +39,8 @@ __all__ = [
     "fault_table",
     "generate_dataset",
     "generate_suite",
+    "load_scenario",
+    "scenario_fault",
     "identify_run",
     "sensor_model",
     "Suite",
@@ -213,6 +215,21 @@ def sensor_noise_name(attrs: dict) -> str:
 def fault_table() -> list[dict[str, object]]:
     """The fault catalogue as rows (id, name, component, change)."""
     return [{"id": f.id, "name": f.name, "component": f.component or "-", "change": f.change} for f in FAULTS]
+
+
+def load_scenario(path: str | os.PathLike):
+    """A parsed, checked scenario file (`fuelsim.pipeline.scenario.Scenario`); ScenarioError (a
+    ParameterError) naming the key and the reason for anything wrong."""
+    from fuelsim.pipeline.scenario import load_scenario as load
+
+    return load(path)
+
+
+def scenario_fault(scenario):
+    """The catalogue fault a scenario's dataset is made of (today: one paper preset from the start)."""
+    from fuelsim.pipeline.scenario import paper_request_fault
+
+    return paper_request_fault(scenario)
 
 
 def fault_kind_table() -> list[dict[str, object]]:

@@ -79,6 +79,14 @@ def run(
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted run of the same request.")] = False,
+    scenario: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE.toml",
+            help="A scenario file (docs/data_schema.md section 8); options given here override its values.",
+        ),
+    ] = None,
+    ctx: typer.Context = None,
 ) -> None:
     """Simulate a dataset of runs and write it as one HDF5 file."""
     from fuelsim.processes import prestart_children
@@ -88,6 +96,23 @@ def run(
     from fuelsim.faults.catalogue import get_fault
 
     tolerances = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
+    scenario_text = ""
+    if scenario is not None:
+        the_scenario = api.load_scenario(scenario)
+        given = {name for name in ("fault", "runs", "seed", "noise", "no_noise", "sensor_noise", "healthy_runs")
+                 if getattr(ctx.get_parameter_source(name), "name", "") == "COMMANDLINE"}  # fmt: skip
+        if "fault" in given:
+            raise ParameterError("--fault conflicts with --scenario (the scenario names its faults)")
+        fault = api.scenario_fault(the_scenario).name
+        runs = runs if "runs" in given or the_scenario.runs is None else the_scenario.runs
+        seed = seed if "seed" in given or the_scenario.seed is None else the_scenario.seed
+        if "healthy_runs" not in given and the_scenario.healthy_runs is not None:
+            healthy_runs = the_scenario.healthy_runs
+        if not {"noise", "no_noise"} & given:
+            noise = the_scenario.noise.value
+        if "sensor_noise" not in given:
+            sensor_noise = the_scenario.sensor_noise
+        scenario_text = the_scenario.text
     request = api.DatasetRequest(
         fault=get_fault(fault),
         runs=runs,
@@ -97,6 +122,7 @@ def run(
         healthy_runs=healthy_runs,
         solver=api.options_for(solver, **tolerances),
         sensors=api.sensor_model(sensor_noise),
+        scenario_text=scenario_text,
     )
     execution = _execution(jobs, batch_size, executor, scheduler)
     started = time.perf_counter()

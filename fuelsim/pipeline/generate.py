@@ -47,6 +47,7 @@ class DatasetRequest:
     healthy_runs: int | None = None
     solver: Options = DEFAULT_OPTIONS
     sensors: SensorModel | None = None  # measurement noise (fuelsim.model.sensors); None: exact signals
+    scenario_text: str = ""  # the scenario file the request came from (stored as the attribute `scenario`)
 
     def __post_init__(self):
         check_int("runs", self.runs, 1, MAX_RUNS)
@@ -125,6 +126,7 @@ def dataset_attributes(request: DatasetRequest, command_line: str) -> dict[str, 
         "fixed_parameters": ", ".join(f"{k}={v!r}" for k, v in request.fixed.items()),
         # present only with sensor noise, so that files without it keep their former attributes
         **({"sensor_noise": request.sensors.to_json()} if request.sensors is not None else {}),
+        **({"scenario": request.scenario_text} if request.scenario_text else {}),
         "fuelsim_version": __version__,
         "casadi_version": casadi.__version__,
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
