@@ -117,7 +117,7 @@ def test_presets_are_kinds_at_their_catalogue_values():
     [
         (lambda: get_kind("pumpp", "leakage"), FaultError, "unknown component 'pumpp'; components with faults:"),
         (lambda: get_kind("pump", "leak"), FaultError, "pump has no fault kind 'leak'; its kinds: leakage, wear"),
-        (lambda: _spec("fmu.orifice", 1.5), ParameterError, r"fmu.orifice magnitude=1.5 is out of range \[0.05, 1\]"),
+        (lambda: _spec("fmu.orifice", 1.5), ParameterError, r"fmu.orifice magnitude=1.5 is out of range \[0.2, 1\]"),
         (lambda: _spec("prv.leakage", None), ParameterError, "prv.leakage needs a magnitude in m\\^2"),
         (lambda: _spec("sensor.dropout", 1.0), ParameterError, "sensor.dropout takes no magnitude"),
         (lambda: FaultSpec(get_kind("sensor", "bias"), 1.0), ParameterError, "sensor fault needs a signal"),
@@ -131,9 +131,9 @@ def test_bad_fault_specs_name_what_is_wrong(call, error, message):
 
 
 def test_a_fault_that_drives_its_parameter_out_of_range_is_refused():
-    """A leakage of 0.4 from an efficiency of 0.85 leaves 0.45, below the registry's 0.5."""
-    extra = (_spec("pump.leakage", 0.4),)
-    plan = plan_run(2, 5, HEALTHY, 0, {"pump_eta_vol": 0.85}, NoiseMode.independent, extra=extra)
+    """A leakage of 0.3 from an efficiency of 0.75 leaves 0.45, below the registry's 0.5."""
+    extra = (_spec("pump.leakage", 0.3),)
+    plan = plan_run(2, 5, HEALTHY, 0, {"pump_eta_vol": 0.75}, NoiseMode.independent, extra=extra)
     with pytest.raises(ParameterError, match=r"pump_eta_vol=0.45 is out of range \[0.5, 1\]"):
         plan.schedule()
 
@@ -144,5 +144,5 @@ def test_cli_lists_the_kinds():
     lines = result.stdout.splitlines()
     assert len(lines) == 1 + len(KINDS)
     row = next(line for line in lines if line.startswith("fmu.orifice"))
-    assert "[0.05, 1]" in row and "fmu_area_max" in row and "all but RPM_Motor, Signal_Throttle" in row
+    assert "[0.2, 1]" in row and "fmu_area_max" in row and "all but RPM_Motor, Signal_Throttle" in row
     assert "fmu_orifice" in row

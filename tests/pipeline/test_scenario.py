@@ -101,7 +101,7 @@ def test_the_shipped_scenarios_parse():
         ('[[faults]]\ncomponent = "fmu"', r"faults\[0\]: needs preset, or component and kind"),
         ('[[faults]]\ncomponent = "fmu"\nkind = "clog"', r"faults\[0\].kind: fmu has no fault kind 'clog'"),
         ('[[faults]]\ncomponent = "fmu"\nkind = "orifice"', r"faults\[0\].magnitude: fmu.orifice needs a magnitude"),
-        (FMU + "1.5", r"faults\[0\].magnitude: 1.5 is out of range \[0.05, 1\]"),
+        (FMU + "1.5", r"faults\[0\].magnitude: 1.5 is out of range \[0.2, 1\]"),
         (FMU + "{uniform = [0.5, 0.2]}", r"magnitude.uniform: must be \[a, b\] with a < b"),
         (FMU + "{uniform = [0.5, 2]}", r"magnitude.uniform\[1\]: 2 is out of range"),
         (FMU + "{normal = [0.5, 0]}", r"normal: must be \[mean, std\] with std > 0"),
