@@ -50,6 +50,7 @@ log = logging.getLogger(__name__)
 RESIDUAL_LIMIT = 1e3 * NEWTON_ABSTOL
 STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
+MAX_RESTARTS = 20  # continuations of one varying run (each a consistent solve and a restart of the run)
 NEWTON_LEVELS = 6  # Newton steps tried before the general solve takes over (one suffices in almost every interval)
 
 
@@ -302,6 +303,7 @@ class TrapezoidSolver(Solver):
         self._compile = compile
         self._sensitivity_runs: dict[int, ca.Function] = {}
         self._varying: dict[str, ca.Function] | None = None
+        self._continuation_functions: tuple[ca.Function, ca.Function] | None = None
         if functions is None:
             n_checked = len(range(0, N_SAMPLES, STIFFNESS_EVERY))
             if compile:
@@ -356,8 +358,10 @@ class TrapezoidSolver(Solver):
         """Evaluate a run function and check it (every sample converged and finite, stiffness). With
         `varying` = (schedule, its parametric terms) the varying run, from the parameters of the
         schedule's first row (p), checked with each sample's own."""
-        third = p if varying is None else varying[1]
-        samples, signals, diagnostics, *more = evaluate(run, initial_guess(self.model, p), u, third, *extra)
+        if varying is None:
+            samples, signals, diagnostics, *more = evaluate(run, initial_guess(self.model, p), u, p, *extra)
+        else:
+            (samples, signals, diagnostics), more = self._continued(run, u, *varying), []
         residual, steps = diagnostics[:, 0], diagnostics[:, 1]
         fallbacks = np.flatnonzero(steps > NEWTON_LEVELS)
         if fallbacks.size and log.isEnabledFor(logging.INFO):
@@ -397,6 +401,64 @@ class TrapezoidSolver(Solver):
                 f"(|lambda| dt = {stiffness.ravel()[stiff[0]]:.3g}); use --solver idas"
             )
         return Trajectory(state=states, algebraic=unknowns, signals=signals)
+
+    def _continued(self, run: ca.Function, u: np.ndarray, schedule: np.ndarray, terms: np.ndarray):
+        """The varying run, restarted where Newton fails after a change of the parameters.
+
+        An abrupt fault (a valve's cracking pressure up by 9 bar) can move the network so far in one
+        sample that Newton from the last one does not converge. There the pressures are found by a
+        continuation (`_continuation`) and the run restarts from that sample (the tank volume carried
+        by one Euler step from the last good sample: it moves by 1e-9 of itself per step), at most
+        `MAX_RESTARTS` times; runs that converge are the plain varying run, bit for bit."""
+        n = len(u)
+        xz0, start = initial_guess(self.model, schedule[0]), 0
+        parts = []
+        for _ in range(MAX_RESTARTS + 1):
+            pad = np.repeat(u[-1:], start, axis=0), np.repeat(terms[-1:], start, axis=0)
+            out = evaluate(run, xz0, np.vstack([u[start:], pad[0]]), np.vstack([terms[start:], pad[1]]))
+            samples, signals, diagnostics = (a[: n - start] for a in out)
+            good = (diagnostics[:, 0] <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1)
+            bad = np.flatnonzero(~good)
+            if not bad.size or bad[0] == 0:
+                parts.append((samples, signals, diagnostics))
+                break
+            k = start + int(bad[0])
+            parts.append(tuple(a[: bad[0]] for a in (samples, signals, diagnostics)))
+            restart = self._continuation(samples[bad[0] - 1], u, schedule, k)
+            if restart is None:
+                parts.append(tuple(a[bad[0] :] for a in (samples, signals, diagnostics)))
+                break
+            log.info("trapezoid: restarted at t = %.3f s after a continuation in the parameters", k * SAMPLE_TIME_S)
+            xz0, start = restart, k
+        return [np.concatenate([part[i] for part in parts]) for i in range(3)]
+
+    def _continuation(self, previous: np.ndarray, u: np.ndarray, schedule: np.ndarray, k: int):
+        """[x_k; z_k] at sample k from the last good sample, by moving the inputs and parameters from
+        sample k-1's to sample k's in adaptive steps (each a converged consistent solve); None if the
+        steps shrink below 1e-4 of the change."""
+        model, nx, nu = self.model, self.model.x.numel(), self.model.u.numel()
+        if self._continuation_functions is None:
+            solve = base.consistent_pressures(model, "robust")
+            args = [model.x, model.z, model.u, model.p]
+            self._continuation_functions = (solve, ca.Function("gnorm", args, [ca.norm_inf(model.alg), model.ode]))
+        solve, check = self._continuation_functions
+        x_prev, z = previous[:nx], previous[nx:]
+        _, f_prev = check(x_prev, z, u[k - 1, :nu], schedule[k - 1])
+        x_k = x_prev + SAMPLE_TIME_S * np.asarray(f_prev).ravel()
+        done, step = 0.0, 0.125
+        while done < 1.0:
+            if step < 1e-4:
+                return None
+            trial = min(1.0, done + step)
+            uu = u[k - 1, :nu] + trial * (u[k, :nu] - u[k - 1, :nu])
+            pp = schedule[k - 1] + trial * (schedule[k] - schedule[k - 1])
+            z_trial = np.asarray(solve(z, np.concatenate([x_k, uu, pp]))).ravel()
+            gnorm = float(check(x_k, z_trial, uu, pp)[0])
+            if gnorm <= NEWTON_ABSTOL and np.isfinite(z_trial).all():
+                z, done, step = z_trial, trial, 2 * step
+            else:
+                step /= 2
+        return np.concatenate([x_k, z])
 
     def simulate(self, p: np.ndarray, inputs: InputTrajectory, schedule: np.ndarray | None = None) -> Trajectory:
         if schedule is None:

@@ -133,3 +133,27 @@ def test_idas_runs_the_same_schedule(solver):
     assert (np.abs(idas - compiled) / scale).max() < 1e-6
     healthy = simulate_run(plan_run(4, 9, HEALTHY, 0, {}, NoiseMode.independent), idas_solver)
     assert np.array_equal(idas[:3200], healthy[:3200])
+
+
+def test_a_run_whose_newton_fails_after_an_abrupt_change_is_continued_and_stays_physical(solver, caplog):
+    """A check valve sticking by 9 bar every 1.7 s with a leaky pump: at 25 s Newton from the last
+    sample does not converge; the run restarts there after a continuation in the parameters."""
+    import logging
+
+    from fuelsim.faults.kinds import FaultSpec, get_kind
+    from fuelsim.validation import _Conservation
+
+    specs = (
+        FaultSpec(get_kind("check_valve", "stuck"), 9e5, Profile("intermittent", 8.0, period_s=1.7, duty=0.3)),
+        FaultSpec(get_kind("pump", "leakage"), 0.06, Profile("abrupt", 10.0)),
+    )
+    plan = plan_run(1, 0, HEALTHY, 0, {}, NoiseMode.independent, extra=specs)
+    with caplog.at_level(logging.INFO, logger="fuelsim"):
+        trajectory = solver.simulate(np.array(plan.parameters.model_vector()), run_inputs(plan), plan.schedule())
+    assert any("restarted at t = 25.000 s" in r.getMessage() for r in caplog.records)
+    volume = trajectory.state[:, 0]
+    # the tank volume carried across the restart: it fills by at most 5 ms of the largest flow, never drains
+    assert np.all(np.diff(volume) < 0.005 * 2e-3) and np.all(np.diff(volume) > -1e-10)
+    conservation = _Conservation()
+    conservation.add(0, simulate_run(plan, solver), plan.parameters, None)
+    assert not conservation.failures and conservation.worst[2] < 1e-9
