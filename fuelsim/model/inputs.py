@@ -143,10 +143,12 @@ def build_inputs(
     prm: Mapping[str, float],
     noise: tuple[np.ndarray, np.ndarray],
     throttle: ThrottleProfile = REFERENCE_THROTTLE,
+    speed=None,
 ) -> InputTrajectory:
-    """Inputs of one run from its parameters, its unit noise sequences and the throttle profile."""
+    """Inputs of one run from its parameters, its unit noise sequences, the throttle profile and the
+    speed command (a `fuelsim.model.missions.SpeedProfile`; default: the motor ramp)."""
     t = time_grid_s()
-    ramp = motor_ramp_rad_s(t, prm)
+    ramp = motor_ramp_rad_s(t, prm) if speed is None else speed.sample(t)
     theta = throttle.sample(t)
     return InputTrajectory(
         speed_rad_s=ramp + motor_noise_rad_s(*noise, prm),

@@ -19,6 +19,7 @@ from fuelsim.faults.kinds import FaultSpec
 from fuelsim.faults.profiles import FROM_START, Profile
 from fuelsim.faults.timeline import FaultTimeline
 from fuelsim.model import inputs as inp
+from fuelsim.model.missions import SpeedProfile, random_speed, random_throttle
 from fuelsim.model.parameters import BY_NAME, PARAMETERS, ParameterSet, lookup
 from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS, draw_values
 from fuelsim.model.sensors import SensorModel
@@ -50,6 +51,8 @@ class RunPlan:
     healthy: ParameterSet | None = None  # the run's values without its fault (only with a profile)
 
     extra: tuple[FaultSpec, ...] = ()  # further faults of the run, applied after the preset
+    throttle: inp.ThrottleProfile = inp.REFERENCE_THROTTLE
+    speed: SpeedProfile | None = None  # the pump-speed command (None: the reference motor ramp)
 
     @property
     def timeline(self) -> FaultTimeline:
@@ -63,6 +66,33 @@ class RunPlan:
     def schedule(self) -> np.ndarray | None:
         """The model parameter vector at every sample (n_samples x n_p), or None when it is constant."""
         return self.timeline.schedule()
+
+
+MISSION_STREAM = 0x3155_1011  # the extra entropy word of a run's mission draws
+
+
+@dataclass(frozen=True)
+class Mission:
+    """Where the runs fly: throttle "reference", "random" or a `ThrottleProfile` (e.g. from a CSV);
+    speed "reference" (the motor ramp) or "random" (fuelsim.model.missions). Random profiles are
+    drawn per run from a generator of their own, seeded by the run seed."""
+
+    throttle: object = "reference"
+    speed: str = "reference"
+
+    def __post_init__(self):
+        if not (self.throttle in ("reference", "random") or isinstance(self.throttle, inp.ThrottleProfile)):
+            raise ParameterError(f"throttle {self.throttle!r} is not reference, random or a throttle profile")
+        if self.speed not in ("reference", "random"):
+            raise ParameterError(f"speed {self.speed!r} is not reference or random")
+
+    def profiles(self, seed: np.uint64, parameters: Mapping[str, float]):
+        rng = np.random.default_rng([int(seed), MISSION_STREAM])
+        if isinstance(self.throttle, inp.ThrottleProfile):
+            throttle = self.throttle
+        else:
+            throttle = random_throttle(rng) if self.throttle == "random" else inp.REFERENCE_THROTTLE
+        return throttle, random_speed(rng, parameters) if self.speed == "random" else None
 
 
 def recorded_parameter_names(fault: Fault, fixed: Mapping[str, float]) -> tuple[str, ...]:
@@ -86,6 +116,7 @@ def plan_run(
     sensors: SensorModel | None = None,
     profile: Profile = FROM_START,
     extra: tuple[FaultSpec, ...] = (),
+    mission: Mission | None = None,
 ) -> RunPlan:
     """The plan of run `index`: healthy for the first `healthy_runs` runs, `fault` after them, acting
     with `profile` (default: from the start, as in the paper); the `extra` faults act in every run."""
@@ -105,15 +136,18 @@ def plan_run(
     parameters = parameter_set(active)
     timed = active.id != HEALTHY.id and not profile.from_start
     healthy = parameter_set(HEALTHY) if timed else None
-    return RunPlan(index, seed, active, parameters, noise, sensors, profile, healthy, tuple(extra))
+    throttle, speed = (inp.REFERENCE_THROTTLE, None) if mission is None else mission.profiles(seed, parameters)
+    return RunPlan(index, seed, active, parameters, noise, sensors, profile, healthy, tuple(extra), throttle, speed)
 
 
-def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile = inp.REFERENCE_THROTTLE) -> inp.InputTrajectory:
-    """The run's input signals; the noise continues the run's generator after the parameter draws."""
+def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile | None = None) -> inp.InputTrajectory:
+    """The run's input signals (its mission's throttle unless `throttle` is given); the noise
+    continues the run's generator after the parameter draws."""
     rng = np.random.default_rng(int(plan.seed))
     rng.standard_normal(NORMALS_PER_RUN)
     timeline = plan.timeline
-    inputs = inp.build_inputs(timeline.input_parameters(), inp.standard_noise(plan.noise, rng), throttle)
+    noise = inp.standard_noise(plan.noise, rng)
+    inputs = inp.build_inputs(timeline.input_parameters(), noise, throttle or plan.throttle, plan.speed)
     factor = timeline.speed_factor()
     if factor is None:
         return inputs

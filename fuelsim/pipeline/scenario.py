@@ -253,8 +253,8 @@ def parse_scenario(text: str, source: str = "scenario", base: Path | None = None
         sensor_noise = str(base / sensor_noise)
     for key, default in (("throttle", "reference"), ("speed", "reference")):
         if data.get(key, default) != default:
-            raise _fail(f"{source}: {key}", f"{data[key]!r}: only the reference profile is available yet (missions "
-                                             "with random or file profiles are to come)")  # fmt: skip
+            reason = "datasets of missions other than the reference need per-run phase labels (schema v2, to come)"
+            raise _fail(f"{source}: {key}", f"{data[key]!r}: {reason}; only 'reference' runs yet")
     if "duration" in data and _number(f"{source}: duration", data["duration"], 0.005, 1e5) != DURATION_S:
         raise _fail(f"{source}: duration", f"{data['duration']!r} s: only {DURATION_S:g} s runs are available yet")
     faults = data.get("faults", [])

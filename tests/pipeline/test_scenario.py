@@ -90,7 +90,7 @@ def test_the_shipped_scenarios_parse():
         ('runs = "10"', r"runs: must be a whole number, got str '10'"),
         ("runs = 5\nhealthy_runs = 6", r"healthy_runs: 6 is out of range \[0, 5\]"),
         ('noise = "loud"', r"noise: 'loud' is not one of: independent, legacy, off"),
-        ('throttle = "random"', r"throttle: 'random': only the reference profile is available yet"),
+        ('throttle = "random"', r"throttle: 'random': datasets of missions other than the reference need"),
         ("duration = 600", r"duration: 600 s: only 30 s runs"),
         ("faults = 3", r"faults: must be an array of tables"),
         ('[[faults]]\npreset = "pump_leak"', r"faults\[0\].preset: 'pump_leak' is not a preset; presets: white_noise"),
