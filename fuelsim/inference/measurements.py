@@ -96,6 +96,8 @@ class Measurement:
                 raise ParameterError(f"unknown signal {name!r}; known: {', '.join(self.signal_names)}")
             if name in INPUT_SIGNALS:
                 raise ParameterError(f"signal {name} is an input (rebuilt from the log), not fitted")
+            if name in self.dropped_signals():
+                raise ParameterError(f"signal {name} is logged as exactly 0 throughout (a dropped sensor); not fitted")
         if not names:
             raise ParameterError("--signals must name at least one signal")
         return tuple(dict.fromkeys(names))

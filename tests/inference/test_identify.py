@@ -204,6 +204,13 @@ def test_cli_identify_bad_input_is_one_line_exit_2(dataset, args, message):
     assert "Traceback" not in result.output and len(result.stderr.strip().splitlines()) == 1
 
 
+def test_a_dropped_signal_is_not_fitted(solver):
+    _, measurement = _logged(solver, fault="sensor_drop_p_fmu")
+    assert "p_FMU" not in measurement.fitted_signals()
+    with pytest.raises(ParameterError, match="p_FMU is logged as exactly 0 throughout"):
+        identify(measurement, solver, ["pump_eta_vol"], signals=["p_FMU"])
+
+
 def test_cli_identify_refuses_a_file_that_is_no_dataset(tmp_path):
     (tmp_path / "x.csv").write_text("a,b\n1,2\n")
     result = runner.invoke(app, ["identify", str(tmp_path / "x.csv")])
