@@ -274,7 +274,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     if path.stat().st_size > MAX_SCENARIO_BYTES:
         raise ScenarioError(f"{path}: larger than {MAX_SCENARIO_BYTES >> 20} MB; not a scenario file")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) is not TOML
     except UnicodeDecodeError:
         raise ScenarioError(f"{path}: not UTF-8 text; not a scenario file") from None
     return parse_scenario(text, str(path), path.parent)

@@ -143,6 +143,13 @@ def test_every_scenario_error_names_the_key_exit_2_nothing_written(tmp_path, tex
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
 
 
+def test_a_scenario_saved_with_a_byte_order_mark_is_read(tmp_path):
+    scenario = tmp_path / "s.toml"
+    scenario.write_bytes(b"\xef\xbb\xbfruns = 1\n")
+    result = runner.invoke(app, ["run", "--scenario", str(scenario), "--out", str(tmp_path / "x.h5")])
+    assert result.exit_code == 0, result.output
+
+
 def test_a_scenario_that_is_no_text_file_is_refused(tmp_path):
     binary = tmp_path / "s.toml"
     binary.write_bytes(b"\xff\xfe\x00runs = 1")
