@@ -1,0 +1,185 @@
+"""Baseline detectors and discretisers on windows of runs (docs/evaluation.md, baselines).
+
+Every baseline works on per-window features: for each signal the mean, standard deviation, standard
+deviation of the first differences, minimum and maximum over the window (`window_features`),
+standardised with a scaler fitted on the training windows only. A detector is fitted on healthy
+training windows and scores windows (higher = more anomalous):
+
+- `PCAResidual` (SPE): squared distance to the principal subspace that keeps `variance` of the
+  training variance;
+- `HotellingT2`: T^2 in that subspace;
+- `PhaseMahalanobis`: Mahalanobis distance to the training windows of the same operating phase
+  (the window's last UID label), with a ridge of `ridge` times the mean variance;
+- `IsolationForestDetector`: scikit-learn's Isolation Forest, seeded.
+
+Discretisers (`kmeans_clusters`, `gmm_clusters`) give each window a cluster at the SOM-VAE's map
+sizes (9, 36, 144), to score with `purity`, `nmi` and `ari`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fuelsim.errors import ParameterError
+
+FEATURES = ("mean", "std", "diff_std", "min", "max")
+SOM_SIZES = (9, 36, 144)
+
+
+def window_features(windows: np.ndarray) -> np.ndarray:
+    """(n_windows, length, n_signals) -> (n_windows, 5 n_signals): mean, std, std of first
+    differences, min, max of each signal (feature-major: all means, then all stds, ...)."""
+    windows = np.asarray(windows, dtype=float)
+    if windows.ndim != 3 or windows.shape[1] < 2:
+        raise ParameterError(f"windows must be (n_windows, length >= 2, n_signals), got {windows.shape}")
+    diffs = np.diff(windows, axis=1)
+    return np.concatenate(
+        [windows.mean(axis=1), windows.std(axis=1), diffs.std(axis=1), windows.min(axis=1), windows.max(axis=1)],
+        axis=1,
+    )
+
+
+@dataclass
+class Scaler:
+    """Standardisation fitted on training features (a constant feature is left unscaled)."""
+
+    mean: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    scale: np.ndarray = field(default_factory=lambda: np.ones(0))
+
+    def fit(self, x: np.ndarray) -> Scaler:
+        self.mean = x.mean(axis=0)
+        std = x.std(axis=0)
+        self.scale = np.where(std > 0, std, 1.0)
+        return self
+
+    def transform(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.mean) / self.scale
+
+
+class _Subspace:
+    """The principal subspace of standardised training features that keeps `variance` of their variance."""
+
+    def __init__(self, variance: float = 0.99):
+        if not 0 < variance <= 1:
+            raise ParameterError(f"variance={variance!r} is out of range (0, 1]")
+        self.variance = variance
+
+    def fit(self, windows: np.ndarray, phases=None):
+        x = window_features(windows)
+        self.scaler = Scaler().fit(x)
+        z = self.scaler.transform(x)
+        _, s, vt = np.linalg.svd(z - z.mean(axis=0), full_matrices=False)
+        explained = s**2 / max((s**2).sum(), 1e-300)
+        k = int(np.searchsorted(np.cumsum(explained), self.variance - 1e-12) + 1)
+        self.components = vt[: min(k, len(s))]
+        self.center = z.mean(axis=0)
+        self.latent_var = np.maximum(s[: len(self.components)] ** 2 / max(len(z) - 1, 1), 1e-12)
+        return self
+
+    def _project(self, windows):
+        z = self.scaler.transform(window_features(windows)) - self.center
+        return z, z @ self.components.T
+
+
+class PCAResidual(_Subspace):
+    """Squared prediction error (SPE, Q statistic) off the principal subspace."""
+
+    name = "pca_spe"
+
+    def score(self, windows, phases=None) -> np.ndarray:
+        z, t = self._project(windows)
+        return ((z - t @ self.components) ** 2).sum(axis=1)
+
+
+class HotellingT2(_Subspace):
+    """Hotelling's T^2 inside the principal subspace."""
+
+    name = "hotelling_t2"
+
+    def score(self, windows, phases=None) -> np.ndarray:
+        _, t = self._project(windows)
+        return (t**2 / self.latent_var).sum(axis=1)
+
+
+class PhaseMahalanobis:
+    """Mahalanobis distance to the training windows of the same phase (ridge-regularised)."""
+
+    name = "phase_mahalanobis"
+
+    def __init__(self, ridge: float = 1e-3):
+        self.ridge = ridge
+
+    def fit(self, windows, phases):
+        x = window_features(windows)
+        self.scaler = Scaler().fit(x)
+        z = self.scaler.transform(x)
+        phases = np.asarray(phases)
+        self.stats = {}
+        for phase in np.unique(phases):
+            rows = z[phases == phase]
+            mean = rows.mean(axis=0)
+            cov = np.cov(rows, rowvar=False) if len(rows) > 1 else np.zeros((z.shape[1], z.shape[1]))
+            cov = np.atleast_2d(cov) + self.ridge * max(float(np.trace(np.atleast_2d(cov))) / z.shape[1], 1.0) * np.eye(
+                z.shape[1]
+            )
+            self.stats[phase] = (mean, np.linalg.inv(cov))
+        return self
+
+    def score(self, windows, phases) -> np.ndarray:
+        z = self.scaler.transform(window_features(windows))
+        phases = np.asarray(phases)
+        unknown = set(np.unique(phases)) - set(self.stats)
+        if unknown:
+            raise ParameterError(f"phase {str(sorted(unknown)[0])!r} has no training windows")
+        out = np.empty(len(z))
+        for phase, (mean, precision) in self.stats.items():
+            rows = phases == phase
+            d = z[rows] - mean
+            out[rows] = np.sqrt(np.einsum("ij,jk,ik->i", d, precision, d))
+        return out
+
+
+class IsolationForestDetector:
+    """scikit-learn's Isolation Forest on the standardised features (score: minus its sample score)."""
+
+    name = "isolation_forest"
+
+    def __init__(self, seed: int = 0, n_estimators: int = 200):
+        self.seed, self.n_estimators = seed, n_estimators
+
+    def fit(self, windows, phases=None):
+        from sklearn.ensemble import IsolationForest
+
+        x = window_features(windows)
+        self.scaler = Scaler().fit(x)
+        self.forest = IsolationForest(n_estimators=self.n_estimators, random_state=self.seed)
+        self.forest.fit(self.scaler.transform(x))
+        return self
+
+    def score(self, windows, phases=None) -> np.ndarray:
+        return -self.forest.score_samples(self.scaler.transform(window_features(windows)))
+
+
+DETECTORS = {d.name: d for d in (PCAResidual, HotellingT2, PhaseMahalanobis, IsolationForestDetector)}
+
+
+def _features_for_clusters(windows):
+    x = window_features(windows)
+    return Scaler().fit(x).transform(x)
+
+
+def kmeans_clusters(windows, k: int, seed: int = 0) -> np.ndarray:
+    """k-means clusters of the standardised window features (k-means++ start, 10 restarts)."""
+    from sklearn.cluster import KMeans
+
+    return KMeans(n_clusters=k, n_init=10, random_state=seed).fit_predict(_features_for_clusters(windows))
+
+
+def gmm_clusters(windows, k: int, seed: int = 0) -> np.ndarray:
+    """Gaussian-mixture clusters (diagonal covariances) of the standardised window features."""
+    from sklearn.mixture import GaussianMixture
+
+    model = GaussianMixture(n_components=k, covariance_type="diag", random_state=seed, reg_covar=1e-4)
+    return model.fit_predict(_features_for_clusters(windows))
