@@ -1,0 +1,64 @@
+"""`fuelsim evaluate`: score the baseline detectors on a suite with the benchmark's protocol."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fuelsim.cli.app import app, cli_errors, err
+
+
+def _finite(value):
+    """The report with NaN as null, so that the JSON is standard."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and value != value:
+        return None
+    return value
+
+
+@app.command()
+@cli_errors
+def evaluate(
+    data: Annotated[
+        Path, typer.Option("--data", help="A suite folder (fuelsim suite --out): healthy.h5 and fault files.")
+    ],
+    detector: Annotated[
+        str, typer.Option(help="pca_spe, hotelling_t2, phase_mahalanobis, isolation_forest or all.")
+    ] = "all",
+    seeds: Annotated[int, typer.Option(help="Seeds of the split and the detectors (mean and spread over them).")] = 3,
+    window: Annotated[int, typer.Option(help="Window length in samples (200 = 1 s).")] = 200,
+    stride: Annotated[int, typer.Option(help="Samples between windows.")] = 50,
+    alpha: Annotated[
+        float, typer.Option(help="Threshold: the (1 - alpha) quantile of healthy validation scores.")
+    ] = 0.01,
+    out: Annotated[Path | None, typer.Option(help="Write the report as Markdown to this file.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+) -> None:
+    """Detectors on a suite: recorded splits, thresholds from healthy validation runs only, balanced
+    tests, Composite F1 next to the all-positive and random baselines and the paper's numbers
+    (docs/evaluation.md)."""
+    from fuelsim.checks import check_int
+    from fuelsim.evaluation.baselines import DETECTORS
+    from fuelsim.evaluation.protocol import Settings, evaluate_suite, markdown
+    from fuelsim.files import atomic_output, output_path
+
+    check_int("--seeds", seeds, 1, 100)
+    settings = Settings(window=window, stride=stride, alpha=alpha, seeds=tuple(range(seeds)))
+    names = list(DETECTORS) if detector == "all" else [detector]
+    reports = [evaluate_suite(data, name, settings, progress=lambda text: err.log(text) if err.is_terminal else None)
+               for name in names]  # fmt: skip
+    text = "\n".join(markdown(r) for r in reports)
+    if out is not None:
+        target = output_path(out)
+        with atomic_output(target) as tmp:
+            Path(tmp).write_text(text, encoding="utf-8")
+    if as_json:
+        typer.echo(json.dumps({"reports": _finite(reports)}, indent=1))
+    else:
+        typer.echo(text)

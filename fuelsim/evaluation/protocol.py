@@ -1,0 +1,233 @@
+"""The evaluation protocol: recorded splits, honest thresholds, balanced tests (docs/evaluation.md).
+
+For a suite folder (`fuelsim suite`: healthy.h5 and one file per fault) and a detector:
+
+1. The healthy dataset's runs are split by a seeded permutation into train (60 %), validation
+   (20 %) and test (20 %); each fault dataset contributes its faulty runs (after its healthy head).
+   The run ids are recorded in the report.
+2. The detector is fitted on windows of the training runs (the scaler inside it too).
+3. Every run is scored per sample: a window's score belongs to its last sample and holds until the
+   next window ends; the first `window - 1` samples of a run have no window and are not scored.
+4. The threshold is the (1 - alpha) quantile of the validation runs' sample scores: chosen on
+   healthy data only, never on the test.
+5. Per fault, a balanced test: the healthy test runs and as many of the fault's runs (the first of a
+   seeded permutation, recorded). Labels: every scored sample of a faulty run is positive (the
+   paper's faults act from t = 0), of a healthy run negative.
+6. Reported per fault: Composite F1 with precision and recall, the same for the all-positive
+   detector and for a random one (flags at the detector's own test flag rate, seeded), run-level
+   AUROC (run score: its largest sample score), TPR at a 1 % run false-alarm rate, and the mean
+   detection delay of the detected runs; mean and spread over `seeds`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from fuelsim.errors import ParameterError
+from fuelsim.evaluation import metrics as m
+
+SPLIT = (0.6, 0.2, 0.2)
+RUN_FALSE_ALARM_RATE = 0.01
+
+
+def paper_tables() -> dict:
+    """The paper's published detection and purity tables (transcribed, source named in the file)."""
+    return json.loads(resources.files("fuelsim.evaluation").joinpath("data/paper_tables.json").read_text())
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The protocol's knobs: window and stride in samples, the validation quantile's alpha, seeds."""
+
+    window: int = 200
+    stride: int = 50
+    alpha: float = 0.01
+    seeds: tuple[int, ...] = (0, 1, 2)
+    max_test_runs: int | None = None  # cap on the healthy test runs (and so on each balanced test)
+
+    def __post_init__(self):
+        from fuelsim.checks import check_int, check_number
+
+        check_int("--window", self.window, 2, 6000)
+        check_int("--stride", self.stride, 1, self.window)
+        check_number("--alpha", self.alpha, 1e-6, 0.5)
+        if len(self.seeds) < 1:
+            raise ParameterError("at least one seed is needed (the protocol asks for 3)")
+
+
+@dataclass
+class Scored:
+    """Per-sample scores (runs x samples, NaN where not scored), run labels and phase labels."""
+
+    scores: np.ndarray
+    faulty: np.ndarray
+
+
+def _windows_of(ds, runs, settings: Settings):
+    x, labels = ds.windows(settings.window, settings.stride, runs=runs)
+    phases = np.char.add(np.char.add(labels["uid1"].astype(str), "/"), labels["uid2"].astype(str))
+    return x, labels, phases
+
+
+def _sample_scores(ds, runs, detector, settings: Settings) -> np.ndarray:
+    """(len(runs), n_samples) scores, each window's on its last sample held until the next one."""
+    out = np.full((len(runs), ds.n_samples), np.nan)
+    if not len(runs):
+        return out
+    x, labels, phases = _windows_of(ds, runs, settings)
+    scores = detector.score(x, phases)
+    ends = labels["start"] + settings.window - 1
+    for i, run in enumerate(runs):
+        rows = labels["run"] == run
+        e, s = ends[rows], scores[rows]
+        for j, end in enumerate(e):
+            stop = e[j + 1] if j + 1 < len(e) else ds.n_samples
+            out[i, end:stop] = s[j]
+    return out
+
+
+@dataclass
+class FaultResult:
+    fault: str
+    healthy_runs: list[int]
+    faulty_runs: list[int]
+    values: dict[str, float] = field(default_factory=dict)
+
+
+def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s) -> dict[str, float]:
+    scores = np.vstack([healthy_scores, faulty_scores])
+    scored = ~np.isnan(scores)
+    labels = np.zeros_like(scored)
+    labels[len(healthy_scores) :] = True
+    labels &= scored
+    flags = (np.nan_to_num(scores, nan=-np.inf) > threshold) & scored
+    columns = scored.all(axis=0)  # the samples every run scores (all but the first window - 1)
+    lab, fl = labels[:, columns], flags[:, columns]
+    cf = m.composite_f1(lab, fl)
+    allpos = m.composite_f1(lab, np.ones_like(lab))
+    rate = float(fl.mean())
+    rand = m.composite_f1(lab, rng.random(lab.shape) < rate)
+    run_labels = np.r_[np.zeros(len(healthy_scores), bool), np.ones(len(faulty_scores), bool)]
+    run_scores = np.nanmax(scores, axis=1)
+    delays = m.detection_delay(fl[len(healthy_scores) :], np.zeros(len(faulty_scores), dtype=int), sample_time_s)
+    return {
+        "composite_f1": cf.f1,
+        "precision": cf.precision,
+        "recall": cf.recall,
+        "all_positive_f1": allpos.f1,
+        "random_f1": rand.f1,
+        "auroc": m.auroc(run_labels, run_scores),
+        "tpr_at_1pct_far": m.tpr_at_far(run_labels, run_scores, RUN_FALSE_ALARM_RATE),
+        "detection_delay_s": float(np.nanmean(delays)) if np.isfinite(delays).any() else math.nan,
+    }
+
+
+def evaluate_suite(
+    folder: str | os.PathLike,
+    detector_name: str,
+    settings: Settings = Settings(),
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """The report of one detector on a suite folder (module docstring), as a JSON-ready dict."""
+    import fuelsim
+    from fuelsim.evaluation.baselines import DETECTORS
+    from fuelsim.faults.catalogue import FAULTS
+
+    if detector_name not in DETECTORS:
+        raise ParameterError(f"detector {detector_name!r} is not one of: {', '.join(DETECTORS)}")
+    folder = Path(folder)
+    if not (folder / "healthy.h5").is_file():
+        raise ParameterError(f"{folder}: no healthy.h5 (a suite folder, as `fuelsim suite --out` writes)")
+    faults = [f.name for f in FAULTS[1:] if (folder / f"{f.name}.h5").is_file()]
+    if not faults:
+        raise ParameterError(f"{folder}: no fault dataset beside healthy.h5")
+    per_seed: dict[str, list[dict]] = {f: [] for f in faults}
+    splits = {}
+    with fuelsim.load(folder / "healthy.h5") as healthy:
+        n = healthy.n_runs
+        if n < 5:
+            raise ParameterError(f"{folder / 'healthy.h5'} has {n} runs; the split needs at least 5")
+        for seed in settings.seeds:
+            order = np.random.default_rng(seed).permutation(n)
+            n_train, n_val = int(round(SPLIT[0] * n)), int(round(SPLIT[1] * n))
+            train, val, test = order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :]
+            if settings.max_test_runs is not None:
+                test = test[: settings.max_test_runs]
+            splits[seed] = {
+                key: sorted(runs.tolist()) for key, runs in (("train", train), ("validation", val), ("test", test))
+            }
+            if progress:
+                progress(f"seed {seed}: fitting {detector_name} on {len(train)} healthy runs")
+            x, _, phases = _windows_of(healthy, np.sort(train), settings)
+            cls = DETECTORS[detector_name]
+            detector = cls(seed=seed) if detector_name == "isolation_forest" else cls()
+            detector.fit(x, phases)
+            val_scores = _sample_scores(healthy, np.sort(val), detector, settings)
+            threshold = float(np.nanquantile(val_scores, 1 - settings.alpha))
+            test_scores = _sample_scores(healthy, np.sort(test), detector, settings)
+            rng = np.random.default_rng([seed, 0xE7A1])
+            for fault in faults:
+                with fuelsim.load(folder / f"{fault}.h5") as ds:
+                    head = int(ds.attrs["healthy_runs"])
+                    faulty = head + np.random.default_rng([seed, 1]).permutation(ds.n_runs - head)[: len(test)]
+                    faulty = np.sort(faulty)
+                    scores = _sample_scores(ds, faulty, detector, settings)
+                    values = _score_fault(test_scores, scores, threshold, rng, 1.0 / ds.attrs["sample_rate_hz"])
+                    values["threshold"] = threshold
+                    per_seed[fault].append({"seed": seed, "faulty_runs": faulty.tolist(), **values})
+                if progress:
+                    progress(f"seed {seed}: {fault} scored")
+    paper = paper_tables()
+    rows = {}
+    for fault, results in per_seed.items():
+        keys = [k for k in results[0] if k not in ("seed", "faulty_runs")]
+        rows[fault] = {
+            **{k: float(np.mean([r[k] for r in results])) for k in keys},
+            **{f"{k}_std": float(np.std([r[k] for r in results])) for k in keys},
+            "paper": paper["detection"].get(fault),
+            "runs": results,
+        }
+    return {
+        "detector": detector_name,
+        "settings": {"window": settings.window, "stride": settings.stride, "alpha": settings.alpha,
+                     "seeds": list(settings.seeds), "split": list(SPLIT)},
+        "healthy_splits": splits,
+        "faults": rows,
+        "paper_source": paper["source"],
+    }  # fmt: skip
+
+
+def markdown(report: dict) -> str:
+    """The report as a Markdown table, the paper's numbers beside the measured ones."""
+    lines = [
+        f"# {report['detector']}: window {report['settings']['window']}, stride {report['settings']['stride']}, "
+        f"alpha {report['settings']['alpha']}, seeds {report['settings']['seeds']}",
+        "",
+        "| fault | paper detected | paper CF1 | CF1 | precision | recall | all-positive CF1 | random CF1 | "
+        "run AUROC | TPR @ 1 % FAR | delay s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def cell(row: dict, key: str) -> str:
+        value, spread = row[key], row[f"{key}_std"]
+        return "-" if math.isnan(value) else f"{value:.3f} ± {spread:.3f}"
+
+    for fault, row in report["faults"].items():
+        paper = row["paper"] or {}
+
+        lines.append(
+            f"| {fault} | {'yes' if paper.get('detected') else 'no'} | {paper.get('composite_f1', float('nan')):.3f} | "
+            + " | ".join(cell(row, k) for k in ("composite_f1", "precision", "recall", "all_positive_f1", "random_f1",
+                                            "auroc", "tpr_at_1pct_far", "detection_delay_s"))
+            + " |"
+        )  # fmt: skip
+    lines += ["", f"Paper: {report['paper_source']}.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,61 @@
+"""The evaluation protocol end to end on a small suite: recorded splits, honest thresholds, balanced tests."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fuelsim.cli import app
+from fuelsim.evaluation.protocol import Settings, evaluate_suite, paper_tables
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("suite")
+    result = runner.invoke(app, ["suite", "--out", str(folder), "--runs", "15", "--jobs", "2"])
+    assert result.exit_code == 0, result.output
+    return folder
+
+
+def test_the_papers_tables_are_transcribed_with_their_source():
+    tables = paper_tables()
+    assert "tab:anomaly_detection_results" in tables["source"]
+    assert tables["detection"]["bypass_orifice"] == {"detected": False, "composite_f1": 0.533}
+    assert len(tables["detection"]) == 9 and len(tables["purity"]) == 5
+
+
+def test_a_report_end_to_end(suite):
+    report = evaluate_suite(suite, "pca_spe", Settings(seeds=(0, 1)))
+    for split in report["healthy_splits"].values():
+        parts = [set(split[k]) for k in ("train", "validation", "test")]
+        assert not (parts[0] & parts[1] or parts[0] & parts[2] or parts[1] & parts[2])
+        assert sum(len(p) for p in parts) == 15
+    for row in report["faults"].values():
+        for run in row["runs"]:
+            assert len(run["faulty_runs"]) == len(report["healthy_splits"][run["seed"]]["test"])  # balanced
+        assert row["all_positive_f1"] == pytest.approx(2 * 0.5 / 1.5)  # half the test is faulty
+        assert 0 <= row["auroc"] <= 1 and row["paper"] is not None
+    # the leak through the relief valve shows in Flow_PRV from the first scored sample
+    assert report["faults"]["prv_leakage"]["auroc"] == 1.0
+    assert report["faults"]["prv_leakage"]["detection_delay_s"] == 0.0
+
+
+def test_cli_evaluate(suite, tmp_path):
+    out = tmp_path / "report.md"
+    result = runner.invoke(app, ["evaluate", "--data", str(suite), "--detector", "hotelling_t2", "--seeds", "1",
+                                 "--out", str(out), "--json"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    reports = json.loads(result.stdout)["reports"]
+    assert reports[0]["detector"] == "hotelling_t2" and set(reports[0]["faults"]) >= {"white_noise", "bypass_orifice"}
+    text = out.read_text()
+    assert text.startswith("# hotelling_t2") and "| bypass_orifice | no | 0.533 |" in text
+    bad = runner.invoke(app, ["evaluate", "--data", str(suite), "--detector", "lstm"])
+    assert bad.exit_code == 2 and "detector 'lstm' is not one of" in bad.stderr
+    empty = runner.invoke(app, ["evaluate", "--data", str(tmp_path)])
+    assert empty.exit_code == 2 and "no healthy.h5" in empty.stderr
+    assert np.isfinite(reports[0]["faults"]["fmu_orifice"]["auroc"])
