@@ -39,21 +39,28 @@ def evaluate(
     ] = 0.01,
     out: Annotated[Path | None, typer.Option(help="Write the report as Markdown to this file.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    discretize: Annotated[
+        bool, typer.Option("--discretize", help="Score k-means and Gaussian-mixture states against the phases instead.")
+    ] = False,
 ) -> None:
     """Detectors on a suite: recorded splits, thresholds from healthy validation runs only, balanced
     tests, Composite F1 next to the all-positive and random baselines and the paper's numbers
     (docs/evaluation.md)."""
     from fuelsim.checks import check_int
     from fuelsim.evaluation.baselines import DETECTORS
-    from fuelsim.evaluation.protocol import Settings, evaluate_suite, markdown
+    from fuelsim.evaluation.protocol import Settings, discretize_markdown, discretize_suite, evaluate_suite, markdown
     from fuelsim.files import atomic_output, output_path
 
     check_int("--seeds", seeds, 1, 100)
     settings = Settings(window=window, stride=stride, alpha=alpha, seeds=tuple(range(seeds)))
-    names = list(DETECTORS) if detector == "all" else [detector]
-    reports = [evaluate_suite(data, name, settings, progress=lambda text: err.log(text) if err.is_terminal else None)
-               for name in names]  # fmt: skip
-    text = "\n".join(markdown(r) for r in reports)
+    if discretize:
+        reports = [discretize_suite(data, settings)]
+        text = discretize_markdown(reports[0])
+    else:
+        names = list(DETECTORS) if detector == "all" else [detector]
+        reports = [evaluate_suite(data, name, settings, progress=lambda t: err.log(t) if err.is_terminal else None)
+                   for name in names]  # fmt: skip
+        text = "\n".join(markdown(r) for r in reports)
     if out is not None:
         target = output_path(out)
         with atomic_output(target) as tmp:

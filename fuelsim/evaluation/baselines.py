@@ -165,21 +165,52 @@ class IsolationForestDetector:
 DETECTORS = {d.name: d for d in (PCAResidual, HotellingT2, PhaseMahalanobis, IsolationForestDetector)}
 
 
-def _features_for_clusters(windows):
-    x = window_features(windows)
-    return Scaler().fit(x).transform(x)
+class _Discretiser:
+    """Clusters of standardised window features: fitted on training windows, assigned to others."""
+
+    def __init__(self, k: int, seed: int = 0):
+        self.k, self.seed = k, seed
+
+    def fit(self, windows) -> _Discretiser:
+        x = window_features(windows)
+        self.scaler = Scaler().fit(x)
+        self.model = self._model().fit(self.scaler.transform(x))
+        return self
+
+    def predict(self, windows) -> np.ndarray:
+        return self.model.predict(self.scaler.transform(window_features(windows)))
+
+
+class KMeansDiscretiser(_Discretiser):
+    """k-means (k-means++ start, 10 restarts)."""
+
+    name = "kmeans"
+
+    def _model(self):
+        from sklearn.cluster import KMeans
+
+        return KMeans(n_clusters=self.k, n_init=10, random_state=self.seed)
+
+
+class GMMDiscretiser(_Discretiser):
+    """A Gaussian mixture with diagonal covariances."""
+
+    name = "gmm"
+
+    def _model(self):
+        from sklearn.mixture import GaussianMixture
+
+        return GaussianMixture(n_components=self.k, covariance_type="diag", random_state=self.seed, reg_covar=1e-4)
+
+
+DISCRETISERS = {d.name: d for d in (KMeansDiscretiser, GMMDiscretiser)}
 
 
 def kmeans_clusters(windows, k: int, seed: int = 0) -> np.ndarray:
-    """k-means clusters of the standardised window features (k-means++ start, 10 restarts)."""
-    from sklearn.cluster import KMeans
-
-    return KMeans(n_clusters=k, n_init=10, random_state=seed).fit_predict(_features_for_clusters(windows))
+    """k-means clusters of the windows themselves (fitted on them)."""
+    return KMeansDiscretiser(k, seed).fit(windows).predict(windows)
 
 
 def gmm_clusters(windows, k: int, seed: int = 0) -> np.ndarray:
-    """Gaussian-mixture clusters (diagonal covariances) of the standardised window features."""
-    from sklearn.mixture import GaussianMixture
-
-    model = GaussianMixture(n_components=k, covariance_type="diag", random_state=seed, reg_covar=1e-4)
-    return model.fit_predict(_features_for_clusters(windows))
+    """Gaussian-mixture clusters of the windows themselves (fitted on them)."""
+    return GMMDiscretiser(k, seed).fit(windows).predict(windows)

@@ -231,3 +231,66 @@ def markdown(report: dict) -> str:
         )  # fmt: skip
     lines += ["", f"Paper: {report['paper_source']}.", ""]
     return "\n".join(lines)
+
+
+SEQUENCE_LENGTHS = (20, 50, 100)
+
+
+def discretize_suite(folder: str | os.PathLike, settings: Settings = Settings(), max_runs: int | None = None) -> dict:
+    """Purity, NMI and ARI of k-means and Gaussian-mixture states of the healthy dataset's windows
+    against the combined phase labels (UID1 and UID2 of a window's last sample, as the paper's
+    ground truth), at the SOM-VAE's map sizes and sequence lengths: fitted on the training runs,
+    scored on the test runs, mean and spread over the seeds, the paper's purity beside them."""
+    import fuelsim
+    from fuelsim.evaluation.baselines import DISCRETISERS, SOM_SIZES
+
+    folder = Path(folder)
+    if not (folder / "healthy.h5").is_file():
+        raise ParameterError(f"{folder}: no healthy.h5 (a suite folder, as `fuelsim suite --out` writes)")
+    paper = {(row["map"][0] * row["map"][1], row["sequence_length"]): row["purity"] for row in paper_tables()["purity"]}
+    results: dict[tuple, list[dict]] = {}
+    with fuelsim.load(folder / "healthy.h5") as ds:
+        n = ds.n_runs if max_runs is None else min(ds.n_runs, max_runs)
+        if n < 5:
+            raise ParameterError(f"{folder / 'healthy.h5'} has {n} runs; the split needs at least 5")
+        for seed in settings.seeds:
+            order = np.random.default_rng(seed).permutation(n)
+            n_train = int(round(SPLIT[0] * n))
+            train, test = np.sort(order[:n_train]), np.sort(order[n_train + int(round(SPLIT[1] * n)) :])
+            for length in SEQUENCE_LENGTHS:
+                x_train, _ = ds.windows(length, length, runs=train)
+                x_test, labels = ds.windows(length, length, runs=test)
+                truth = np.char.add(np.char.add(labels["uid1"].astype(str), "/"), labels["uid2"].astype(str))
+                for k in SOM_SIZES:
+                    for name, cls in DISCRETISERS.items():
+                        states = cls(k, seed).fit(x_train).predict(x_test)
+                        results.setdefault((name, k, length), []).append(
+                            {
+                                "purity": m.purity(truth, states),
+                                "nmi": m.nmi(truth, states),
+                                "ari": m.ari(truth, states),
+                            }
+                        )
+    rows = []
+    for (name, k, length), values in results.items():
+        row = {"method": name, "states": k, "sequence_length": length, "paper_purity": paper.get((k, length))}
+        for key in ("purity", "nmi", "ari"):
+            row[key] = float(np.mean([v[key] for v in values]))
+            row[f"{key}_std"] = float(np.std([v[key] for v in values]))
+        rows.append(row)
+    return {"seeds": list(settings.seeds), "rows": rows, "paper_source": paper_tables()["source"]}
+
+
+def discretize_markdown(report: dict) -> str:
+    lines = [
+        f"# discretisation (seeds {report['seeds']}): states vs the combined UID1/UID2 phases of the healthy test runs",
+        "",
+        "| method | states | sequence length | paper purity (SOM-VAE) | purity | NMI | ARI |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in report["rows"]:
+        paper = "-" if row["paper_purity"] is None else f"{row['paper_purity']:.4f}"
+        cells = " | ".join(f"{row[k]:.3f} ± {row[k + '_std']:.3f}" for k in ("purity", "nmi", "ari"))
+        lines.append(f"| {row['method']} | {row['states']} | {row['sequence_length']} | {paper} | {cells} |")
+    lines += ["", f"Paper: {report['paper_source']}.", ""]
+    return "\n".join(lines)

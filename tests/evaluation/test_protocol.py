@@ -59,3 +59,16 @@ def test_cli_evaluate(suite, tmp_path):
     empty = runner.invoke(app, ["evaluate", "--data", str(tmp_path)])
     assert empty.exit_code == 2 and "no healthy.h5" in empty.stderr
     assert np.isfinite(reports[0]["faults"]["fmu_orifice"]["auroc"])
+
+
+def test_discretisation_against_the_phases(suite):
+    from fuelsim.evaluation.protocol import discretize_suite
+
+    report = discretize_suite(suite, Settings(seeds=(0,)))
+    rows = {(r["method"], r["states"], r["sequence_length"]): r for r in report["rows"]}
+    assert len(rows) == 2 * 3 * 3
+    assert rows[("kmeans", 9, 20)]["paper_purity"] == 0.7988 and rows[("gmm", 36, 50)]["paper_purity"] is None
+    assert all(0 < r["purity"] <= 1 and -1 <= r["ari"] <= 1 for r in rows.values())
+    assert rows[("gmm", 9, 20)]["purity"] > 0.7  # the phases are plainly visible in the signals
+    result = runner.invoke(app, ["evaluate", "--data", str(suite), "--discretize", "--seeds", "1"])
+    assert result.exit_code == 0 and "| kmeans | 9 | 20 | 0.7988 |" in result.stdout
