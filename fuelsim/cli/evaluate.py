@@ -48,7 +48,14 @@ def evaluate(
     (docs/evaluation.md)."""
     from fuelsim.checks import check_int
     from fuelsim.evaluation.baselines import DETECTORS
-    from fuelsim.evaluation.protocol import Settings, discretize_markdown, discretize_suite, evaluate_suite, markdown
+    from fuelsim.evaluation.protocol import (
+        Settings,
+        discretize_markdown,
+        discretize_suite,
+        evaluate_suite,
+        markdown,
+        roc_figure,
+    )
     from fuelsim.files import atomic_output, output_path
 
     check_int("--seeds", seeds, 1, 100)
@@ -63,6 +70,11 @@ def evaluate(
         text = "\n".join(markdown(r) for r in reports)
     if out is not None:
         target = output_path(out)
+        if not discretize:
+            figure = target.with_suffix(".roc.png")
+            with atomic_output(figure) as tmp:
+                roc_figure(reports, tmp)
+            text += f"\n![run-level ROC curves of the first seed]({figure.name})\n"
         with atomic_output(target) as tmp:
             Path(tmp).write_text(text, encoding="utf-8")
     if as_json:

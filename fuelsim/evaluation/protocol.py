@@ -127,6 +127,7 @@ def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s) -
         "auroc": m.auroc(run_labels, run_scores),
         "tpr_at_1pct_far": m.tpr_at_far(run_labels, run_scores, RUN_FALSE_ALARM_RATE),
         "detection_delay_s": float(np.nanmean(delays)) if np.isfinite(delays).any() else math.nan,
+        "run_scores": {"healthy": run_scores[~run_labels].tolist(), "faulty": run_scores[run_labels].tolist()},
     }
 
 
@@ -188,7 +189,7 @@ def evaluate_suite(
     paper = paper_tables()
     rows = {}
     for fault, results in per_seed.items():
-        keys = [k for k in results[0] if k not in ("seed", "faulty_runs")]
+        keys = [k for k in results[0] if k not in ("seed", "faulty_runs", "run_scores")]
         rows[fault] = {
             **{k: float(np.mean([r[k] for r in results])) for k in keys},
             **{f"{k}_std": float(np.std([r[k] for r in results])) for k in keys},
@@ -294,3 +295,40 @@ def discretize_markdown(report: dict) -> str:
         lines.append(f"| {row['method']} | {row['states']} | {row['sequence_length']} | {paper} | {cells} |")
     lines += ["", f"Paper: {report['paper_source']}.", ""]
     return "\n".join(lines)
+
+
+def roc_curve(negatives, positives) -> tuple[np.ndarray, np.ndarray]:
+    """(false-positive rate, true-positive rate) over every threshold, from (0, 0) to (1, 1)."""
+    negatives, positives = np.asarray(negatives), np.asarray(positives)
+    thresholds = np.unique(np.concatenate([negatives, positives]))[::-1]
+    fpr = [0.0] + [float((negatives >= t).mean()) for t in thresholds]
+    tpr = [0.0] + [float((positives >= t).mean()) for t in thresholds]
+    return np.array(fpr), np.array(tpr)
+
+
+def roc_figure(reports: list[dict], path: str | os.PathLike) -> None:
+    """Run-level ROC curves of the first seed, one panel per fault, one curve per detector (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    faults = list(reports[0]["faults"])
+    columns = 3
+    rows = -(-len(faults) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4 * columns, 3.6 * rows), squeeze=False)
+    for axis, fault in zip(axes.ravel(), faults, strict=False):
+        for report in reports:
+            first = report["faults"][fault]["runs"][0]["run_scores"]
+            fpr, tpr = roc_curve(first["healthy"], first["faulty"])
+            axis.plot(fpr, tpr, drawstyle="steps-post", label=report["detector"])
+        axis.plot([0, 1], [0, 1], color="0.7", linewidth=0.8)
+        axis.set_title(fault, fontsize=10)
+        axis.set_xlabel("run false-alarm rate")
+        axis.set_ylabel("run detection rate")
+    for axis in axes.ravel()[len(faults) :]:
+        axis.axis("off")
+    axes.ravel()[0].legend(fontsize=8, loc="lower right")
+    figure.tight_layout()
+    figure.savefig(path, dpi=90, format="png")
+    plt.close(figure)

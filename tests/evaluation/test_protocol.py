@@ -54,6 +54,7 @@ def test_cli_evaluate(suite, tmp_path):
     assert reports[0]["detector"] == "hotelling_t2" and set(reports[0]["faults"]) >= {"white_noise", "bypass_orifice"}
     text = out.read_text()
     assert text.startswith("# hotelling_t2") and "| bypass_orifice | no | 0.533 |" in text
+    assert "](report.roc.png)" in text and (tmp_path / "report.roc.png").read_bytes()[:4] == b"\x89PNG"
     bad = runner.invoke(app, ["evaluate", "--data", str(suite), "--detector", "lstm"])
     assert bad.exit_code == 2 and "detector 'lstm' is not one of" in bad.stderr
     empty = runner.invoke(app, ["evaluate", "--data", str(tmp_path)])
@@ -72,3 +73,11 @@ def test_discretisation_against_the_phases(suite):
     assert rows[("gmm", 9, 20)]["purity"] > 0.7  # the phases are plainly visible in the signals
     result = runner.invoke(app, ["evaluate", "--data", str(suite), "--discretize", "--seeds", "1"])
     assert result.exit_code == 0 and "| kmeans | 9 | 20 | 0.7988 |" in result.stdout
+
+
+def test_roc_curve():
+    from fuelsim.evaluation.protocol import roc_curve
+
+    fpr, tpr = roc_curve([0.1, 0.4], [0.35, 0.8])
+    assert fpr.tolist() == [0.0, 0.0, 0.5, 0.5, 1.0] and tpr.tolist() == [0.0, 0.5, 0.5, 1.0, 1.0]
+    assert np.trapezoid(tpr, fpr) == 0.75  # the area is the AUROC
