@@ -10,7 +10,8 @@ training windows and scores windows (higher = more anomalous):
 - `HotellingT2`: T^2 in that subspace;
 - `PhaseMahalanobis`: Mahalanobis distance to the training windows of the same operating phase
   (the window's last UID label), with a ridge of `ridge` times the mean variance;
-- `IsolationForestDetector`: scikit-learn's Isolation Forest, seeded.
+- `IsolationForestDetector`: scikit-learn's Isolation Forest, seeded;
+- `RunPhaseResidual`: a run-level PCA residual of the per-phase averages of a run's windows.
 
 Discretisers (`kmeans_clusters`, `gmm_clusters`) give each window a cluster at the SOM-VAE's map
 sizes (9, 36, 144), to score with `purity`, `nmi` and `ari`.
@@ -162,7 +163,75 @@ class IsolationForestDetector:
         return -self.forest.score_samples(self.scaler.transform(window_features(windows)))
 
 
-DETECTORS = {d.name: d for d in (PCAResidual, HotellingT2, PhaseMahalanobis, IsolationForestDetector)}
+class RunPhaseResidual:
+    """A run-level PCA residual: a run is the vector of its window features averaged per phase
+    (phases x features), standardised over the training runs, and its score the squared distance
+    to their principal subspace (99 % of the variance). Averaging a phase's windows removes the
+    motor noise that hides small faults (the bypass orifice) from every single window.
+
+    Causal: once every phase has `min_windows` windows (or all it has in the shortest training run),
+    each window is scored by the averages of its run's windows so far (before that: NaN, not
+    scored). The run's score is its last sample's (`run_score = "last"`): the whole run averaged."""
+
+    name = "run_phase_spe"
+    needs_runs = True
+    run_score = "last"
+
+    def __init__(self, variance: float = 0.99, min_windows: int = 10):
+        self.variance, self.min_windows = variance, min_windows
+
+    def _runs(self, windows, phases, runs):
+        """Per run: (feature rows in window order, phase index of each) ."""
+        f = window_features(windows)
+        phases, runs = np.asarray(phases), np.asarray(runs)
+        index = {p: i for i, p in enumerate(self.phases)}
+        for phase in set(phases.tolist()) - set(index):
+            raise ParameterError(f"phase {str(phase)!r} has no training windows")
+        for run in dict.fromkeys(runs.tolist()):
+            rows = np.flatnonzero(runs == run)
+            yield f[rows], np.array([index[p] for p in phases[rows]])
+
+    def _averages(self, f, which):
+        sums = np.zeros((len(self.phases), f.shape[1]))
+        np.add.at(sums, which, f)
+        counts = np.bincount(which, minlength=len(self.phases))
+        return (sums / np.maximum(counts, 1)[:, None]).ravel(), counts
+
+    def fit(self, windows, phases, runs):
+        self.phases = sorted(set(np.asarray(phases).tolist()))
+        vectors, counts = zip(*(self._averages(f, w) for f, w in self._runs(windows, phases, runs)), strict=True)
+        self.ready_counts = np.minimum(self.min_windows, np.min(counts, axis=0))
+        x = np.array(vectors)
+        self.scaler = Scaler().fit(x)
+        z = self.scaler.transform(x)
+        _, s, vt = np.linalg.svd(z - z.mean(axis=0), full_matrices=False)
+        explained = s**2 / max((s**2).sum(), 1e-300)
+        k = int(np.searchsorted(np.cumsum(explained), self.variance - 1e-12) + 1)
+        self.components, self.center = vt[: min(k, len(s))], z.mean(axis=0)
+        return self
+
+    def _spe(self, vectors: np.ndarray) -> np.ndarray:
+        z = self.scaler.transform(vectors) - self.center
+        return ((z - (z @ self.components.T) @ self.components) ** 2).sum(axis=1)
+
+    def score(self, windows, phases, runs) -> np.ndarray:
+        """One score per window, from its run's averages up to it (NaN until every phase is ready)."""
+        parts = []
+        for f, which in self._runs(windows, phases, runs):
+            one_hot = np.zeros((len(which), len(self.phases)))
+            one_hot[np.arange(len(which)), which] = 1
+            counts = one_hot.cumsum(axis=0)  # windows of each phase so far
+            sums = np.einsum("wp,wf->wpf", one_hot, f).cumsum(axis=0)
+            vectors = (sums / np.maximum(counts, 1)[:, :, None]).reshape(len(which), -1)
+            ready = (counts >= self.ready_counts).all(axis=1)
+            scores = np.full(len(which), np.nan)
+            if ready.any():
+                scores[ready] = self._spe(vectors[ready])
+            parts.append(scores)
+        return np.concatenate(parts)
+
+
+DETECTORS = {d.name: d for d in (PCAResidual, HotellingT2, PhaseMahalanobis, IsolationForestDetector, RunPhaseResidual)}
 
 
 class _Discretiser:

@@ -8,15 +8,16 @@ For a suite folder (`fuelsim suite`: healthy.h5 and one file per fault) and a de
 2. The detector is fitted on windows of the training runs (the scaler inside it too).
 3. Every run is scored per sample: a window's score belongs to its last sample and holds until the
    next window ends; the first `window - 1` samples of a run have no window and are not scored.
-4. The threshold is the (1 - alpha) quantile of the validation runs' sample scores: chosen on
+4. The threshold is the (1 - alpha) quantile of the validation runs' sample scores (of their final
+   scores for a run-level detector, which flags all of a run's scored samples or none): chosen on
    healthy data only, never on the test.
 5. Per fault, a balanced test: the healthy test runs and as many of the fault's runs (the first of a
    seeded permutation, recorded). Labels: every scored sample of a faulty run is positive (the
    paper's faults act from t = 0), of a healthy run negative.
 6. Reported per fault: Composite F1 with precision and recall, the same for the all-positive
    detector and for a random one (flags at the detector's own test flag rate, seeded), run-level
-   AUROC (run score: its largest sample score), TPR at a 1 % run false-alarm rate, and the mean
-   detection delay of the detected runs; mean and spread over `seeds`.
+   AUROC (run score: its largest sample score; a run-level detector's last), TPR at a 1 % run
+   false-alarm rate, and the mean detection delay of the detected runs; mean and spread over `seeds`.
 """
 
 from __future__ import annotations
@@ -83,7 +84,11 @@ def _sample_scores(ds, runs, detector, settings: Settings) -> np.ndarray:
     if not len(runs):
         return out
     x, labels, phases = _windows_of(ds, runs, settings)
-    scores = detector.score(x, phases)
+    scores = (
+        detector.score(x, phases, labels["run"])
+        if getattr(detector, "needs_runs", False)
+        else detector.score(x, phases)
+    )
     ends = labels["start"] + settings.window - 1
     for i, run in enumerate(runs):
         rows = labels["run"] == run
@@ -102,13 +107,15 @@ class FaultResult:
     values: dict[str, float] = field(default_factory=dict)
 
 
-def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s) -> dict[str, float]:
+def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s, last=False) -> dict[str, float]:
     scores = np.vstack([healthy_scores, faulty_scores])
     scored = ~np.isnan(scores)
     labels = np.zeros_like(scored)
     labels[len(healthy_scores) :] = True
     labels &= scored
-    flags = (np.nan_to_num(scores, nan=-np.inf) > threshold) & scored
+    # a run-level detector decides once per run, at its end, for all of the run's scored samples
+    decisions = scores[:, -1:] if last else np.nan_to_num(scores, nan=-np.inf)
+    flags = (decisions > threshold) & scored
     columns = scored.all(axis=0)  # the samples every run scores (all but the first window - 1)
     lab, fl = labels[:, columns], flags[:, columns]
     cf = m.composite_f1(lab, fl)
@@ -116,8 +123,11 @@ def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s) -
     rate = float(fl.mean())
     rand = m.composite_f1(lab, rng.random(lab.shape) < rate)
     run_labels = np.r_[np.zeros(len(healthy_scores), bool), np.ones(len(faulty_scores), bool)]
-    run_scores = np.nanmax(scores, axis=1)
+    # a run's score: its largest sample score, or (a run-level detector) its last sample's
+    run_scores = scores[:, -1] if last else np.nanmax(scores, axis=1)
     delays = m.detection_delay(fl[len(healthy_scores) :], np.zeros(len(faulty_scores), dtype=int), sample_time_s)
+    if last:
+        delays[:] = np.nan  # decided at the end of the run: no delay to speak of
     return {
         "composite_f1": cf.f1,
         "precision": cf.precision,
@@ -167,12 +177,16 @@ def evaluate_suite(
             }
             if progress:
                 progress(f"seed {seed}: fitting {detector_name} on {len(train)} healthy runs")
-            x, _, phases = _windows_of(healthy, np.sort(train), settings)
+            x, train_labels, phases = _windows_of(healthy, np.sort(train), settings)
             cls = DETECTORS[detector_name]
             detector = cls(seed=seed) if detector_name == "isolation_forest" else cls()
-            detector.fit(x, phases)
+            if getattr(detector, "needs_runs", False):
+                detector.fit(x, phases, train_labels["run"])
+            else:
+                detector.fit(x, phases)
+            last = getattr(detector, "run_score", "max") == "last"
             val_scores = _sample_scores(healthy, np.sort(val), detector, settings)
-            threshold = float(np.nanquantile(val_scores, 1 - settings.alpha))
+            threshold = float(np.nanquantile(val_scores[:, -1] if last else val_scores, 1 - settings.alpha))
             test_scores = _sample_scores(healthy, np.sort(test), detector, settings)
             rng = np.random.default_rng([seed, 0xE7A1])
             for fault in faults:
@@ -181,7 +195,7 @@ def evaluate_suite(
                     faulty = head + np.random.default_rng([seed, 1]).permutation(ds.n_runs - head)[: len(test)]
                     faulty = np.sort(faulty)
                     scores = _sample_scores(ds, faulty, detector, settings)
-                    values = _score_fault(test_scores, scores, threshold, rng, 1.0 / ds.attrs["sample_rate_hz"])
+                    values = _score_fault(test_scores, scores, threshold, rng, 1.0 / ds.attrs["sample_rate_hz"], last)
                     values["threshold"] = threshold
                     per_seed[fault].append({"seed": seed, "faulty_runs": faulty.tolist(), **values})
                 if progress:

@@ -29,8 +29,8 @@ def test_window_features():
         window_features(np.zeros((3, 1, 2)))
 
 
-@pytest.mark.parametrize("name", sorted(DETECTORS))
-def test_every_detector_scores_shifted_windows_higher(name):
+@pytest.mark.parametrize("name", sorted(n for n, d in DETECTORS.items() if not getattr(d, "needs_runs", False)))
+def test_every_window_detector_scores_shifted_windows_higher(name):
     rng = np.random.default_rng(1)
     train, healthy = _synthetic(rng, 300), _synthetic(rng, 100)
     faulty = _synthetic(rng, 100, shift=1.0, scale=1.5, broken=True)
@@ -74,3 +74,29 @@ def test_the_pca_residual_tells_leaky_pumps_from_healthy_runs(tmp_path):
     runs = np.unique(labels["run"])
     run_scores = np.array([scores[labels["run"] == r].max() for r in runs])
     assert ev.auroc(runs >= 6, run_scores) == 1.0
+
+
+def test_the_run_level_residual_sees_a_shift_that_single_windows_hide():
+    """Runs of 40 windows in two phases; faulty runs shift one signal by 0.3 sample-noise std in
+    phase b: a single window barely shows it, the run's phase average does. (The features here are
+    independent noise, so the subspace keeps half the variance, not 99 %.)"""
+    rng = np.random.default_rng(4)
+
+    def runs(n, shift):
+        windows = rng.normal(size=(n * 40, 20, 3))
+        phases = np.tile(np.repeat(["a", "b"], 20), n)
+        windows[phases == "b", :, 2] += shift
+        return windows, phases, np.repeat(np.arange(n), 40)
+
+    detector = DETECTORS["run_phase_spe"](variance=0.5)
+    x, phases, run = runs(60, 0.0)
+    detector.fit(x, phases, run)
+    healthy, faulty = runs(20, 0.0), runs(20, 0.3)
+    last = [detector.score(*data)[39::40] for data in (healthy, faulty)]  # each run's last window
+    labels = np.r_[np.zeros(20, bool), np.ones(20, bool)]
+    assert ev.auroc(labels, np.concatenate(last)) > 0.9
+    early = detector.score(*healthy)
+    assert np.isnan(early[:10]).all() and np.isfinite(early[39])  # scored once both phases have 10 windows
+    window_level = DETECTORS["pca_spe"](variance=0.5).fit(x)
+    scores = np.concatenate([window_level.score(healthy[0]), window_level.score(faulty[0])])
+    assert ev.auroc(np.repeat(labels, 40), scores) < 0.7
