@@ -12,8 +12,10 @@ from fuelsim.cli.app import app, cli_errors, print_table
 def faults(
     kinds: bool = typer.Option(False, "--kinds", help="List the fault kinds (component, magnitude unit and range)."),
 ) -> None:
-    """The fault catalogue (the paper's presets): id, name, faulty component and what changes; with
-    --kinds every kind of fault with its magnitude's unit and range and the signals it can influence."""
+    """The fault catalogue (the paper's presets), or with --kinds every kind of fault.
+
+    Presets: id, name, faulty component and what changes. Kinds: magnitude unit and range, the value
+    that changes nothing, what it changes, its health variable and the signals it can influence."""
     from fuelsim import api
 
     if not kinds:
@@ -73,8 +75,10 @@ def topology(
     out: str | None = typer.Option(None, "--out", metavar="PATH", help="Write to this file instead of stdout."),
     overwrite: bool = typer.Option(False, help="Replace an existing output file."),
 ) -> None:
-    """The circuit for model-based diagnosis: nodes, components with their health variable, sensors,
-    connections and every component's law as an expression of named variables (docs/model.md 2.1)."""
+    """The circuit as a system description for model-based diagnosis (docs/model.md 2.1).
+
+    Nodes, components with their health variable, sensors, connections, and every component's law
+    as an expression of named variables."""
     from fuelsim import api
 
     text = api.topology(fmt, out, overwrite)

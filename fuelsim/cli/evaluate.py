@@ -43,9 +43,10 @@ def evaluate(
         bool, typer.Option("--discretize", help="Score k-means and Gaussian-mixture states against the phases instead.")
     ] = False,
 ) -> None:
-    """Detectors on a suite: recorded splits, thresholds from healthy validation runs only, balanced
-    tests, Composite F1 next to the all-positive and random baselines and the paper's numbers
-    (docs/evaluation.md)."""
+    """Score baseline detectors (or, with --discretize, discretisers) on a suite (docs/evaluation.md).
+
+    Recorded splits, thresholds from healthy validation runs only, balanced tests, Composite F1
+    next to the all-positive and random baselines and the paper's numbers."""
     from fuelsim.checks import check_int
     from fuelsim.evaluation.baselines import DETECTORS
     from fuelsim.evaluation.protocol import (

@@ -58,8 +58,10 @@ def identify(
     max_iterations: Annotated[int, typer.Option(help="Levenberg-Marquardt iterations at most (per stage).")] = 30,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Weighted least squares of model parameters to one logged run (bounded Levenberg-Marquardt on
-    exact sensitivities, docs/model.md section 11). Exit 1 when the fit does not converge."""
+    """Fit model parameters to one logged run by weighted least squares (docs/model.md section 11).
+
+    Bounded Levenberg-Marquardt on exact sensitivities, the inputs rebuilt from the log. Exit 1 when
+    the fit does not converge."""
     from fuelsim import api
 
     result = api.identify_run(
@@ -133,8 +135,10 @@ def diagnose(
     solver: Annotated[str, _SOLVER] = "trapezoid",
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Rank the catalogue's faults by posterior probability for logged runs: each hypothesis fitted
-    (its per-run draws as priors, a complexity penalty), docs/model.md section 11."""
+    """Rank the catalogue's faults by posterior probability for logged runs (docs/model.md section 11).
+
+    Each hypothesis is fitted with its per-run draws as priors; a complexity penalty (the Laplace
+    evidence) weighs them."""
     from fuelsim import api
     from fuelsim.pipeline.sweep import default_jobs
 
