@@ -29,7 +29,7 @@ def evaluate(
         Path, typer.Option("--data", help="A suite folder (fuelsim suite --out): healthy.h5 and fault files.")
     ],
     detector: Annotated[
-        str, typer.Option(help="pca_spe, hotelling_t2, phase_mahalanobis, isolation_forest or all.")
+        str, typer.Option(help="pca_spe, hotelling_t2, phase_mahalanobis, isolation_forest, run_phase_spe or all.")
     ] = "all",
     seeds: Annotated[int, typer.Option(help="Seeds of the split and the detectors (mean and spread over them).")] = 3,
     window: Annotated[int, typer.Option(help="Window length in samples (200 = 1 s).")] = 200,
@@ -38,6 +38,7 @@ def evaluate(
         float, typer.Option(help="Threshold: the (1 - alpha) quantile of healthy validation scores.")
     ] = 0.01,
     out: Annotated[Path | None, typer.Option(help="Write the report as Markdown to this file.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing report.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     discretize: Annotated[
         bool, typer.Option("--discretize", help="Score k-means and Gaussian-mixture states against the phases instead.")
@@ -57,9 +58,12 @@ def evaluate(
         markdown,
         roc_figure,
     )
-    from fuelsim.files import atomic_output, output_path
+    from fuelsim.files import atomic_output, check_output_file, output_path
 
     check_int("--seeds", seeds, 1, 100)
+    # the output is checked before any work (an evaluation takes minutes)
+    target = None if out is None else check_output_file(output_path(out), overwrite)
+    figure = None if target is None or discretize else check_output_file(target.with_suffix(".roc.png"), overwrite)
     settings = Settings(window=window, stride=stride, alpha=alpha, seeds=tuple(range(seeds)))
     if discretize:
         reports = [discretize_suite(data, settings)]
@@ -69,10 +73,8 @@ def evaluate(
         reports = [evaluate_suite(data, name, settings, progress=lambda t: err.log(t) if err.is_terminal else None)
                    for name in names]  # fmt: skip
         text = "\n".join(markdown(r) for r in reports)
-    if out is not None:
-        target = output_path(out)
-        if not discretize:
-            figure = target.with_suffix(".roc.png")
+    if target is not None:
+        if figure is not None:
             with atomic_output(figure) as tmp:
                 roc_figure(reports, tmp)
             text += f"\n![run-level ROC curves of the first seed]({figure.name})\n"

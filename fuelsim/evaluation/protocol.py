@@ -26,7 +26,7 @@ import json
 import math
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -52,7 +52,6 @@ class Settings:
     stride: int = 50
     alpha: float = 0.01
     seeds: tuple[int, ...] = (0, 1, 2)
-    max_test_runs: int | None = None  # cap on the healthy test runs (and so on each balanced test)
 
     def __post_init__(self):
         from fuelsim.checks import check_int, check_number
@@ -64,12 +63,23 @@ class Settings:
             raise ParameterError("at least one seed is needed (the protocol asks for 3)")
 
 
-@dataclass
-class Scored:
-    """Per-sample scores (runs x samples, NaN where not scored), run labels and phase labels."""
+def suite_folder(folder: str | os.PathLike) -> Path:
+    """`folder` if it holds a suite's healthy.h5, else ParameterError."""
+    folder = Path(folder)
+    if not (folder / "healthy.h5").is_file():
+        raise ParameterError(f"{folder}: no healthy.h5 (a suite folder, as `fuelsim suite --out` writes)")
+    return folder
 
-    scores: np.ndarray
-    faulty: np.ndarray
+
+def healthy_split(path: Path, n_runs: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The healthy runs' (train, validation, test) indices, sorted: a seeded permutation cut by `SPLIT`."""
+    if n_runs < 5:
+        raise ParameterError(f"{path} has {n_runs} runs; the split needs at least 5")
+    order = np.random.default_rng(seed).permutation(n_runs)
+    n_train, n_val = int(round(SPLIT[0] * n_runs)), int(round(SPLIT[1] * n_runs))
+    return tuple(
+        np.sort(part) for part in (order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :])
+    )
 
 
 def _windows_of(ds, runs, settings: Settings):
@@ -97,14 +107,6 @@ def _sample_scores(ds, runs, detector, settings: Settings) -> np.ndarray:
             stop = e[j + 1] if j + 1 < len(e) else ds.n_samples
             out[i, end:stop] = s[j]
     return out
-
-
-@dataclass
-class FaultResult:
-    fault: str
-    healthy_runs: list[int]
-    faulty_runs: list[int]
-    values: dict[str, float] = field(default_factory=dict)
 
 
 def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s, last=False) -> dict[str, float]:
@@ -154,30 +156,21 @@ def evaluate_suite(
 
     if detector_name not in DETECTORS:
         raise ParameterError(f"detector {detector_name!r} is not one of: {', '.join(DETECTORS)}")
-    folder = Path(folder)
-    if not (folder / "healthy.h5").is_file():
-        raise ParameterError(f"{folder}: no healthy.h5 (a suite folder, as `fuelsim suite --out` writes)")
+    folder = suite_folder(folder)
     faults = [f.name for f in FAULTS[1:] if (folder / f"{f.name}.h5").is_file()]
     if not faults:
         raise ParameterError(f"{folder}: no fault dataset beside healthy.h5")
     per_seed: dict[str, list[dict]] = {f: [] for f in faults}
     splits = {}
     with fuelsim.load(folder / "healthy.h5") as healthy:
-        n = healthy.n_runs
-        if n < 5:
-            raise ParameterError(f"{folder / 'healthy.h5'} has {n} runs; the split needs at least 5")
         for seed in settings.seeds:
-            order = np.random.default_rng(seed).permutation(n)
-            n_train, n_val = int(round(SPLIT[0] * n)), int(round(SPLIT[1] * n))
-            train, val, test = order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :]
-            if settings.max_test_runs is not None:
-                test = test[: settings.max_test_runs]
+            train, val, test = healthy_split(folder / "healthy.h5", healthy.n_runs, seed)
             splits[seed] = {
                 key: sorted(runs.tolist()) for key, runs in (("train", train), ("validation", val), ("test", test))
             }
             if progress:
                 progress(f"seed {seed}: fitting {detector_name} on {len(train)} healthy runs")
-            x, train_labels, phases = _windows_of(healthy, np.sort(train), settings)
+            x, train_labels, phases = _windows_of(healthy, train, settings)
             cls = DETECTORS[detector_name]
             detector = cls(seed=seed) if detector_name == "isolation_forest" else cls()
             if getattr(detector, "needs_runs", False):
@@ -185,9 +178,9 @@ def evaluate_suite(
             else:
                 detector.fit(x, phases)
             last = getattr(detector, "run_score", "max") == "last"
-            val_scores = _sample_scores(healthy, np.sort(val), detector, settings)
+            val_scores = _sample_scores(healthy, val, detector, settings)
             threshold = float(np.nanquantile(val_scores[:, -1] if last else val_scores, 1 - settings.alpha))
-            test_scores = _sample_scores(healthy, np.sort(test), detector, settings)
+            test_scores = _sample_scores(healthy, test, detector, settings)
             rng = np.random.default_rng([seed, 0xE7A1])
             for fault in faults:
                 with fuelsim.load(folder / f"{fault}.h5") as ds:
@@ -251,7 +244,7 @@ def markdown(report: dict) -> str:
 SEQUENCE_LENGTHS = (20, 50, 100)
 
 
-def discretize_suite(folder: str | os.PathLike, settings: Settings = Settings(), max_runs: int | None = None) -> dict:
+def discretize_suite(folder: str | os.PathLike, settings: Settings = Settings()) -> dict:
     """Purity, NMI and ARI of k-means and Gaussian-mixture states of the healthy dataset's windows
     against the combined phase labels (UID1 and UID2 of a window's last sample, as the paper's
     ground truth), at the SOM-VAE's map sizes and sequence lengths: fitted on the training runs,
@@ -259,19 +252,12 @@ def discretize_suite(folder: str | os.PathLike, settings: Settings = Settings(),
     import fuelsim
     from fuelsim.evaluation.baselines import DISCRETISERS, SOM_SIZES
 
-    folder = Path(folder)
-    if not (folder / "healthy.h5").is_file():
-        raise ParameterError(f"{folder}: no healthy.h5 (a suite folder, as `fuelsim suite --out` writes)")
+    folder = suite_folder(folder)
     paper = {(row["map"][0] * row["map"][1], row["sequence_length"]): row["purity"] for row in paper_tables()["purity"]}
     results: dict[tuple, list[dict]] = {}
     with fuelsim.load(folder / "healthy.h5") as ds:
-        n = ds.n_runs if max_runs is None else min(ds.n_runs, max_runs)
-        if n < 5:
-            raise ParameterError(f"{folder / 'healthy.h5'} has {n} runs; the split needs at least 5")
         for seed in settings.seeds:
-            order = np.random.default_rng(seed).permutation(n)
-            n_train = int(round(SPLIT[0] * n))
-            train, test = np.sort(order[:n_train]), np.sort(order[n_train + int(round(SPLIT[1] * n)) :])
+            train, _, test = healthy_split(folder / "healthy.h5", ds.n_runs, seed)
             for length in SEQUENCE_LENGTHS:
                 x_train, _ = ds.windows(length, length, runs=train)
                 x_test, labels = ds.windows(length, length, runs=test)

@@ -198,9 +198,5 @@ class FaultSpec:
             check_number(name, self.magnitude, kind.lower, kind.upper, kind.magnitude_unit(self.signal)),
         )
 
-    @property
-    def health(self) -> str | None:
-        return self.kind.health
-
     def activation(self) -> np.ndarray:
         return self.profile.activation()

@@ -88,13 +88,6 @@ class Profile:
         phase = np.mod(np.maximum(since, 0.0) + 1e-9, self.period_s)
         return (started & (phase < self.duty * self.period_s - 1e-9)).astype(float)
 
-    def describe(self) -> str:
-        if self.kind is ProfileKind.abrupt:
-            return f"abrupt at {self.onset_s:g} s"
-        if self.kind is ProfileKind.incipient:
-            return f"incipient from {self.onset_s:g} s over {self.duration_s:g} s"
-        return f"intermittent from {self.onset_s:g} s, period {self.period_s:g} s, duty {self.duty:g}"
-
 
 FROM_START = Profile()
 

@@ -39,7 +39,7 @@ from fuelsim.inference.least_squares import Coordinate, Prior
 from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
-from fuelsim.model.parameters import BY_NAME
+from fuelsim.model.parameters import BY_NAME, ParameterSet
 from fuelsim.model.randomisation import REFERENCE_DRAWS, Draw
 from fuelsim.solver.base import Solver
 
@@ -113,7 +113,7 @@ def motor_noise_log_likelihood(measurement: Measurement, noise_power: float) -> 
     plus slow block (variance P/0.1) plus the speed sensor's noise, so the 10 pair means of a block
     have covariance a I + (P/0.1) 1 1^T with a = P/0.01 + s^2/2: eigenvalues a (9 times) and a + 100 P.
     """
-    defaults = {p.name: p.default for p in BY_NAME.values()}
+    defaults = ParameterSet()
     t = measurement.time_s
     j = REFERENCE.index("output", "RPM_Motor")
     deviation = measurement.signals[:, j] - inp.motor_ramp_rad_s(t, defaults)

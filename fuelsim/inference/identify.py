@@ -120,11 +120,10 @@ class WeightedRun:
         return trajectory.signals[np.ix_(self.rows, self.columns)]
 
     def __call__(self, values: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        p = self.parameter_vector(values)
         self.evaluations += 1
         if not jacobian:
-            model = self.solver.simulate(p, self.measurement.inputs).signals[np.ix_(self.rows, self.columns)]
-            return ((model - self.measured) / self.std * self.balance).ravel(), None
+            return ((self.model_signals(values) - self.measured) / self.std * self.balance).ravel(), None
+        p = self.parameter_vector(values)
         seeds = np.zeros((p.size, len(self.names)))
         for c, (i, coordinate, value) in enumerate(zip(self._index, self.coordinates, values, strict=True)):
             seeds[i, c] = coordinate.value_per_theta(float(value))

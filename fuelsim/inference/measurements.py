@@ -31,7 +31,7 @@ from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.files import missing_input
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
-from fuelsim.model.parameters import BY_NAME
+from fuelsim.model.parameters import BY_NAME, ParameterSet
 from fuelsim.model.sensors import SensorModel, default_sensor_model, from_json
 
 INPUT_SIGNALS = ("RPM_Motor", "Signal_Throttle")  # logged inputs: rebuilt into the inputs, never fitted
@@ -115,7 +115,7 @@ class Measurement:
 
 def rebuild_inputs(signals: np.ndarray, speed_noisy: bool) -> inp.InputTrajectory:
     """The run's input trajectory from its logged RPM_Motor and Signal_Throttle (module docstring)."""
-    defaults = {p.name: p.default for p in BY_NAME.values()}
+    defaults = ParameterSet()
     t = inp.time_grid_s()
     ramp = inp.motor_ramp_rad_s(t, defaults)
     speed = signals[:, REFERENCE.index("output", "RPM_Motor")].astype(float)

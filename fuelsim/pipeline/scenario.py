@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -290,10 +290,6 @@ def draw_faults(scenario: Scenario, run_seed: int) -> list[dict[str, object]]:
         if rng.random() < float(values.pop("probability", 1.0)):
             drawn.append({"fault": fault, **values})
     return drawn
-
-
-def names(faults: Sequence[ScenarioFault]) -> list[str]:
-    return [f.preset.name if f.preset else f"{f.kind.key}" + (f"[{f.signal}]" if f.signal else "") for f in faults]
 
 
 def paper_request_fault(scenario: Scenario) -> Fault:

@@ -55,6 +55,9 @@ def test_cli_evaluate(suite, tmp_path):
     text = out.read_text()
     assert text.startswith("# hotelling_t2") and "| bypass_orifice | no | 0.533 |" in text
     assert "](report.roc.png)" in text and (tmp_path / "report.roc.png").read_bytes()[:4] == b"\x89PNG"
+    again = runner.invoke(app, ["evaluate", "--data", str(suite), "--detector", "hotelling_t2", "--out", str(out)])
+    assert again.exit_code == 2 and "exists; pass --overwrite" in again.stderr  # refused before any work
+    assert out.read_text() == text
     bad = runner.invoke(app, ["evaluate", "--data", str(suite), "--detector", "lstm"])
     assert bad.exit_code == 2 and "detector 'lstm' is not one of" in bad.stderr
     empty = runner.invoke(app, ["evaluate", "--data", str(tmp_path)])
