@@ -226,7 +226,8 @@ def load_scenario(path: str | os.PathLike):
 
 
 def scenario_fault(scenario):
-    """The catalogue fault a scenario's dataset is made of (today: one paper preset from the start)."""
+    """The catalogue fault of a scenario that is one of the paper's datasets (written as schema v1,
+    the same bytes as `fuelsim run --fault`), or None: a dataset with per-sample labels (schema v2)."""
     from fuelsim.pipeline.scenario import paper_request_fault
 
     return paper_request_fault(scenario)
@@ -311,7 +312,16 @@ def dataset_info(path: str | os.PathLike) -> dict[str, object]:
             "parameters": list(ds.params.attrs["units"].items()),
             "runs_per_label": dict(collections.Counter(ds.fault_names.tolist())),
             "file_size_bytes": Path(path).stat().st_size,
+            **(_fault_table_summary(ds) if ds.schema_version == 2 else {}),
         }
+
+
+def _fault_table_summary(ds: Dataset) -> dict:
+    """A v2 file's scenario tables: in how many runs each is present, and the share of faulty samples."""
+    faults = ds.faults
+    present = {label: int((faults["table"] == k).sum()) for k, label in enumerate(ds.fault_tables)}
+    faulty = sum(int(ds.faulty_samples(r).sum()) for r in range(ds.n_runs))
+    return {"fault_tables": present, "faulty_sample_fraction": faulty / (ds.n_runs * ds.n_samples)}
 
 
 def describe_solver(attrs: dict) -> str:

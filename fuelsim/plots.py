@@ -80,6 +80,7 @@ class _Runs:
     fault_ids: list[int]
     health: np.ndarray  # (len(runs), 7)
     components: list[str]
+    faulty: np.ndarray | None = None  # (len(runs), N) any fault acting per sample: v2 files only
 
 
 def _check_dpi(dpi) -> float:
@@ -125,6 +126,7 @@ def _read_runs(path: Path, runs, names: Sequence[str]) -> _Runs:
             fault_ids=[int(ds.fault_ids[r]) for r in runs],
             health=np.array([ds.health[r] for r in runs], dtype=bool).reshape(len(runs), -1),
             components=list(ds.components),
+            faulty=np.array([ds.faulty_samples(r) for r in runs]) if ds.schema_version == 2 else None,
         )
 
 
@@ -238,6 +240,9 @@ def plot_run(path: str | os.PathLike, run: int, out: str | os.PathLike | None = 
     strips = [(axes[0], _phase_strip(axes[0], phases, data.time), phases)]
     for ax, (letter, title, quantity, signals, _) in zip(axes[1:], _RUN_PANELS, strict=True):
         _shade(ax, phases)
+        if data.faulty is not None:  # a v2 file: mark the samples where a fault acts
+            ax.fill_between(data.time, 0, 1, where=data.faulty[0], transform=ax.get_xaxis_transform(),
+                            color="#d62728", alpha=0.12, lw=0, zorder=0.5)  # fmt: skip
         shown_units = []
         for name in signals:
             y, unit = _display(data.signals[name][0], data.units[name])
@@ -251,7 +256,10 @@ def plot_run(path: str | os.PathLike, run: int, out: str | os.PathLike | None = 
     axes[-1].set_xlim(data.time[0], data.time[-1])
     fault = f"fault {data.fault_names[0]} (id {data.fault_ids[0]})"
     heading = f"{path.name}, run {run} (of runs 0..{data.n_runs - 1}): {fault}"
-    fig.suptitle(f"{heading}\n{_health_text(data.health[0], data.components)}", fontsize=11)
+    health = _health_text(data.health[0], data.components)
+    if data.faulty is not None:
+        health += f"; fault acting (red) in {data.faulty[0].mean():.0%} of the samples"
+    fig.suptitle(f"{heading}\n{health}", fontsize=11)
     _fit_phase_names(fig, strips)
     return _save(fig, out, dpi)
 

@@ -38,17 +38,19 @@ from fuelsim.checks import range_text
 from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.files import sha256_file
-from fuelsim.io import schema
+from fuelsim.io import schema, schema_v2
 from fuelsim.io.attrs import decode_strings, plain
 from fuelsim.io.manifest import MANIFEST_NAME, load_manifest
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.fluid import mixture_density
 from fuelsim.model.inputs import DURATION_S, N_SAMPLES, SAMPLE_TIME_S, NoiseMode, time_grid_s
-from fuelsim.model.parameters import BY_NAME, DEFAULTS
+from fuelsim.model.parameters import BY_NAME, DEFAULTS, MODEL_PARAMETERS
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.sensors import SensorModel, from_json
 from fuelsim.model.topology import Balance, mass_balances
+from fuelsim.pipeline.labelled import LabelledRun, plan_labelled_run
 from fuelsim.pipeline.runs import parameter_row, plan_run, run_seed, simulate_run
+from fuelsim.pipeline.scenario import Scenario, fault_table_label, parse_scenario
 
 # Mass balances rebuilt from the logged signals must close within CONSERVATION_RTOL of the run's
 # largest pump mass flow plus CONSERVATION_ATOL_KG_S. Measured on datasets of every fault, both
@@ -156,8 +158,8 @@ def _content_checks(f: h5py.File, deep: int) -> list[Check]:
     params = f["params"][()]
     param_names = decode_strings(f["params"].attrs["names"])
     fault_ids = f["labels/fault_id"][()]
-    scan = _scan_runs(f, fault_ids, params, param_names)
     recipe = _Recipe.of(f)
+    scan = _scan_runs(f, fault_ids, params, param_names, recipe)
     checks = [
         schema,
         dtypes,
@@ -207,7 +209,7 @@ def _schema_check(f: h5py.File) -> Check:
     return Check(
         "schema",
         True,
-        f"{schema.SCHEMA_NAME} v{schema.SCHEMA_VERSION}, complete: {n_runs} runs x {n_samples} samples x {n_signals} "
+        f"{schema.SCHEMA_NAME} v{_version(f)}, complete: {n_runs} runs x {n_samples} samples x {n_signals} "
         f"signals, {prm.shape[1]} parameters",
     )
 
@@ -229,6 +231,8 @@ def _dtype_check(f: h5py.File) -> Check:
     ]
     if "runs/written" in f:
         rules.append(("runs/written", "bool", lambda k: f[k].dtype == bool))
+    if _version(f) == schema_v2.SCHEMA_VERSION:
+        rules += [(key, "bool", lambda k: f[k].dtype == bool) for key in schema_v2.LABEL_DATASETS]
     problems = [f"/{key} is {f[key].dtype}, expected {want}" for key, want, ok in rules if not ok(key)]
     if problems:
         return _failed("dtypes", problems)
@@ -274,6 +278,21 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str],
     components = decode_strings(f["labels/health"].attrs.get("components", []))
     if tuple(components) != REFERENCE.health_names:
         problems.append(f"/labels/health components {components}, expected {list(REFERENCE.health_names)}")
+    names = decode_strings(f["labels/fault_name"][()])
+    if _version(f) == schema_v2.SCHEMA_VERSION:
+        problems.extend(_scenario_label_problems(f, fault_ids, names, recipe))
+    else:
+        problems.extend(_catalogue_label_problems(f, fault_ids, names))
+    return _label_tail(f, names, problems, drop_problems, recipe)
+
+
+def _version(f: h5py.File):
+    return plain(f.attrs.get("schema_version"))
+
+
+def _catalogue_label_problems(f: h5py.File, fault_ids: np.ndarray, names: list[str]) -> list[str]:
+    """A paper dataset (v1): catalogue pairs, their health vectors, the healthy runs first."""
+    problems = []
     # The dataset's own fault and its healthy prefix (root attributes).
     fault_attr, id_attr = plain(f.attrs.get("fault")), plain(f.attrs.get("fault_id"))
     dataset_fault = _catalogue_fault(id_attr, fault_attr)
@@ -284,7 +303,6 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str],
         problems.append(f"root attribute healthy_runs={healthy_runs!r} is not an integer")
         healthy_runs = None
     # Per run: id/name pair, health vector, healthy-then-faulty order.
-    names = decode_strings(f["labels/fault_name"][()])
     health = f["labels/health"][()]
     for r, (fid, name) in enumerate(zip(fault_ids.tolist(), names, strict=True)):
         fault = _catalogue_fault(fid, name)
@@ -300,6 +318,56 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str],
                     f"run {r} is {name}; a {dataset_fault.name} dataset with {healthy_runs} healthy runs first "
                     f"has {expected.name} there"
                 )
+    return problems
+
+
+def _scenario_label_problems(f: h5py.File, fault_ids: np.ndarray, names: list[str], recipe) -> list[str]:
+    """A scenario dataset (v2): every run's labels, per-sample labels and /faults rows equal to those
+    its scenario draws for it (they are computed from the timeline the solver was given)."""
+    if recipe is None or recipe.scenario is None:
+        return ["the root attributes (scenario, seed, healthy_runs, fixed_parameters, noise) do not say how "
+                "the runs were drawn, so their labels cannot be checked"]  # fmt: skip
+    problems = []
+    tables = decode_strings(f["labels/fault_active"].attrs.get("faults", []))
+    expected_tables = [fault_table_label(fault) for fault in recipe.scenario.faults]
+    if tables != expected_tables:
+        problems.append(f"/labels/fault_active faults {tables}, the scenario's tables are {expected_tables}")
+        return problems
+    health = f["labels/health"][()]
+    stored_rows = schema_v2.read_faults(f)
+    rows_by_run: dict[int, list[int]] = {}
+    for i, run in enumerate(stored_rows["run"].tolist()):
+        rows_by_run.setdefault(int(run), []).append(i)
+    for r in range(len(names)):
+        run = recipe.labelled(r)
+        want = run.labels(len(tables))
+        if (int(fault_ids[r]), names[r]) != (run.fault_id, run.fault_name):
+            problems.append(f"run {r}: fault_id {int(fault_ids[r])} / {names[r]!r}, its scenario draws "
+                            f"{run.fault_id} / {run.fault_name!r}")  # fmt: skip
+        if not np.array_equal(health[r], want.health_t.all(axis=0)):
+            problems.append(f"run {r}: health {_bits(health[r])}, its faults give {_bits(want.health_t.all(axis=0))}")
+        for key, expected in (("fault_active", want.fault_active), ("health_t", want.health_t)):
+            got = f[f"labels/{key}"][r]
+            if not np.array_equal(got, expected):
+                i = int(np.argmax((got != expected).any(axis=1)))
+                problems.append(f"run {r}: /labels/{key} differs from the simulated truth from sample {i} "
+                                f"(t = {i * SAMPLE_TIME_S:g} s)")  # fmt: skip
+        rows = [{k: v[i] for k, v in stored_rows.items() if k != "run"} for i in rows_by_run.get(r, [])]
+        if not _same_rows(rows, list(want.faults)):
+            problems.append(f"run {r}: /faults rows {rows} differ from its drawn faults {list(want.faults)}")
+    return problems
+
+
+def _same_rows(got: list[dict], want: list[dict]) -> bool:
+    def key(value):
+        value = value.item() if isinstance(value, np.generic) else value
+        return "nan" if isinstance(value, float) and value != value else value
+
+    return [{k: key(v) for k, v in row.items()} for row in got] == [{k: key(v) for k, v in row.items()} for row in want]
+
+
+def _label_tail(f: h5py.File, names: list[str], problems: list[str], drop_problems: list[str], recipe) -> Check:
+    """The checks every version shares: phase labels, written flags, committed runs, run seeds."""
     for key, phases in (("UID1", UID1_PHASES), ("UID2", UID2_PHASES)):
         got, want = decode_strings(f[f"labels/{key}"][()]), phase_labels(phases).tolist()
         if len(got) != len(want):
@@ -335,7 +403,10 @@ def _labels_check(f: h5py.File, fault_ids: np.ndarray, drop_problems: list[str],
             )
     if problems:
         return _failed("labels", problems)
-    return Check("labels", True, f"{len(names)} runs: fault ids, names, health, phase labels and run seeds as derived")
+    what = "fault ids, names, health, phase labels and run seeds"
+    if _version(f) == schema_v2.SCHEMA_VERSION:
+        what += ", per-sample fault and health labels and /faults rows"
+    return Check("labels", True, f"{len(names)} runs: {what} as derived")
 
 
 @dataclass(frozen=True)
@@ -348,11 +419,19 @@ class _Recipe:
     fixed: dict
     noise: str
     sensors: SensorModel | None = None
+    scenario: Scenario | None = None  # a scenario dataset (schema v2): its runs are drawn from it
 
     @classmethod
     def of(cls, f: h5py.File) -> _Recipe | None:
         attrs = {k: plain(v) for k, v in f.attrs.items()}
         seed, fault = attrs.get("seed"), _catalogue_fault(attrs.get("fault_id"), attrs.get("fault"))
+        scenario = None
+        if attrs.get("schema_version") == schema_v2.SCHEMA_VERSION:
+            try:
+                scenario = parse_scenario(str(attrs.get("scenario", "")), "the scenario attribute")
+            except ParameterError:
+                return None
+            fault = FAULTS[0]
         healthy = attrs.get("healthy_runs")
         if not (isinstance(seed, int) and 0 <= seed < 2**63 and fault is not None and isinstance(healthy, int)):
             return None
@@ -366,10 +445,17 @@ class _Recipe:
                 sensors = from_json(str(attrs["sensor_noise"]), SIGNAL_NAMES)
             except ParameterError:
                 return None
-        return cls(seed, fault, healthy, fixed, noise, sensors)
+        return cls(seed, fault, healthy, fixed, noise, sensors, scenario)
 
     def plan(self, run: int):
+        if self.scenario is not None:
+            return self.labelled(run).plan
         return plan_run(run, self.seed, self.fault, self.healthy_runs, self.fixed, NoiseMode(self.noise), self.sensors)
+
+    def labelled(self, run: int) -> LabelledRun:
+        """Run `run` of a scenario dataset with the faults its scenario draws."""
+        noise = NoiseMode(self.noise)
+        return plan_labelled_run(self.scenario, run, self.seed, self.healthy_runs, self.fixed, noise, self.sensors)
 
 
 def _parse_fixed(text: str) -> dict | None:
@@ -556,15 +642,37 @@ def _needs(reading) -> set[str]:
     return {reading.signal} | ({pressure[0]} if pressure else set())
 
 
-def _usable(balance: Balance, dropped: str | None):
-    """The first reading of each term that does not depend on the dropped signal, or None."""
+def _usable(balance: Balance, dropped: frozenset[str]):
+    """The first reading of each term that does not depend on a dropped signal, or None."""
     readings = []
     for term in balance.terms:
-        reading = next((r for r in term.readings if dropped not in _needs(r)), None)
+        reading = next((r for r in term.readings if not dropped & _needs(r)), None)
         if reading is None:
             return None
         readings.append(reading)
     return readings
+
+
+def _names(signals: frozenset[str]) -> str:
+    return ", ".join(sorted(signals))
+
+
+def scenario_run_truth(plan, prm: Mapping[str, float]) -> tuple[dict, frozenset[str]]:
+    """What the balances of a scenario run need beyond /params: the parameters its faults schedule,
+    per sample, and the signals a sensor fault changed (not usable for the balances)."""
+    prm = dict(prm)
+    schedule = plan.schedule()
+    if schedule is not None:
+        for i, entry in enumerate(MODEL_PARAMETERS):
+            column = schedule[:, i]
+            if entry.name in prm and np.any(column != column[0]):
+                prm[entry.name] = column
+            elif entry.name in prm:
+                prm[entry.name] = float(column[0])
+    faulted = {spec.signal for spec in plan.extra if spec.kind.target == "signal"}
+    if plan.fault.dropped_signal is not None:
+        faulted.add(plan.fault.dropped_signal)
+    return prm, frozenset(faulted)
 
 
 def _density(pressure_pa: np.ndarray, prm: Mapping[str, float]) -> np.ndarray:
@@ -595,7 +703,11 @@ class _Conservation:
         self.skipped: dict[str, list[int]] = {}  # reason -> runs
         self.checked_runs = 0
 
-    def add(self, r: int, y: np.ndarray, prm: Mapping[str, float], dropped: str | None) -> None:
+    def add(self, r: int, y: np.ndarray, prm: Mapping[str, float], dropped, why="logged as 0"):
+        """Tally run r's balances; those reading a `dropped` signal (logged 0 or faulted) are skipped
+        or read from another sensor where the topology has one."""
+        if not isinstance(dropped, frozenset):  # one signal name, or None
+            dropped = frozenset({dropped} - {None})
         run = _RunBalances(y, prm)
         tolerance = conservation_tolerance_kg_s(run.scale)
         self.checked_runs += 1
@@ -603,11 +715,11 @@ class _Conservation:
         for balance in BALANCES:
             readings = _usable(balance, dropped)
             if readings is None:
-                self.skipped.setdefault(f"skipped '{balance.label}' ({dropped} logged as 0)", []).append(r)
+                self.skipped.setdefault(f"skipped '{balance.label}' ({_names(dropped)} {why})", []).append(r)
                 continue
             if readings != [t.readings[0] for t in balance.terms]:
                 how = ", ".join(reading.signal for reading in readings)
-                self.skipped.setdefault(f"read '{balance.label}' with {how} ({dropped} logged as 0)", []).append(r)
+                self.skipped.setdefault(f"read '{balance.label}' with {how} ({_names(dropped)} {why})", []).append(r)
             checked += 1
             residual = run.residual(balance, readings)
             i = int(np.argmax(residual))
@@ -640,7 +752,7 @@ class _Conservation:
         )
 
 
-def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_names: list[str]) -> _Scan:
+def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_names: list[str], recipe) -> _Scan:
     """One pass over the runs (one chunk each): non-finite values, sensor drops and mass balances."""
     signals = f["signals"]
     n_runs = signals.shape[0]
@@ -665,11 +777,15 @@ def _scan_runs(f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_na
             continue
         fid = int(fault_ids[r])
         dropped = FAULTS[fid].dropped_signal if 0 <= fid < len(FAULTS) else None
-        if dropped is not None and np.any(y[:, SIGNAL_NAMES.index(dropped)] != 0):
+        if dropped is not None and _version(f) == 1 and np.any(y[:, SIGNAL_NAMES.index(dropped)] != 0):
             drop_problems.append(f"run {r} is {FAULTS[fid].name} but its {dropped} is not all zero")
         if np.all(np.isfinite(params[r])):  # else reported by the finite check
             prm = {**DEFAULTS, **dict(zip(param_names, params[r].tolist(), strict=True))}
-            conservation.add(r, y, prm, dropped)
+            if recipe is not None and recipe.scenario is not None:
+                prm, faulted = scenario_run_truth(recipe.plan(r), prm)
+                conservation.add(r, y, prm, faulted, "faulted")
+            else:
+                conservation.add(r, y, prm, frozenset({dropped} - {None}))
     nonfinite = []
     if first_nonfinite is not None:
         nonfinite.append(f"/signals {first_nonfinite} ({nonfinite_runs} of {n_runs} runs with non-finite values)")

@@ -267,7 +267,7 @@ def test_a_damaged_signal_chunk_fails_the_schema_check(good):
     [
         (lambda f: f.attrs.__setitem__("complete", False), "incomplete dataset"),
         (lambda f: f.attrs.__setitem__("schema", "other-tool"), "not a fuelsim dataset"),
-        (lambda f: f.attrs.__setitem__("schema_version", 2), "schema version 2"),
+        (lambda f: f.attrs.__setitem__("schema_version", 3), "schema version 3"),
         (lambda f: f.__delitem__("labels/UID2"), "missing dataset /labels/UID2"),
         (lambda f: f["signals"].attrs.__setitem__("names", [n.lower() for n in SIGNAL_NAMES]), "/signals names"),
         (lambda f: f["params"].attrs.__setitem__("units", ["1", "m^2", "bar"]), "has unit 'bar', the registry 'Pa'"),

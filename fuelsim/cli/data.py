@@ -29,6 +29,15 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
         f"noise {attrs['noise']}, sensor noise {api.sensor_noise_name(attrs)}",
         "solver      " + api.describe_solver(attrs),
         "labels      " + ", ".join(f"{k}: {v}" for k, v in summary["runs_per_label"].items()),
+        *(
+            [
+                "faults      "
+                + ", ".join(f"[{k}] {name} in {n} runs" for k, (name, n) in enumerate(summary["fault_tables"].items()))
+                + f"; {summary['faulty_sample_fraction']:.1%} of all samples faulty (per-sample labels)"
+            ]
+            if "fault_tables" in summary
+            else []
+        ),
         "signals     " + ", ".join(f"{n} [{u}]" for n, u in summary["signals"]),
         "parameters  " + ", ".join(f"{n} [{u}]" for n, u in summary["parameters"]),
         f"created     {attrs['created_utc']} by: {attrs['command_line']}",

@@ -96,14 +96,16 @@ def run(
     from fuelsim.faults.catalogue import get_fault
 
     tolerances = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
-    scenario_text = ""
+    scenario_text, labelled = "", None
     if scenario is not None:
         the_scenario = api.load_scenario(scenario)
         given = {name for name in ("fault", "runs", "seed", "noise", "no_noise", "sensor_noise", "healthy_runs")
                  if getattr(ctx.get_parameter_source(name), "name", "") == "COMMANDLINE"}  # fmt: skip
         if "fault" in given:
             raise ParameterError("--fault conflicts with --scenario (the scenario names its faults)")
-        fault = api.scenario_fault(the_scenario).name
+        paper = api.scenario_fault(the_scenario)  # one of the paper's datasets (schema v1), or None
+        fault = "healthy" if paper is None else paper.name
+        labelled = None if paper is not None else the_scenario
         runs = runs if "runs" in given or the_scenario.runs is None else the_scenario.runs
         seed = seed if "seed" in given or the_scenario.seed is None else the_scenario.seed
         if "healthy_runs" not in given and the_scenario.healthy_runs is not None:
@@ -123,13 +125,14 @@ def run(
         solver=api.options_for(solver, **tolerances),
         sensors=api.sensor_model(sensor_noise),
         scenario_text=scenario_text,
+        scenario=labelled,
     )
     execution = _execution(jobs, batch_size, executor, scheduler)
     started = time.perf_counter()
-    path = out_path or api.default_output_path(request.fault)
-    if request.fault.id != 0 and request.n_healthy == request.runs:
+    path = out_path or api.default_output_path(request.name)
+    if (request.fault.id != 0 or request.labelled) and request.n_healthy == request.runs:
         warn(f"all {runs} runs are healthy (the fault starts after run {request.n_healthy}); see --healthy-runs")
-    with stop_requests() as cancelled, progress_bar(request.fault.name) as bar:
+    with stop_requests() as cancelled, progress_bar(request.name) as bar:
         task = bar.add_task("runs", total=request.runs)
         written = api.generate_dataset(
             request,
@@ -141,7 +144,8 @@ def run(
             cancelled=cancelled,
             resume=resume,
         )
-    summary(f"wrote {written}", f"{request.runs} runs, fault {request.fault.name}", [written], started)
+    what = f"scenario {request.name} (schema v2)" if request.labelled else f"fault {request.fault.name}"
+    summary(f"wrote {written}", f"{request.runs} runs, {what}", [written], started)
 
 
 @app.command()

@@ -71,6 +71,27 @@ def suite_folder(folder: str | os.PathLike) -> Path:
     return folder
 
 
+def scenario_datasets(folder: Path) -> list[str]:
+    """The scenario datasets (schema v2, per-sample labels) in a suite folder, by file stem: scored
+    like the paper's, from each fault's onset."""
+    import h5py
+
+    from fuelsim.faults.catalogue import FAULTS
+
+    names = {f.name for f in FAULTS}
+    out = []
+    for path in sorted(folder.glob("*.h5")):
+        if path.stem in names:
+            continue
+        try:
+            with h5py.File(path, "r") as f:
+                if f.attrs.get("schema_version") == 2:
+                    out.append(path.stem)
+        except OSError:
+            continue
+    return out
+
+
 def healthy_split(path: Path, n_runs: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The healthy runs' (train, validation, test) indices, sorted: a seeded permutation cut by `SPLIT`."""
     if n_runs < 5:
@@ -109,12 +130,17 @@ def _sample_scores(ds, runs, detector, settings: Settings) -> np.ndarray:
     return out
 
 
-def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s, last=False) -> dict[str, float]:
+def _score_fault(
+    healthy_scores, faulty_scores, threshold, rng, sample_time_s, last=False, truth=None
+) -> dict[str, float]:
+    """The metrics of one fault dataset's test runs against the healthy test runs. `truth` is the
+    faulty runs' per-sample labels (a v2 file's `faulty_samples`: faults scored from their onset);
+    None: faulty at every sample (the paper's faults)."""
     scores = np.vstack([healthy_scores, faulty_scores])
     scored = ~np.isnan(scores)
-    labels = np.zeros_like(scored)
-    labels[len(healthy_scores) :] = True
-    labels &= scored
+    if truth is None:
+        truth = np.ones(faulty_scores.shape, dtype=bool)
+    labels = np.vstack([np.zeros(healthy_scores.shape, dtype=bool), truth]) & scored
     # a run-level detector decides once per run, at its end, for all of the run's scored samples
     decisions = scores[:, -1:] if last else np.nan_to_num(scores, nan=-np.inf)
     flags = (decisions > threshold) & scored
@@ -124,10 +150,13 @@ def _score_fault(healthy_scores, faulty_scores, threshold, rng, sample_time_s, l
     allpos = m.composite_f1(lab, np.ones_like(lab))
     rate = float(fl.mean())
     rand = m.composite_f1(lab, rng.random(lab.shape) < rate)
-    run_labels = np.r_[np.zeros(len(healthy_scores), bool), np.ones(len(faulty_scores), bool)]
+    run_labels = np.r_[np.zeros(len(healthy_scores), bool), truth.any(axis=1)]
     # a run's score: its largest sample score, or (a run-level detector) its last sample's
     run_scores = scores[:, -1] if last else np.nanmax(scores, axis=1)
-    delays = m.detection_delay(fl[len(healthy_scores) :], np.zeros(len(faulty_scores), dtype=int), sample_time_s)
+    # each faulty run's onset: its first faulty sample among the scored ones (-1: no fault in the run)
+    faulty_lab = lab[len(healthy_scores) :]
+    onsets = np.where(faulty_lab.any(axis=1), faulty_lab.argmax(axis=1), -1)
+    delays = m.detection_delay(fl[len(healthy_scores) :], onsets, sample_time_s)
     if last:
         delays[:] = np.nan  # decided at the end of the run: no delay to speak of
     return {
@@ -158,6 +187,7 @@ def evaluate_suite(
         raise ParameterError(f"detector {detector_name!r} is not one of: {', '.join(DETECTORS)}")
     folder = suite_folder(folder)
     faults = [f.name for f in FAULTS[1:] if (folder / f"{f.name}.h5").is_file()]
+    faults += scenario_datasets(folder)
     if not faults:
         raise ParameterError(f"{folder}: no fault dataset beside healthy.h5")
     per_seed: dict[str, list[dict]] = {f: [] for f in faults}
@@ -188,7 +218,9 @@ def evaluate_suite(
                     faulty = head + np.random.default_rng([seed, 1]).permutation(ds.n_runs - head)[: len(test)]
                     faulty = np.sort(faulty)
                     scores = _sample_scores(ds, faulty, detector, settings)
-                    values = _score_fault(test_scores, scores, threshold, rng, 1.0 / ds.attrs["sample_rate_hz"], last)
+                    truth = np.array([ds.faulty_samples(r) for r in faulty]).reshape(scores.shape)
+                    dt = 1.0 / ds.attrs["sample_rate_hz"]
+                    values = _score_fault(test_scores, scores, threshold, rng, dt, last, truth)
                     values["threshold"] = threshold
                     per_seed[fault].append({"seed": seed, "faulty_runs": faulty.tolist(), **values})
                 if progress:

@@ -138,13 +138,13 @@ def _follow(journal: Path, target: Path, n_runs: int, layout, attrs, n_health: i
     writer = schema.DatasetWriter(target, n_runs, layout, attrs)
     runs, committing = 0, False
     while True:
-        record = read_record(fd, offset, n_health, n_params)
+        record = read_record(fd, offset, n_health, n_params, layout.fault_tables is not None)
         if record is not None:
             batch, offset = record
             if batch.start != runs:
                 raise OutputError(f"{journal}: a record of runs from {batch.start} where run {runs} was expected")
             writer.write_runs(batch.start, batch.chunks, batch.fault_ids, batch.fault_names, batch.health,
-                              batch.params, batch.seeds, batch.checksums)  # fmt: skip
+                              batch.params, batch.seeds, batch.checksums, batch.labels)  # fmt: skip
             runs = batch.stop
             continue
         if committing:

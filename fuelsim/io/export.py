@@ -139,7 +139,9 @@ def export_parquet(
 
     Columns: run (int32), t (float64, s), the 13 signals (float64, SI), fault_id (int16), fault_name,
     health_<component> (7 bool), UID1, UID2 (strings). Schema metadata: "units" = JSON {column: unit}
-    for t and the signals, "fuelsim_attrs" = the dataset's root attributes as JSON.
+    for t and the signals, "fuelsim_attrs" = the dataset's root attributes as JSON. A v2 file's rows
+    carry its per-sample labels: health_<component> per sample, fault_active (any fault) and
+    fault_active_<k> per scenario table k (named in the metadata "fault_tables").
     """
     try:
         import pyarrow as pa
@@ -158,9 +160,14 @@ def export_parquet(
         fields += [pa.field("fault_id", pa.int16()), pa.field("fault_name", pa.string())]
         fields += [pa.field(c, pa.bool_()) for c in health_columns]
         fields += [pa.field("UID1", pa.string()), pa.field("UID2", pa.string())]
+        labelled = ds.schema_version == 2
+        if labelled:
+            fields += [pa.field("fault_active", pa.bool_())]
+            fields += [pa.field(f"fault_active_{k}", pa.bool_()) for k in range(len(ds.fault_tables))]
         metadata = {
             "units": json.dumps({"t": "s", **ds.signal_units}),
             "fuelsim_attrs": json.dumps({k: _json_value(v) for k, v in ds.attrs.items()}),
+            **({"fault_tables": json.dumps(list(ds.fault_tables))} if labelled else {}),
         }
         schema = pa.schema(fields, metadata=metadata)
         time_s = pa.array(ds.time_s, pa.float64())
@@ -186,8 +193,14 @@ def export_parquet(
                     pa.array(np.full(n, ds.fault_ids[r], np.int16)),
                     pa.repeat(pa.scalar(str(ds.fault_names[r]), pa.string()), n),
                 ]
-                columns += [pa.repeat(pa.scalar(bool(h)), n) for h in ds.health[r]]
+                if labelled:
+                    columns += [pa.array(column) for column in ds.health_t(r).T]
+                else:
+                    columns += [pa.repeat(pa.scalar(bool(h)), n) for h in ds.health[r]]
                 columns += [uid1, uid2]
+                if labelled:
+                    active = ds.fault_active(r)
+                    columns += [pa.array(active.any(axis=1)), *(pa.array(column) for column in active.T)]
                 writer.write_table(pa.Table.from_arrays(columns, schema=schema), row_group_size=n)
                 if progress is not None:
                     progress(1)

@@ -58,13 +58,14 @@ class Batch:
     params: np.ndarray  # (n, n_params) float64
     seeds: np.ndarray  # (n,) uint64
     checksums: np.ndarray  # (n,) uint32, `signal_checksum` of each run
+    labels: Sequence[bytes] | None = None  # schema version 2: each run's encoded `RunLabels`
 
     @property
     def stop(self) -> int:
         return self.start + len(self.chunks)
 
 
-def _encode(batch: Batch, n_health: int, n_params: int) -> list[bytes]:
+def _encode(batch: Batch, n_health: int, n_params: int, labelled: bool = False) -> list[bytes]:
     """The record's payload as a list of buffers (written with one gathering write, never joined)."""
     n = len(batch.chunks)
     parts = [
@@ -80,10 +81,14 @@ def _encode(batch: Batch, n_health: int, n_params: int) -> list[bytes]:
         parts += [struct.pack("<H", len(raw)), raw]
     for chunk in batch.chunks:
         parts += [struct.pack("<I", len(chunk)), chunk]
+    if labelled != (batch.labels is not None):
+        raise ValueError("a version 2 journal holds every run's labels, a version 1 journal none")
+    for raw in batch.labels or ():
+        parts += [struct.pack("<I", len(raw)), raw]
     return parts
 
 
-def _decode(payload: bytes, n_health: int, n_params: int) -> Batch:
+def _decode(payload: bytes, n_health: int, n_params: int, labelled: bool = False) -> Batch:
     start, n = struct.unpack_from("<II", payload, 0)
     offset = 8
 
@@ -104,28 +109,36 @@ def _decode(payload: bytes, n_health: int, n_params: int) -> Batch:
         (length,) = struct.unpack_from("<H", payload, offset)
         names.append(payload[offset + 2 : offset + 2 + length].decode("utf-8"))
         offset += 2 + length
-    chunks = []
-    for _ in range(n):
-        (length,) = struct.unpack_from("<I", payload, offset)
-        chunks.append(payload[offset + 4 : offset + 4 + length])
-        offset += 4 + length
+
+    def blobs() -> list[bytes]:
+        nonlocal offset
+        out = []
+        for _ in range(n):
+            (length,) = struct.unpack_from("<I", payload, offset)
+            out.append(payload[offset + 4 : offset + 4 + length])
+            offset += 4 + length
+        return out
+
+    chunks = blobs()
+    labels = blobs() if labelled else None
     if offset != len(payload):
         raise ValueError(f"record of runs {start}... has {len(payload) - offset} bytes left over")
-    return Batch(start, chunks, fault_ids.tolist(), names, health, params, seeds, checksums)
+    return Batch(start, chunks, fault_ids.tolist(), names, health, params, seeds, checksums, labels)
 
 
 class Journal:
     """An open journal, for appending batches (`append`) after those already in it (`replay`)."""
 
-    def __init__(self, path: Path, fd: int, identity: dict, runs_done: int, end: int, n_health: int, n_params: int):
+    def __init__(self, path: Path, fd: int, identity: dict, runs_done: int, end: int, n_health: int, n_params: int,
+                 labelled: bool = False):  # fmt: skip
         self.path, self._fd, self.identity = path, fd, identity
         self.runs_done = runs_done  # runs 0 ... runs_done - 1 are in the journal
         self._body = end  # offset of the first batch record
-        self._n_health, self._n_params = n_health, n_params
+        self._n_health, self._n_params, self._labelled = n_health, n_params, labelled
         self._synced = time.monotonic()
 
     @classmethod
-    def create(cls, path: Path, identity: Mapping, n_health: int, n_params: int) -> Journal:
+    def create(cls, path: Path, identity: Mapping, n_health: int, n_params: int, labelled: bool = False) -> Journal:
         """A new, empty journal for `identity` (replacing any old one)."""
         header = json.dumps(dict(identity), sort_keys=True, default=str).encode("utf-8")
         try:
@@ -135,10 +148,10 @@ class Journal:
             os.fsync(fd)
         except OSError as exc:
             raise OutputError(f"cannot write the journal {path}: {exc.strerror or exc}") from None
-        return cls(path, fd, dict(identity), 0, len(head), n_health, n_params)
+        return cls(path, fd, dict(identity), 0, len(head), n_health, n_params, labelled)
 
     @classmethod
-    def resume(cls, path: Path, identity: Mapping, n_health: int, n_params: int) -> Journal:
+    def resume(cls, path: Path, identity: Mapping, n_health: int, n_params: int, labelled: bool = False) -> Journal:
         """The journal at `path`, its intact batches read and any damaged tail cut off.
 
         OutputError if it belongs to another request or its header is unreadable.
@@ -161,13 +174,13 @@ class Journal:
         except BaseException:
             os.close(fd)
             raise
-        return cls(path, fd, expected, runs_done, body, n_health, n_params)
+        return cls(path, fd, expected, runs_done, body, n_health, n_params, labelled)
 
     def append(self, batch: Batch) -> None:
         """Add a batch with one write (then it survives the death of this process)."""
         if batch.start != self.runs_done:
             raise ValueError(f"batch starts at run {batch.start}, the journal holds runs up to {self.runs_done}")
-        parts = _encode(batch, self._n_health, self._n_params)
+        parts = _encode(batch, self._n_health, self._n_params, self._labelled)
         crc = 0
         for part in parts:
             crc = _crc32(part, crc)
@@ -195,7 +208,7 @@ class Journal:
 
     def replay(self) -> Iterator[Batch]:
         """The batches in the journal, in order, read one at a time."""
-        yield from _records(self._fd, self._body, self._n_health, self._n_params, self.runs_done)
+        yield from _records(self._fd, self._body, self._n_health, self._n_params, self.runs_done, self._labelled)
 
 
 def runs_in_journal(path: Path) -> int:
@@ -224,7 +237,7 @@ def _write_all(fd: int, buffers: list) -> None:
             remaining[0] = remaining[0][written:]
 
 
-def read_record(fd: int, offset: int, n_health: int, n_params: int) -> tuple[Batch, int] | None:
+def read_record(fd: int, offset: int, n_health: int, n_params: int, labelled: bool = False) -> tuple[Batch, int] | None:
     """The intact batch record at `offset` and the offset after it; None where there is none (the
     end of the journal, a record cut short by a kill, or one being written right now)."""
     frame = os.pread(fd, _FRAME.size, offset)
@@ -235,7 +248,7 @@ def read_record(fd: int, offset: int, n_health: int, n_params: int) -> tuple[Bat
     if kind != b"B" or len(payload) != length or _crc32(payload) != crc:
         return None
     try:
-        return _decode(payload, n_health, n_params), offset + _FRAME.size + length
+        return _decode(payload, n_health, n_params, labelled), offset + _FRAME.size + length
     except (ValueError, struct.error, UnicodeDecodeError):
         return None
 
@@ -245,11 +258,13 @@ def first_record_offset(fd: int, path: Path) -> int:
     return _scan(fd, path, records=False)[1]
 
 
-def _records(fd: int, offset: int, n_health: int, n_params: int, until: int | None = None) -> Iterator[Batch]:
+def _records(
+    fd: int, offset: int, n_health: int, n_params: int, until: int | None = None, labelled: bool = False
+) -> Iterator[Batch]:
     """Intact batch records from `offset`, contiguous from run 0, stopping at the first bad one."""
     expected = 0
     while until is None or expected < until:
-        record = read_record(fd, offset, n_health, n_params)
+        record = read_record(fd, offset, n_health, n_params, labelled)
         if record is None or record[0].start != expected:
             return  # a torn or damaged record: everything from here on is discarded
         batch, offset = record

@@ -66,6 +66,7 @@ class DatasetOutput:
     ):
         self.path = check_output_file(path, overwrite=True)  # a regular file or nothing; checked below
         self.n_runs, self._layout, self._attrs = n_runs, layout, dict(attrs)
+        self._labelled = layout.fault_tables is not None  # schema version 2: the journal holds labels
         self._overwrite, self._resume = overwrite, resume
         self._stack = ExitStack()
         self._journal: Journal | None = None
@@ -93,6 +94,7 @@ class DatasetOutput:
             "parameter_names": list(self._layout.parameter_names),
             "signal_names": list(self._layout.signal_names),
             "health_names": list(self._layout.health_names),
+            **({"fault_tables": list(self._layout.fault_tables)} if self._labelled else {}),
         }
 
     def _open(self) -> None:
@@ -114,11 +116,11 @@ class DatasetOutput:
         n_health, n_params = len(self._layout.health_names), len(self._layout.parameter_names)
         journal = journal_path(self.path)
         if self._resume and journal.is_file():
-            self._journal = Journal.resume(journal, self._identity(), n_health, n_params)
+            self._journal = Journal.resume(journal, self._identity(), n_health, n_params, self._labelled)
             self._attrs["resumed"] = int(self._attrs.get("resumed", 0)) + 1
         else:
             self._check_space(self.n_runs)
-            self._journal = Journal.create(journal, self._identity(), n_health, n_params)
+            self._journal = Journal.create(journal, self._identity(), n_health, n_params, self._labelled)
         self.runs_done = self._journal.runs_done
         if self.runs_done:
             self._check_space(self.n_runs - self.runs_done, rebuild=self.runs_done)
@@ -145,7 +147,7 @@ class DatasetOutput:
     def _journal_runs(self) -> int | None:
         try:
             n_health, n_params = len(self._layout.health_names), len(self._layout.parameter_names)
-            journal = Journal.resume(journal_path(self.path), self._identity(), n_health, n_params)
+            journal = Journal.resume(journal_path(self.path), self._identity(), n_health, n_params, self._labelled)
         except OutputError:
             return None
         journal.close()

@@ -19,6 +19,7 @@ import numpy as np
 
 from fuelsim.checks import check_int
 from fuelsim.errors import ParameterError, SchemaError
+from fuelsim.io import schema_v2
 from fuelsim.io.attrs import decode_strings, plain
 from fuelsim.io.schema import content_digest, open_dataset, signal_checksum
 from fuelsim.io.split import Split, check_fractions, check_seed, file_sha256, stratified_split
@@ -29,7 +30,7 @@ if TYPE_CHECKING:
 
 
 def load(path: str | os.PathLike, verify: bool = True) -> Dataset:
-    """Open and validate a dataset for reading (SchemaError if it is not a complete v1 file).
+    """Open and validate a dataset for reading (SchemaError if it is not a complete v1 or v2 file).
 
     With `verify` (the default), everything but the signals is checked against the file's
     content_sha256 on opening, and each run's signals against its CRC-32 when read: data edited or
@@ -250,6 +251,56 @@ class Dataset:
         return _frozen(np.asarray(self._read("labels/UID2", ()), dtype=str))
 
     @functools.cached_property
+    def schema_version(self) -> int:
+        """1 for the paper's datasets, 2 for a scenario's (per-sample labels, docs/data_schema.md 9)."""
+        return int(plain(self._file.attrs["schema_version"]))
+
+    @functools.cached_property
+    def fault_tables(self) -> tuple[str, ...]:
+        """The columns of `fault_active`: a v2 file's scenario tables; a v1 file's fault (none if healthy)."""
+        if self.schema_version == schema_v2.SCHEMA_VERSION:
+            return tuple(self._attr_strings("labels/fault_active", "faults"))
+        return () if plain(self._file.attrs.get("fault_id")) == 0 else (str(plain(self._file.attrs["fault"])),)
+
+    def fault_active(self, run: int) -> np.ndarray:
+        """Per sample, each of `fault_tables` acting in run `run`, bool (n_samples, n_tables). A v1
+        fault acts at every sample of a faulty run (the paper's faults are on from t = 0)."""
+        k = self._run(run)
+        if self.schema_version == schema_v2.SCHEMA_VERSION:
+            return _frozen(self._read("labels/fault_active", k))
+        return _frozen(np.full((self.n_samples, len(self.fault_tables)), self.fault_ids[k] != 0))
+
+    def faulty_samples(self, run: int) -> np.ndarray:
+        """Per sample, is any fault acting in run `run`? bool (n_samples,): the truth to score a detector by."""
+        return _frozen(self.fault_active(run).any(axis=1))
+
+    def health_t(self, run: int) -> np.ndarray:
+        """Health vector per sample of run `run`, bool (n_samples, 7), True = nominal (v1: the run's, at
+        every sample)."""
+        k = self._run(run)
+        if self.schema_version == schema_v2.SCHEMA_VERSION:
+            return _frozen(self._read("labels/health_t", k))
+        return _frozen(np.broadcast_to(self.health[k], (self.n_samples, len(self.components))).copy())
+
+    @property
+    def faults(self) -> pd.DataFrame:
+        """Every run's faults, one row each (docs/data_schema.md section 9): run, table, name, preset,
+        component, kind, signal, magnitude, onset_s, profile, duration_s, period_s, duty. A v1 file's
+        faulty runs have one row each: the dataset's preset from t = 0."""
+        import pandas as pd
+
+        if self.schema_version == schema_v2.SCHEMA_VERSION:
+            try:
+                columns = schema_v2.read_faults(self._file)
+            except (OSError, KeyError, RuntimeError, ValueError) as exc:
+                raise SchemaError(f"{self.path}: damaged dataset ({exc})") from None
+            return pd.DataFrame(columns)
+        runs = np.flatnonzero(self.fault_ids != 0)
+        rows = [schema_v2.preset_row(str(self.fault_names[r])) for r in runs]
+        columns = {key: [row[key] for row in rows] for key in schema_v2.FAULT_COLUMNS if key != "run"}
+        return pd.DataFrame({"run": runs, **columns}, columns=list(schema_v2.FAULT_COLUMNS))
+
+    @functools.cached_property
     def seeds(self) -> np.ndarray:
         """Seed of every run, uint64 (n_runs,), enough to recompute the run alone."""
         return _frozen(self._read("runs/seed", ()))
@@ -380,8 +431,9 @@ class Dataset:
         """Sliding windows for ML, cut inside each run (never across runs), reading one run at a time.
 
         Returns X, float64 (n_windows, length, n_signals selected), and labels per window: run, start
-        (sample index), t_start_s, fault_id, fault_name, health (n_windows, 7), and uid1/uid2 at the
-        window's last sample. Each run gives floor((n_samples - length) / stride) + 1 windows.
+        (sample index), t_start_s, fault_id, fault_name, health (n_windows, 7), and uid1/uid2 and fault_active
+        (any fault acting: the per-sample truth of a v2 file) at the window's last sample. Each run
+        gives floor((n_samples - length) / stride) + 1 windows.
         """
         length, stride = check_int("length", length), check_int("stride", stride)
         if not 1 <= length <= self.n_samples:
@@ -408,6 +460,9 @@ class Dataset:
             "health": self.health[run],
             "uid1": self.uid1[last],
             "uid2": self.uid2[last],
+            "fault_active": np.concatenate([self.faulty_samples(r)[starts + length - 1] for r in run_index])
+            if len(run_index)
+            else np.zeros(0, dtype=bool),
         }
         return x, labels
 

@@ -1,4 +1,6 @@
-"""The HDF5 dataset layout, version 1 (docs/data_schema.md): writer, structural check and opener.
+"""The HDF5 dataset layout, versions 1 and 2 (docs/data_schema.md): writer, structural check and opener.
+
+Version 2 (a scenario beyond the paper) adds per-sample labels and the faults table: `schema_v2`.
 
 The writer streams runs into a file under a temporary name beside the target and renames it only when
 every run is written and the root attribute `complete` is set, so an interrupted run never leaves a
@@ -21,10 +23,12 @@ from isal import isal_zlib
 
 from fuelsim.errors import OutputError, SchemaError
 from fuelsim.files import durable_replace, missing_input
+from fuelsim.io import schema_v2
 from fuelsim.io.attrs import decode_strings, plain
 
 SCHEMA_NAME = "fuelsim-dataset"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 1  # the paper's datasets; a scenario beyond them writes schema_v2.SCHEMA_VERSION
+READABLE_VERSIONS = (1, schema_v2.SCHEMA_VERSION)
 _STR = h5py.string_dtype("utf-8")
 # Signals: byte shuffle then deflate level 1, one run per chunk (readable by any HDF5 tool).
 _DEFLATE_LEVEL = 1
@@ -70,6 +74,17 @@ def content_digest(f: h5py.File) -> str:
             add(key, np.ascontiguousarray(node[()]).tobytes())
         for name in sorted(node.attrs):
             add(f"{key}@{name}", str(plain(node.attrs[name])).encode("utf-8"))
+    if plain(f.attrs.get("schema_version")) == schema_v2.SCHEMA_VERSION:
+        for key in schema_v2.LABEL_DATASETS:  # run by run: the labels of long missions are large
+            node = f[key]
+            for start in range(0, node.shape[0], 64):
+                add(f"{key}[{start}]", np.ascontiguousarray(node[start : start + 64]).tobytes())
+            for name in sorted(node.attrs):
+                add(f"{key}@{name}", str(plain(node.attrs[name])).encode("utf-8"))
+        for key in schema_v2.DIGEST_DATASETS:
+            node = f[key]
+            strings = h5py.check_string_dtype(node.dtype) is not None
+            add(key, "\0".join(node.asstr()[()].tolist()).encode("utf-8") if strings else node[()].tobytes())
     for name in ("signals", "labels/health"):
         for attr in sorted(f[name].attrs):
             add(f"{name}@{attr}", str(plain(f[name].attrs[attr])).encode("utf-8"))
@@ -91,6 +106,11 @@ class Layout:
     parameter_names: Sequence[str]
     parameter_units: Sequence[str]
     health_names: Sequence[str]
+    fault_tables: Sequence[str] | None = None  # schema version 2: the scenario's fault tables (None: v1)
+
+    @property
+    def version(self) -> int:
+        return SCHEMA_VERSION if self.fault_tables is None else schema_v2.SCHEMA_VERSION
 
 
 # Attributes that describe how and when a file was made, not what it contains: a resumed file may
@@ -146,7 +166,7 @@ class DatasetWriter:
     def _create_layout(self, layout: Layout, attrs: Mapping) -> None:
         n_runs = self.n_runs
         f = self._file
-        f.attrs.update({"schema": SCHEMA_NAME, "schema_version": SCHEMA_VERSION, "complete": False})
+        f.attrs.update({"schema": SCHEMA_NAME, "schema_version": layout.version, "complete": False})
         f.attrs.update(dict(attrs))
         n_samples, n_signals = len(layout.time_s), len(layout.signal_names)
         t = f.create_dataset("time", data=np.asarray(layout.time_s, np.float64), track_times=False)
@@ -178,16 +198,21 @@ class DatasetWriter:
         crc = runs.create_dataset("crc32", shape=(n_runs,), dtype=np.uint32, track_times=False)
         crc.attrs["meaning"] = "CRC-32 of each run's signals as little-endian float64, samples x signals"
         runs.create_dataset("written", shape=(n_runs,), dtype=bool, track_times=False)
+        if layout.fault_tables is not None:
+            schema_v2.create(f, n_runs, n_samples, layout.fault_tables, layout.health_names)
 
     def write_run(self, index: int, signals, fault_id: int, fault_name: str, health, params, seed) -> None:
         """Store run `index`; `signals` is an (n_samples, n_signals) array or `encode_signal_chunk` bytes."""
         self.write_runs(index, [signals], [fault_id], [fault_name], [health], [params], [seed])
 
-    def write_runs(self, start: int, signals, fault_ids, fault_names, health, params, seeds, checksums=None) -> None:
+    def write_runs(
+        self, start: int, signals, fault_ids, fault_names, health, params, seeds, checksums=None, labels=None
+    ) -> None:
         """Store runs start, start + 1, ... (one entry of each sequence per run), one write per dataset.
 
         `signals` are (n_samples, n_signals) arrays or `encode_signal_chunk` bytes; `checksums` their
-        `signal_checksum`s (computed here when not given).
+        `signal_checksum`s (computed here when not given); `labels` (version 2) their
+        `schema_v2.RunLabels` or its encoded bytes.
         """
         d = self._datasets()
         stop = start + len(signals)
@@ -206,6 +231,11 @@ class DatasetWriter:
         d["labels/health"][start:stop] = np.asarray(health, dtype=bool)
         d["params"][start:stop] = np.asarray(params, dtype=np.float64).reshape(stop - start, -1)
         d["runs/seed"][start:stop] = np.asarray(seeds, dtype=np.uint64)
+        if labels is not None:
+            decoded = [schema_v2.RunLabels.decode(x) if isinstance(x, bytes) else x for x in labels]
+            schema_v2.write(self._file, start, decoded)
+        elif "faults" in self._file:
+            raise SchemaError(f"runs {start}... of a version 2 dataset come without their labels")
         d["runs/written"][start:stop] = True
 
     def _datasets(self) -> dict[str, h5py.Dataset]:
@@ -267,7 +297,8 @@ def validate(f: h5py.File) -> None:
     schema = plain(f.attrs.get("schema"))
     _require(schema == SCHEMA_NAME, f"{name}: not a fuelsim dataset (schema attribute {schema!r})")
     version = plain(f.attrs.get("schema_version"))
-    _require(version == SCHEMA_VERSION, f"{name}: schema version {version!r}, this fuelsim reads {SCHEMA_VERSION}")
+    readable = " and ".join(map(str, READABLE_VERSIONS))
+    _require(version in READABLE_VERSIONS, f"{name}: schema version {version!r}, this fuelsim reads {readable}")
     _require(bool(f.attrs.get("complete")), f"{name}: incomplete dataset (the run that wrote it did not finish)")
     for key in REQUIRED_DATASETS:
         _require(isinstance(f.get(key), h5py.Dataset), f"{name}: missing dataset /{key}")
@@ -295,6 +326,9 @@ def validate(f: h5py.File) -> None:
     prm = f["params"]
     _require(prm.ndim == 2 and prm.shape[0] == n_runs, f"{name}: /params must be (runs, parameters)")
     _require(len(prm.attrs.get("names", ())) == prm.shape[1], f"{name}: /params attribute names does not match")
+    if version == schema_v2.SCHEMA_VERSION:
+        for problem in schema_v2.problems(f, n_runs, n_samples):
+            _require(False, f"{name}: {problem}")
 
 
 def open_dataset(path: str | os.PathLike) -> h5py.File:

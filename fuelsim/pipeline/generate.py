@@ -27,7 +27,10 @@ from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.sensors import SensorModel
+from fuelsim.model.system import system_json
+from fuelsim.pipeline.labelled import scenario_parameter_names
 from fuelsim.pipeline.runs import DEFAULT_HEALTHY_RUNS, check_fixed, parameter_units, recorded_parameter_names
+from fuelsim.pipeline.scenario import Scenario, fault_table_label
 from fuelsim.pipeline.sweep import DEFAULT_BATCH_SIZE, SweepSpec, check_execution, run_sweep
 from fuelsim.solver.backends import DEFAULT_OPTIONS, backend
 from fuelsim.solver.base import Options
@@ -48,6 +51,7 @@ class DatasetRequest:
     solver: Options = DEFAULT_OPTIONS
     sensors: SensorModel | None = None  # measurement noise (fuelsim.model.sensors); None: exact signals
     scenario_text: str = ""  # the scenario file the request came from (stored as the attribute `scenario`)
+    scenario: Scenario | None = None  # a scenario beyond the paper's datasets: schema version 2 (`labelled`)
 
     def __post_init__(self):
         check_int("runs", self.runs, 1, MAX_RUNS)
@@ -59,9 +63,25 @@ class DatasetRequest:
         object.__setattr__(self, "fixed", check_fixed(self.fixed))
 
     @property
+    def labelled(self) -> bool:
+        """Whether the dataset has per-sample labels (schema version 2: a scenario beyond the paper)."""
+        return self.scenario is not None
+
+    @property
+    def name(self) -> str:
+        """The dataset's name: its fault's, or its scenario file's."""
+        return Path(self.scenario.source).stem if self.labelled else self.fault.name
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        if self.labelled:
+            return scenario_parameter_names(self.scenario, self.fixed)
+        return recorded_parameter_names(self.fault, self.fixed)
+
+    @property
     def n_healthy(self) -> int:
         """Runs before the fault starts: all for `healthy`, else 50 (the reference) unless set."""
-        if self.fault.id == 0:
+        if self.fault.id == 0 and not self.labelled:
             return self.runs
         return min(self.runs, DEFAULT_HEALTHY_RUNS) if self.healthy_runs is None else self.healthy_runs
 
@@ -74,8 +94,9 @@ class DatasetRequest:
             fixed=tuple(self.fixed.items()),
             noise=self.noise.value,
             solver=self.solver,
-            parameter_names=recorded_parameter_names(self.fault, self.fixed),
+            parameter_names=self.parameter_names,
             sensor_noise=self.sensors.to_json() if self.sensors is not None else "",
+            scenario=self.scenario.text if self.labelled else "",
         )
 
 
@@ -92,13 +113,13 @@ class Execution:
         check_execution(self.jobs, self.batch_size, self.executor, self.scheduler)
 
 
-def default_output_path(fault: Fault) -> Path:
-    return Path("data") / f"{fault.name}.h5"
+def default_output_path(fault: Fault | str) -> Path:
+    return Path("data") / f"{fault if isinstance(fault, str) else fault.name}.h5"
 
 
 def dataset_layout(request: DatasetRequest) -> schema.Layout:
     """The fixed part of the request's file: time grid, signals, labels, parameter columns."""
-    names = recorded_parameter_names(request.fault, request.fixed)
+    names = request.parameter_names
     return schema.Layout(
         time_s=inp.time_grid_s(),
         signal_names=REFERENCE.signal_names,
@@ -108,14 +129,15 @@ def dataset_layout(request: DatasetRequest) -> schema.Layout:
         parameter_names=names,
         parameter_units=parameter_units(names),
         health_names=REFERENCE.health_names,
+        fault_tables=tuple(fault_table_label(f) for f in request.scenario.faults) if request.labelled else None,
     )
 
 
 def dataset_attributes(request: DatasetRequest, command_line: str) -> dict[str, object]:
     """The root attributes of the request's file (docs/data_schema.md section 2)."""
     return {
-        "fault": request.fault.name,
-        "fault_id": request.fault.id,
+        "fault": request.name,
+        "fault_id": -1 if request.labelled else request.fault.id,  # -1: the scenario's faults, per run
         "n_runs": request.runs,
         "healthy_runs": request.n_healthy,
         "seed": request.seed,
@@ -127,6 +149,7 @@ def dataset_attributes(request: DatasetRequest, command_line: str) -> dict[str, 
         # present only with sensor noise, so that files without it keep their former attributes
         **({"sensor_noise": request.sensors.to_json()} if request.sensors is not None else {}),
         **({"scenario": request.scenario_text} if request.scenario_text else {}),
+        **({"topology": system_json(REFERENCE)} if request.labelled else {}),
         "fuelsim_version": __version__,
         "casadi_version": casadi.__version__,
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -159,7 +182,7 @@ def generate_dataset(
         # closing: an interrupted sweep shuts its workers down here, not whenever it is collected
         with contextlib.closing(batches):
             for batch in _stoppable(batches, cancelled):
-                fields = ("chunks", "fault_ids", "fault_names", "health", "params", "seeds", "checksums")
+                fields = ("chunks", "fault_ids", "fault_names", "health", "params", "seeds", "checksums", "labels")
                 output.add(Batch(batch.start, *(getattr(batch, name) for name in fields)))
                 if progress is not None:
                     progress(len(batch.chunks))

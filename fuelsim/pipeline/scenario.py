@@ -26,8 +26,9 @@ import numpy as np
 
 from fuelsim.errors import FaultError, ParameterError
 from fuelsim.faults.catalogue import FAULTS, HEALTHY, Fault
-from fuelsim.faults.kinds import MAGNITUDELESS, FaultKind, get_kind
-from fuelsim.faults.profiles import ProfileKind
+from fuelsim.faults.kinds import MAGNITUDELESS, FaultKind, FaultSpec, get_kind
+from fuelsim.faults.profiles import Profile, ProfileKind
+from fuelsim.io.schema_v2 import fault_row, preset_row
 from fuelsim.model.circuit import SIGNAL_NAMES
 from fuelsim.model.inputs import DURATION_S, NoiseMode
 
@@ -261,6 +262,10 @@ def parse_scenario(text: str, source: str = "scenario", base: Path | None = None
     if not isinstance(faults, list):
         raise _fail(f"{source}: faults", "must be an array of tables ([[faults]])")
     parsed = tuple(_fault(f"{source}: faults[{i}]", table) for i, table in enumerate(faults))
+    presets = [fault for fault in parsed if fault.preset is not None]
+    if len(presets) > 1:
+        raise _fail(f"{presets[1].where}.preset", "one preset per scenario (a run has one catalogue fault); "
+                    "give further faults as component + kind (`fuelsim faults --kinds`)")  # fmt: skip
     return Scenario(source, text, runs, healthy, seed, NoiseMode(noise), sensor_noise, parsed)
 
 
@@ -292,14 +297,82 @@ def draw_faults(scenario: Scenario, run_seed: int) -> list[dict[str, object]]:
     return drawn
 
 
-def paper_request_fault(scenario: Scenario) -> Fault:
-    """The catalogue fault of a scenario that today's datasets (schema v1) can hold, or ScenarioError:
-    faults with onsets, kinds, probabilities or several faults need per-sample labels (schema v2)."""
-    fault = scenario.paper_fault()
-    if fault is None:
-        raise ScenarioError(
-            f"{scenario.source}: faults with an onset or profile, fault kinds, probabilities or several "
-            "faults per run need per-sample labels (dataset schema v2), which this fuelsim does not write "
-            "yet; scenarios of one paper preset from the start run today"
+def fault_table_label(fault: ScenarioFault) -> str:
+    """A [[faults]] table's name in labels: the preset's, `component.kind`, or `sensor.kind@signal`."""
+    if fault.preset is not None:
+        return fault.preset.name
+    return fault.kind.key + (f"@{fault.signal}" if fault.signal else "")
+
+
+@dataclass(frozen=True)
+class DrawnFault:
+    """A fault present in one run: the index of its [[faults]] table, and the catalogue preset or the
+    `FaultSpec` of a kind it is, with its drawn profile."""
+
+    table: int
+    label: str
+    preset: Fault | None
+    spec: FaultSpec | None
+    profile: Profile
+
+    @property
+    def health(self) -> str | None:
+        """The health variable (h0 ... h6) this fault breaks; None for a component the paper's health
+        vector does not have (shut-off valve, injector, check valve)."""
+        return self.preset.component if self.preset is not None else self.spec.kind.health
+
+    @property
+    def changes_anything(self) -> bool:
+        """False for a kind whose magnitude is its no-fault value (e.g. a bias of 0)."""
+        return self.spec is None or self.spec.magnitude is None or self.spec.magnitude != self.spec.kind.neutral
+
+    def row(self) -> dict[str, object]:
+        """Its row of the dataset's /faults table (docs/data_schema.md section 9)."""
+        if self.preset is not None:
+            return preset_row(self.preset.name, self.table, self.profile)
+        kind = self.spec.kind
+        signal = self.spec.signal or ""
+        return fault_row(
+            self.table, self.label, "", kind.component, kind.kind, signal, self.spec.magnitude, self.profile
         )
-    return fault
+
+
+def drawn_faults(scenario: Scenario, run_seed: int) -> tuple[DrawnFault, ...]:
+    """The faults present in a faulty run, each with its values drawn (`draw_faults`); ScenarioError
+    naming the table for a combination its profile refuses."""
+    out = []
+    for values in draw_faults(scenario, run_seed):
+        fault: ScenarioFault = values["fault"]
+        table = scenario.faults.index(fault)
+        kind = ProfileKind(values.get("profile", "abrupt"))
+        # with a choice of profiles, each drawn one takes only its own keys
+        incipient, intermittent = kind is ProfileKind.incipient, kind is ProfileKind.intermittent
+        try:
+            profile = Profile(
+                kind,
+                float(values.get("onset", 0.0)),
+                values.get("duration") if incipient else None,
+                values.get("period") if intermittent else None,
+                values.get("duty") if intermittent else None,
+            )
+            spec = None if fault.kind is None else FaultSpec(fault.kind, values.get("magnitude"), profile, fault.signal)
+        except ParameterError as exc:
+            raise ScenarioError(f"{fault.where}: {exc}") from None
+        out.append(DrawnFault(table, fault_table_label(fault), fault.preset, spec, profile))
+    return tuple(out)
+
+
+def run_fault_name(faults: tuple[DrawnFault, ...]) -> tuple[int, str]:
+    """A run's /labels/fault_id and fault_name: (0, healthy) without faults, the catalogue pair for a
+    lone preset, else (-1, the faults' labels joined by "+"; /faults has the details)."""
+    if not faults:
+        return HEALTHY.id, HEALTHY.name
+    if len(faults) == 1 and faults[0].preset is not None:
+        return faults[0].preset.id, faults[0].preset.name
+    return -1, "+".join(f.label for f in faults)
+
+
+def paper_request_fault(scenario: Scenario) -> Fault | None:
+    """The catalogue fault of a scenario that is one of the paper's datasets (schema v1, the same
+    bytes as `fuelsim run --fault`), or None: it needs the per-sample labels of schema v2."""
+    return scenario.paper_fault()

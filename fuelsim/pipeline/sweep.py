@@ -28,7 +28,9 @@ from fuelsim.faults.catalogue import get_fault
 from fuelsim.io.schema import encode_signal_chunk, signal_checksum
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.model.sensors import from_json
+from fuelsim.pipeline.labelled import plan_labelled_run
 from fuelsim.pipeline.runs import parameter_row, plan_run, simulate_run
+from fuelsim.pipeline.scenario import parse_scenario
 from fuelsim.processes import child_context, exit_with_parent, prestart_children
 from fuelsim.solver.backends import get_solver, solver_from
 from fuelsim.solver.base import Options
@@ -51,6 +53,7 @@ class SweepSpec:
     parameter_names: tuple[str, ...]
     libraries: tuple[tuple[str, str], ...] = ()  # compiled by the parent, for workers on this machine
     sensor_noise: str = ""  # the sensor model as JSON (`SensorModel.to_json`), "" for exact signals
+    scenario: str = ""  # a scenario beyond the paper (its TOML text): per-sample labels, schema v2
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,7 @@ class BatchResult:
     params: np.ndarray
     seeds: np.ndarray
     checksums: np.ndarray
+    labels: list[bytes] | None = None  # schema v2: each run's encoded `RunLabels`
 
 
 def check_execution(jobs: int, batch_size: int, executor: str, scheduler: str | None) -> None:
@@ -82,6 +86,8 @@ def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
     solver = solver_from(spec.solver, spec.libraries)
     fault, noise, fixed = get_fault(spec.fault), NoiseMode(spec.noise), dict(spec.fixed)
     sensors = from_json(spec.sensor_noise, solver.model.signal_names) if spec.sensor_noise else None
+    if spec.scenario:
+        return _simulate_labelled_batch(spec, solver, noise, fixed, sensors, start, stop)
     plans = [
         plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise, sensors) for i in range(start, stop)
     ]
@@ -93,6 +99,29 @@ def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
         fault_ids=[plan.fault.id for plan in plans],
         fault_names=[plan.fault.name for plan in plans],
         health=np.array([plan.fault.health for plan in plans]),
+        params=np.array([parameter_row(plan, spec.parameter_names) for plan in plans]),
+        seeds=np.array([plan.seed for plan in plans], dtype=np.uint64),
+    )
+
+
+def _simulate_labelled_batch(spec: SweepSpec, solver, noise, fixed, sensors, start: int, stop: int) -> BatchResult:
+    """A batch of a scenario dataset: each run with the faults its scenario draws, and their labels."""
+    scenario = parse_scenario(spec.scenario)
+    runs = [
+        plan_labelled_run(scenario, i, spec.dataset_seed, spec.healthy_runs, fixed, noise, sensors)
+        for i in range(start, stop)
+    ]
+    plans = [run.plan for run in runs]
+    signals = [simulate_run(plan, solver) for plan in plans]
+    labels = [run.labels(len(scenario.faults)) for run in runs]
+    return BatchResult(
+        start=start,
+        chunks=[encode_signal_chunk(y) for y in signals],
+        checksums=np.array([signal_checksum(y) for y in signals], dtype=np.uint32),
+        fault_ids=[run.fault_id for run in runs],
+        fault_names=[run.fault_name for run in runs],
+        health=np.array([lab.health_t.all(axis=0) for lab in labels]),
+        labels=[lab.encode() for lab in labels],
         params=np.array([parameter_row(plan, spec.parameter_names) for plan in plans]),
         seeds=np.array([plan.seed for plan in plans], dtype=np.uint64),
     )

@@ -84,3 +84,22 @@ def test_roc_curve():
     fpr, tpr = roc_curve([0.1, 0.4], [0.35, 0.8])
     assert fpr.tolist() == [0.0, 0.0, 0.5, 0.5, 1.0] and tpr.tolist() == [0.0, 0.5, 0.5, 1.0, 1.0]
     assert np.trapezoid(tpr, fpr) == 0.75  # the area is the AUROC
+
+
+def test_a_scenario_dataset_is_scored_from_each_faults_onset(suite, tmp_path):
+    import shutil
+
+    for name in ("healthy", "prv_leakage"):
+        shutil.copy(suite / f"{name}.h5", tmp_path / f"{name}.h5")
+    (tmp_path / "prv_late.toml").write_text(
+        'runs = 15\nhealthy_runs = 5\n[[faults]]\npreset = "prv_leakage"\nonset = 15.0\n'
+    )
+    args = ["run", "--scenario", str(tmp_path / "prv_late.toml"), "--out", str(tmp_path / "prv_late.h5"), "--jobs", "1"]
+    assert runner.invoke(app, args).exit_code == 0
+    report = evaluate_suite(tmp_path, "pca_spe", Settings(seeds=(0,)))
+    late, early = report["faults"]["prv_late"], report["faults"]["prv_leakage"]
+    assert late["paper"] is None and late["auroc"] == 1.0
+    # flagging everything now also flags the faulty runs' first 15 s, which are not faulty
+    assert late["all_positive_f1"] < early["all_positive_f1"] - 0.05
+    assert early["detection_delay_s"] == 0.0 and 0.0 <= late["detection_delay_s"] < 1.0  # from 15 s, not from 0
+    assert late["precision"] > 0.9

@@ -84,7 +84,7 @@ def test_an_unwritable_place_is_one_error(tmp_path):
     ("damage", "message"),
     [
         (lambda f: f.attrs.__setitem__("schema", "other"), "not a fuelsim dataset"),
-        (lambda f: f.attrs.__setitem__("schema_version", 2), "schema version 2, this fuelsim reads 1"),
+        (lambda f: f.attrs.__setitem__("schema_version", 3), "schema version 3, this fuelsim reads 1 and 2"),
         (lambda f: f.attrs.__setitem__("complete", False), "incomplete dataset"),
         (lambda f: f.__delitem__("labels/health"), "missing dataset /labels/health"),
         (lambda f: f.attrs.__setitem__("n_runs", 5), "n_runs does not match"),

@@ -66,11 +66,23 @@ def test_the_files_values_apply_unless_the_command_line_overrides_them(tmp_path)
         assert (f.attrs["n_runs"], f.attrs["seed"]) == (1, 8)
 
 
-@pytest.mark.parametrize("name", ["multi_fault", "incipient", "missions"])
-def test_the_shipped_scenarios_beyond_the_paper_are_refused_until_they_can_be_written(tmp_path, name):
-    result = runner.invoke(app, ["run", "--scenario", str(SCENARIOS / f"{name}.toml"), "--out", str(tmp_path / "x.h5")])
-    assert result.exit_code == 2
-    assert ("schema v2" in result.stderr) if name != "missions" else ("throttle" in result.stderr)
+@pytest.mark.parametrize("name", ["multi_fault", "incipient"])
+def test_the_shipped_scenarios_beyond_the_paper_write_schema_v2(tmp_path, name):
+    out = tmp_path / "x.h5"
+    args = ["run", "--scenario", str(SCENARIOS / f"{name}.toml"), "--out", str(out), "--runs", "4", "--healthy-runs",
+            "1", "--jobs", "1"]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    with h5py.File(out) as f:
+        assert f.attrs["schema_version"] == 2 and f.attrs["scenario"] == (SCENARIOS / f"{name}.toml").read_text()
+        assert f["labels/fault_active"].shape == (4, 6001, 2)
+
+
+def test_missions_are_refused_until_they_can_be_written(tmp_path):
+    result = runner.invoke(
+        app, ["run", "--scenario", str(SCENARIOS / "missions.toml"), "--out", str(tmp_path / "x.h5")]
+    )
+    assert result.exit_code == 2 and "throttle" in result.stderr
     assert not list(tmp_path.iterdir())
 
 
