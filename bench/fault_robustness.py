@@ -32,10 +32,11 @@ from fuelsim.validation import _Conservation
 CIRCUIT_KINDS = [k for k in KINDS if k.target != "signal"]
 
 
-def random_spec(rng: np.random.Generator) -> FaultSpec:
+def random_spec(rng: np.random.Generator, horizon_s: float = 25.0) -> FaultSpec:
+    """A random circuit fault with its onset in [0, horizon_s] s."""
     kind = CIRCUIT_KINDS[int(rng.integers(len(CIRCUIT_KINDS)))]
     magnitude = float(rng.uniform(kind.lower, kind.upper))
-    onset = float(np.round(rng.uniform(0.0, 25.0), 3))
+    onset = float(np.round(rng.uniform(0.0, horizon_s), 3))
     choice = rng.integers(3)
     if choice == 0:
         profile = Profile("abrupt", onset)

@@ -118,7 +118,7 @@ def _read_runs(path: Path, runs, names: Sequence[str]) -> _Runs:
             path=path,
             n_runs=ds.n_runs,
             time=np.array(ds.time_s),
-            uid2=ds.uid2.tolist(),
+            uid2=ds.phases(runs[0])[1].tolist() if runs else [],
             runs=runs,
             signals={n: np.array([row[:, column[n]] for row in rows]).reshape(len(runs), -1) for n in names},
             units=ds.signal_units,

@@ -43,13 +43,13 @@ from fuelsim.io.attrs import decode_strings, plain
 from fuelsim.io.manifest import MANIFEST_NAME, load_manifest
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.fluid import mixture_density
-from fuelsim.model.inputs import DURATION_S, N_SAMPLES, SAMPLE_TIME_S, NoiseMode, time_grid_s
+from fuelsim.model.inputs import DURATION_S, N_SAMPLES, SAMPLE_TIME_S, NoiseMode, samples_for, time_grid_s
 from fuelsim.model.parameters import BY_NAME, DEFAULTS, MODEL_PARAMETERS
 from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.sensors import SensorModel, from_json
 from fuelsim.model.topology import Balance, mass_balances
 from fuelsim.pipeline.labelled import LabelledRun, plan_labelled_run
-from fuelsim.pipeline.runs import parameter_row, plan_run, run_seed, simulate_run
+from fuelsim.pipeline.runs import Mission, parameter_row, plan_run, run_seed, simulate_run
 from fuelsim.pipeline.scenario import Scenario, fault_table_label, parse_scenario
 
 # Mass balances rebuilt from the logged signals must close within CONSERVATION_RTOL of the run's
@@ -225,8 +225,12 @@ def _dtype_check(f: h5py.File) -> Check:
         ("labels/fault_id", "an integer type", lambda k: np.issubdtype(f[k].dtype, np.integer)),
         ("labels/fault_name", "str", is_str),
         ("labels/health", "bool", lambda k: f[k].dtype == bool),
-        ("labels/UID1", "str", is_str),
-        ("labels/UID2", "str", is_str),
+        *(
+            (key, "int8 (phases per run)", lambda k: f[k].dtype == np.int8)
+            if f[key].ndim == 2
+            else (key, "str", is_str)
+            for key in ("labels/UID1", "labels/UID2")
+        ),
         ("runs/seed", "uint64", lambda k: f[k].dtype == np.uint64),
     ]
     if "runs/written" in f:
@@ -256,10 +260,16 @@ def _finite_check(nonfinite: list[str], params: np.ndarray, param_names: list[st
 def _time_grid_check(f: h5py.File) -> Check:
     t = f["time"][()]
     problems = []
-    if t.shape != (N_SAMPLES,):
-        problems.append(f"{t.size} samples, expected {N_SAMPLES}")
+    duration = plain(f.attrs.get("duration_s", DURATION_S))
+    try:
+        n_expected = samples_for(duration) if _version(f) == schema_v2.SCHEMA_VERSION else N_SAMPLES
+    except (ParameterError, TypeError):
+        n_expected = N_SAMPLES
+        problems.append(f"root attribute duration_s = {duration!r} is not a run length on the 5 ms grid")
+    if t.shape != (n_expected,):
+        problems.append(f"{t.size} samples, expected {n_expected}")
     else:
-        expected = time_grid_s()  # the grid as fuelsim writes it: integer index x step, bit for bit
+        expected = time_grid_s(n_expected)  # the grid as fuelsim writes it: integer index x step, bit for bit
         if not np.array_equal(t, expected):
             i = int(np.argmax(t != expected))
             problems.append(f"time[{i}] = {float(t[i])!r} s, expected {float(expected[i])!r} s exactly")
@@ -269,7 +279,7 @@ def _time_grid_check(f: h5py.File) -> Check:
     if problems:
         return _failed("time_grid", problems)
     return Check(
-        "time_grid", True, f"{N_SAMPLES} samples, 0 to {DURATION_S:g} s every {SAMPLE_TIME_S * 1e3:g} ms, exactly"
+        "time_grid", True, f"{t.size} samples, 0 to {float(t[-1]):g} s every {SAMPLE_TIME_S * 1e3:g} ms, exactly"
     )
 
 
@@ -340,7 +350,7 @@ def _scenario_label_problems(f: h5py.File, fault_ids: np.ndarray, names: list[st
         rows_by_run.setdefault(int(run), []).append(i)
     for r in range(len(names)):
         run = recipe.labelled(r)
-        want = run.labels(len(tables))
+        want = run.labels(len(tables), recipe.mission is not None)
         if (int(fault_ids[r]), names[r]) != (run.fault_id, run.fault_name):
             problems.append(f"run {r}: fault_id {int(fault_ids[r])} / {names[r]!r}, its scenario draws "
                             f"{run.fault_id} / {run.fault_name!r}")  # fmt: skip
@@ -352,6 +362,13 @@ def _scenario_label_problems(f: h5py.File, fault_ids: np.ndarray, names: list[st
                 i = int(np.argmax((got != expected).any(axis=1)))
                 problems.append(f"run {r}: /labels/{key} differs from the simulated truth from sample {i} "
                                 f"(t = {i * SAMPLE_TIME_S:g} s)")  # fmt: skip
+        if want.phases is not None:
+            for k, key in enumerate(schema_v2.PHASE_DATASETS):
+                got = f[key][r]
+                if not np.array_equal(got, want.phases[k]):
+                    i = int(np.argmax(got != want.phases[k]))
+                    problems.append(f"run {r}: /{key}[{i}] = {int(got[i])}, its mission's phase there is "
+                                    f"{int(want.phases[k][i])}")  # fmt: skip
         rows = [{k: v[i] for k, v in stored_rows.items() if k != "run"} for i in rows_by_run.get(r, [])]
         if not _same_rows(rows, list(want.faults)):
             problems.append(f"run {r}: /faults rows {rows} differ from its drawn faults {list(want.faults)}")
@@ -369,6 +386,8 @@ def _same_rows(got: list[dict], want: list[dict]) -> bool:
 def _label_tail(f: h5py.File, names: list[str], problems: list[str], drop_problems: list[str], recipe) -> Check:
     """The checks every version shares: phase labels, written flags, committed runs, run seeds."""
     for key, phases in (("UID1", UID1_PHASES), ("UID2", UID2_PHASES)):
+        if f[f"labels/{key}"].ndim == 2:
+            continue  # per run (a file of missions): checked run by run with the other labels
         got, want = decode_strings(f[f"labels/{key}"][()]), phase_labels(phases).tolist()
         if len(got) != len(want):
             problems.append(f"/labels/{key} has {len(got)} labels, expected {len(want)}")
@@ -420,15 +439,17 @@ class _Recipe:
     noise: str
     sensors: SensorModel | None = None
     scenario: Scenario | None = None  # a scenario dataset (schema v2): its runs are drawn from it
+    mission: Mission | None = None  # where its runs fly (None: the reference)
 
     @classmethod
     def of(cls, f: h5py.File) -> _Recipe | None:
         attrs = {k: plain(v) for k, v in f.attrs.items()}
         seed, fault = attrs.get("seed"), _catalogue_fault(attrs.get("fault_id"), attrs.get("fault"))
-        scenario = None
+        scenario = mission = None
         if attrs.get("schema_version") == schema_v2.SCHEMA_VERSION:
             try:
                 scenario = parse_scenario(str(attrs.get("scenario", "")), "the scenario attribute")
+                mission = Mission.from_json(str(attrs["mission"])) if "mission" in attrs else None
             except ParameterError:
                 return None
             fault = FAULTS[0]
@@ -445,7 +466,7 @@ class _Recipe:
                 sensors = from_json(str(attrs["sensor_noise"]), SIGNAL_NAMES)
             except ParameterError:
                 return None
-        return cls(seed, fault, healthy, fixed, noise, sensors, scenario)
+        return cls(seed, fault, healthy, fixed, noise, sensors, scenario, mission)
 
     def plan(self, run: int):
         if self.scenario is not None:
@@ -455,7 +476,9 @@ class _Recipe:
     def labelled(self, run: int) -> LabelledRun:
         """Run `run` of a scenario dataset with the faults its scenario draws."""
         noise = NoiseMode(self.noise)
-        return plan_labelled_run(self.scenario, run, self.seed, self.healthy_runs, self.fixed, noise, self.sensors)
+        return plan_labelled_run(
+            self.scenario, run, self.seed, self.healthy_runs, self.fixed, noise, self.sensors, self.mission
+        )
 
 
 def _parse_fixed(text: str) -> dict | None:
@@ -663,12 +686,10 @@ def scenario_run_truth(plan, prm: Mapping[str, float]) -> tuple[dict, frozenset[
     prm = dict(prm)
     schedule = plan.schedule()
     if schedule is not None:
+        varies = np.any(schedule != schedule[0], axis=0)
         for i, entry in enumerate(MODEL_PARAMETERS):
-            column = schedule[:, i]
-            if entry.name in prm and np.any(column != column[0]):
-                prm[entry.name] = column
-            elif entry.name in prm:
-                prm[entry.name] = float(column[0])
+            if entry.name in prm:
+                prm[entry.name] = schedule[:, i].copy() if varies[i] else float(schedule[0, i])
     faulted = {spec.signal for spec in plan.extra if spec.kind.target == "signal"}
     if plan.fault.dropped_signal is not None:
         faulted.add(plan.fault.dropped_signal)

@@ -127,6 +127,9 @@ def run(
         scenario_text=scenario_text,
         scenario=labelled,
     )
+    if getattr(ctx.get_parameter_source("batch_size"), "name", "") != "COMMANDLINE":
+        # long missions: batches of about the same bytes as 8 runs of 30 s (memory stays flat)
+        batch_size = max(1, batch_size * 6001 // request.n_samples)
     execution = _execution(jobs, batch_size, executor, scheduler)
     started = time.perf_counter()
     path = out_path or api.default_output_path(request.name)

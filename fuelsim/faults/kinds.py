@@ -198,5 +198,5 @@ class FaultSpec:
             check_number(name, self.magnitude, kind.lower, kind.upper, kind.magnitude_unit(self.signal)),
         )
 
-    def activation(self) -> np.ndarray:
-        return self.profile.activation()
+    def activation(self, t_s: np.ndarray | None = None) -> np.ndarray:
+        return self.profile.activation(t_s)

@@ -21,7 +21,7 @@ import numpy as np
 
 from fuelsim.checks import check_number
 from fuelsim.errors import ParameterError
-from fuelsim.model.inputs import DURATION_S, SAMPLE_TIME_S, time_grid_s
+from fuelsim.model.inputs import MAX_DURATION_S, SAMPLE_TIME_S, time_grid_s
 
 
 class ProfileKind(enum.StrEnum):
@@ -54,7 +54,7 @@ class Profile:
             choices = ", ".join(k.value for k in ProfileKind)
             raise ParameterError(f"profile {self.kind!r} is not one of: {choices}") from None
         object.__setattr__(self, "kind", kind)
-        check_number("onset", self.onset_s, 0.0, DURATION_S, "s")
+        check_number("onset", self.onset_s, 0.0, MAX_DURATION_S, "s")  # a scenario checks its own duration
         needs = _NEEDS[kind]
         for name in ("duration_s", "period_s", "duty"):
             value = getattr(self, name)

@@ -37,6 +37,11 @@ class FaultTimeline:
     healthy: ParameterSet
     faulty: ParameterSet
     extra: tuple[FaultSpec, ...] = ()
+    n_samples: int = inp.N_SAMPLES  # the run's length on the 5 ms grid
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return inp.time_grid_s(self.n_samples)
 
     @property
     def timed_preset(self) -> bool:
@@ -44,9 +49,9 @@ class FaultTimeline:
 
     def active(self) -> np.ndarray:
         """(n_samples, n_faults) bool: each fault acting at each sample (a > 0), the preset first."""
-        columns = [] if self.preset.id == HEALTHY.id else [self.profile.activation() > 0]
-        columns += [spec.activation() > 0 for spec in self.extra]
-        return np.column_stack(columns) if columns else np.zeros((inp.N_SAMPLES, 0), dtype=bool)
+        columns = [] if self.preset.id == HEALTHY.id else [self.profile.activation(self.t_s) > 0]
+        columns += [spec.activation(self.t_s) > 0 for spec in self.extra]
+        return np.column_stack(columns) if columns else np.zeros((self.n_samples, 0), dtype=bool)
 
     def _model_specs(self) -> list[FaultSpec]:
         return [s for s in self.extra if s.kind.target == "parameter" and s.kind.parameter in _MODEL_INDEX]
@@ -57,31 +62,32 @@ class FaultTimeline:
         if not self.timed_preset and not specs:
             return None
         healthy, faulty = self.healthy.model_vector(), self.faulty.model_vector()
+        # one C-ordered array, the faulty vector in every row; only the changed columns are rewritten
+        out = np.tile(np.asarray(faulty, dtype=float), (self.n_samples, 1))
         if self.timed_preset:
-            a = self.profile.activation()
-            columns = [
-                blend(h, f, a) if h != f else np.full(inp.N_SAMPLES, h) for h, f in zip(healthy, faulty, strict=True)
-            ]
-        else:
-            columns = [np.full(inp.N_SAMPLES, f) for f in faulty]
+            a = self.profile.activation(self.t_s)
+            for i, (h, f) in enumerate(zip(healthy, faulty, strict=True)):
+                if h != f:
+                    out[:, i] = blend(h, f, a)
         for spec in specs:
+            a = spec.activation(self.t_s)
             for name in spec.kind.parameters:
                 i = _MODEL_INDEX[name]
-                current = columns[i]
-                columns[i] = blend(current, spec.kind.law.apply(current, spec.magnitude), spec.activation())
-                for extreme in (np.min(columns[i]), np.max(columns[i])):
+                current = out[:, i].copy()
+                out[:, i] = blend(current, spec.kind.law.apply(current, spec.magnitude), a)
+                for extreme in (np.min(out[:, i]), np.max(out[:, i])):
                     BY_NAME[name].check(float(extreme))
-        return np.column_stack(columns)
+        return out
 
     def input_parameters(self) -> Mapping[str, object]:
         """The parameters that shape the inputs, with the noise power per sample where it changes."""
         power = self.faulty["noise_power"]
         if self.timed_preset and self.healthy["noise_power"] != power:
-            power = blend(self.healthy["noise_power"], power, self.profile.activation())
+            power = blend(self.healthy["noise_power"], power, self.profile.activation(self.t_s))
         for spec in self.extra:
             if spec.kind.parameter == "noise_power":
-                current = np.broadcast_to(power, inp.N_SAMPLES)
-                power = blend(current, spec.kind.law.apply(current, spec.magnitude), spec.activation())
+                current = np.broadcast_to(power, self.n_samples)
+                power = blend(current, spec.kind.law.apply(current, spec.magnitude), spec.activation(self.t_s))
         if np.ndim(power) == 0 and power == self.faulty["noise_power"]:
             return self.faulty
         return {**self.faulty, "noise_power": power}
@@ -91,21 +97,23 @@ class FaultTimeline:
         factor = None
         for spec in self.extra:
             if spec.kind.target == "speed":
-                one = spec.kind.law.apply(np.ones(inp.N_SAMPLES), spec.magnitude)
-                step = blend(np.ones(inp.N_SAMPLES), one, spec.activation())
+                one = spec.kind.law.apply(np.ones(self.n_samples), spec.magnitude)
+                step = blend(np.ones(self.n_samples), one, spec.activation(self.t_s))
                 factor = step if factor is None else factor * step
         return factor
 
     def apply_to_signals(self, signals: np.ndarray, run_seed: int) -> np.ndarray:
         """The logged signals after the preset's sensor transform and every sensor fault, in order."""
-        out = self.preset.apply_to_signals(signals, self.profile.activation() > 0 if self.timed_preset else None)
+        out = self.preset.apply_to_signals(
+            signals, self.profile.activation(self.t_s) > 0 if self.timed_preset else None
+        )
         rng = None
-        t = inp.time_grid_s()
+        t = self.t_s
         for spec in self.extra:
             if spec.kind.target != "signal":
                 continue
             j = REFERENCE.index("output", spec.signal)
-            a = spec.activation()
+            a = spec.activation(self.t_s)
             on = a > 0
             kind = spec.kind.kind
             if kind == "bias":

@@ -110,12 +110,13 @@ def export_csv(
     with Dataset(path) as ds:
         selected = _selected_runs(ds, runs)
         _check_target(path, out, overwrite)
-        template = _csv_template(ds.n_signals, ds.uid1, ds.uid2)
+        template = None if ds.per_run_phases else _csv_template(ds.n_signals, ds.uid1, ds.uid2)
         header = ",".join(("t", *ds.signal_names, "UID1", "UID2")) + "\n"
         with atomic_output(out) as tmp, open(tmp, "wb") as fh:
             fh.write(header.encode("utf-8"))
             for r in selected:
-                fh.write(format_csv_run(template, ds.time_s, ds.run_signals(r)).encode("utf-8"))
+                run_template = template or _csv_template(ds.n_signals, *ds.phases(r))
+                fh.write(format_csv_run(run_template, ds.time_s, ds.run_signals(r)).encode("utf-8"))
                 if progress is not None:
                     progress(1)
         return out
@@ -171,7 +172,7 @@ def export_parquet(
         }
         schema = pa.schema(fields, metadata=metadata)
         time_s = pa.array(ds.time_s, pa.float64())
-        uid1, uid2 = pa.array(ds.uid1.tolist(), pa.string()), pa.array(ds.uid2.tolist(), pa.string())
+        shared = None if ds.per_run_phases else [pa.array(u.tolist(), pa.string()) for u in (ds.uid1, ds.uid2)]
 
         # Byte-stream split + zstd for the floats (a third smaller than dictionary encoding, and faster),
         # dictionary encoding for the repeated integers, booleans and labels.
@@ -197,7 +198,7 @@ def export_parquet(
                     columns += [pa.array(column) for column in ds.health_t(r).T]
                 else:
                     columns += [pa.repeat(pa.scalar(bool(h)), n) for h in ds.health[r]]
-                columns += [uid1, uid2]
+                columns += shared or [pa.array(u.tolist(), pa.string()) for u in ds.phases(r)]
                 if labelled:
                     active = ds.fault_active(r)
                     columns += [pa.array(active.any(axis=1)), *(pa.array(column) for column in active.T)]

@@ -71,8 +71,9 @@ def read_dataset(path: str | os.PathLike, verify: bool = True) -> DatasetContent
             fault_id=np.array(ds.fault_ids),
             fault_name=ds.fault_names.tolist(),
             health=np.array(ds.health),
-            uid1=ds.uid1.tolist(),
-            uid2=ds.uid2.tolist(),
+            # a file of missions: one list of labels per run
+            uid1=[ds.phases(r)[0].tolist() for r in range(ds.n_runs)] if ds.per_run_phases else ds.uid1.tolist(),
+            uid2=[ds.phases(r)[1].tolist() for r in range(ds.n_runs)] if ds.per_run_phases else ds.uid2.tolist(),
             params=np.array(values),
             param_names=list(names),
             param_units=list(units),
@@ -241,14 +242,37 @@ class Dataset:
         return tuple(self._attr_strings("labels/health", "components"))
 
     @functools.cached_property
+    def per_run_phases(self) -> bool:
+        """Whether each run has its own phases (a file of missions: `phases(run)`), not the reference's."""
+        return self.schema_version == schema_v2.SCHEMA_VERSION and self._file["labels/UID1"].ndim == 2
+
+    def _shared_phases(self, key: str) -> np.ndarray:
+        if self.per_run_phases:
+            raise ParameterError(f"{self.path}: its runs fly missions with phases of their own; use phases(run)")
+        return _frozen(np.asarray(self._read(f"labels/{key}", ()), dtype=str))
+
+    @functools.cached_property
     def uid1(self) -> np.ndarray:
-        """Phase label per sample (idle, ramp up, running), str (n_samples,)."""
-        return _frozen(np.asarray(self._read("labels/UID1", ()), dtype=str))
+        """Phase label per sample (idle, ramp up, running), str (n_samples,), the same for every run."""
+        return self._shared_phases("UID1")
 
     @functools.cached_property
     def uid2(self) -> np.ndarray:
         """Phase label per sample (slow1, accelerating, fast, decelerating, slow2), str (n_samples,)."""
-        return _frozen(np.asarray(self._read("labels/UID2", ()), dtype=str))
+        return self._shared_phases("UID2")
+
+    @functools.cached_property
+    def _phase_names(self) -> tuple[np.ndarray, np.ndarray]:
+        return tuple(np.array(self._attr_strings(f"labels/{key}", "labels")) for key in ("UID1", "UID2"))
+
+    def phases(self, run: int) -> tuple[np.ndarray, np.ndarray]:
+        """(UID1, UID2) of run `run`, str (n_samples,) each: its own in a file of missions (idle,
+        ramp up, running; slow, accelerating, fast, decelerating), else the reference's."""
+        k = self._run(run)
+        if not self.per_run_phases:
+            return self.uid1, self.uid2
+        names = self._phase_names
+        return tuple(_frozen(names[i][self._read(key, k)]) for i, key in enumerate(schema_v2.PHASE_DATASETS))
 
     @functools.cached_property
     def schema_version(self) -> int:
@@ -381,8 +405,7 @@ class Dataset:
         df = pd.DataFrame(
             self.run_signals(k), index=pd.Index(np.array(self.time_s), name="t"), columns=list(self.signal_names)
         )
-        df["UID1"] = self.uid1
-        df["UID2"] = self.uid2
+        df["UID1"], df["UID2"] = self.phases(k)
         df.attrs.update(
             units={"t": "s", **self.signal_units},
             run=k,
@@ -419,8 +442,11 @@ class Dataset:
             "fault_name": ("run", np.array(self.fault_names)),
             "seed": ("run", np.array(self.seeds)),
             "health": (("run", "component"), np.array(self.health), {"meaning": "True = nominal component"}),
-            "UID1": ("time", np.array(self.uid1)),
-            "UID2": ("time", np.array(self.uid2)),
+            **(
+                {}
+                if self.per_run_phases
+                else {"UID1": ("time", np.array(self.uid1)), "UID2": ("time", np.array(self.uid2))}
+            ),
         }
         data_vars = {"signals": signals, "params": (("run", "parameter"), np.array(values))}
         return xr.Dataset(data_vars, coords=coords, attrs=dict(self.attrs))
@@ -450,7 +476,6 @@ class Dataset:
             x[i * per_run : (i + 1) * per_run] = view[::stride].transpose(0, 2, 1)  # (windows, length, signals)
         run = np.repeat(run_index, per_run)
         start = np.tile(starts, len(run_index))
-        last = start + length - 1
         labels = {
             "run": run,
             "start": start,
@@ -458,13 +483,21 @@ class Dataset:
             "fault_id": self.fault_ids[run],
             "fault_name": self.fault_names[run],
             "health": self.health[run],
-            "uid1": self.uid1[last],
-            "uid2": self.uid2[last],
+            "uid1": self._window_phases(run_index, starts + length - 1, 0),
+            "uid2": self._window_phases(run_index, starts + length - 1, 1),
             "fault_active": np.concatenate([self.faulty_samples(r)[starts + length - 1] for r in run_index])
             if len(run_index)
             else np.zeros(0, dtype=bool),
         }
         return x, labels
+
+    def _window_phases(self, runs: np.ndarray, ends: np.ndarray, which: int) -> np.ndarray:
+        """The phase (0: UID1, 1: UID2) at each window's last sample, run after run."""
+        if not self.per_run_phases:
+            return np.tile((self.uid1, self.uid2)[which][ends], len(runs))
+        if not len(runs):
+            return np.zeros(0, dtype=str)
+        return np.concatenate([self.phases(r)[which][ends] for r in runs])
 
     def split(self, train: float, val: float, test: float, seed: int = 0) -> Split:
         """A split of the runs into train/val/test, stratified by fault_id, deterministic for `seed`.

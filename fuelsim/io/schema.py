@@ -66,7 +66,10 @@ def content_digest(f: h5py.File) -> str:
     def add(label: str, raw: bytes) -> None:
         digest.update(label.encode() + b"\0" + len(raw).to_bytes(8, "little") + raw)
 
+    per_run = plain(f.attrs.get("schema_version")) == schema_v2.SCHEMA_VERSION and schema_v2.per_run_phases(f)
     for key in DIGEST_DATASETS:
+        if per_run and key in schema_v2.PHASE_DATASETS:
+            continue  # per run: digested run block by run block with the other labels
         node = f[key]
         if h5py.check_string_dtype(node.dtype) is not None:
             add(key, "\0".join(node.asstr()[()].tolist()).encode("utf-8"))
@@ -75,7 +78,8 @@ def content_digest(f: h5py.File) -> str:
         for name in sorted(node.attrs):
             add(f"{key}@{name}", str(plain(node.attrs[name])).encode("utf-8"))
     if plain(f.attrs.get("schema_version")) == schema_v2.SCHEMA_VERSION:
-        for key in schema_v2.LABEL_DATASETS:  # run by run: the labels of long missions are large
+        labelled = schema_v2.LABEL_DATASETS + (schema_v2.PHASE_DATASETS if per_run else ())
+        for key in labelled:  # run by run: the labels of long missions are large
             node = f[key]
             for start in range(0, node.shape[0], 64):
                 add(f"{key}[{start}]", np.ascontiguousarray(node[start : start + 64]).tobytes())
@@ -107,6 +111,7 @@ class Layout:
     parameter_units: Sequence[str]
     health_names: Sequence[str]
     fault_tables: Sequence[str] | None = None  # schema version 2: the scenario's fault tables (None: v1)
+    phase_names: tuple[Sequence[str], Sequence[str]] | None = None  # v2 of missions: UID1/UID2 per run
 
     @property
     def version(self) -> int:
@@ -187,8 +192,9 @@ class DatasetWriter:
         h = labels.create_dataset("health", shape=(n_runs, len(layout.health_names)), dtype=bool, track_times=False)
         h.attrs["components"] = np.array(layout.health_names, dtype=object).astype(_STR)
         h.attrs["meaning"] = "True = nominal component"
-        labels.create_dataset("UID1", data=np.asarray(layout.uid1, dtype=object), dtype=_STR, track_times=False)
-        labels.create_dataset("UID2", data=np.asarray(layout.uid2, dtype=object), dtype=_STR, track_times=False)
+        if layout.phase_names is None:  # the reference's phases, the same for every run
+            labels.create_dataset("UID1", data=np.asarray(layout.uid1, dtype=object), dtype=_STR, track_times=False)
+            labels.create_dataset("UID2", data=np.asarray(layout.uid2, dtype=object), dtype=_STR, track_times=False)
         n_params = len(layout.parameter_names)
         prm = f.create_dataset("params", shape=(n_runs, n_params), dtype=np.float64, track_times=False)
         prm.attrs["names"] = np.array(layout.parameter_names, dtype=object).astype(_STR)
@@ -199,7 +205,7 @@ class DatasetWriter:
         crc.attrs["meaning"] = "CRC-32 of each run's signals as little-endian float64, samples x signals"
         runs.create_dataset("written", shape=(n_runs,), dtype=bool, track_times=False)
         if layout.fault_tables is not None:
-            schema_v2.create(f, n_runs, n_samples, layout.fault_tables, layout.health_names)
+            schema_v2.create(f, n_runs, n_samples, layout.fault_tables, layout.health_names, layout.phase_names)
 
     def write_run(self, index: int, signals, fault_id: int, fault_name: str, health, params, seed) -> None:
         """Store run `index`; `signals` is an (n_samples, n_signals) array or `encode_signal_chunk` bytes."""
@@ -316,8 +322,11 @@ def validate(f: h5py.File) -> None:
         ("labels/fault_id", (n_runs,)),
         ("labels/fault_name", (n_runs,)),
         ("labels/health", (n_runs, len(f["labels/health"].attrs.get("components", ())))),
-        ("labels/UID1", (n_samples,)),
-        ("labels/UID2", (n_samples,)),
+        *(
+            (("labels/UID1", (n_runs, n_samples)), ("labels/UID2", (n_runs, n_samples)))
+            if version == schema_v2.SCHEMA_VERSION and f["labels/UID1"].ndim == 2
+            else (("labels/UID1", (n_samples,)), ("labels/UID2", (n_samples,)))
+        ),
         ("runs/seed", (n_runs,)),
     ):
         _require(f[key].shape == shape, f"{name}: /{key} has shape {f[key].shape}, expected {shape}")

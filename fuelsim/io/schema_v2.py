@@ -50,8 +50,9 @@ FAULT_COLUMNS: dict[str, tuple[object, str]] = {
     "duty": (np.float64, "1"),
 }
 LABEL_DATASETS = ("labels/fault_active", "labels/health_t")
+PHASE_DATASETS = ("labels/UID1", "labels/UID2")  # per run (R, N) int8 in a file of missions
 DIGEST_DATASETS = tuple(f"faults/{name}" for name in FAULT_COLUMNS)
-_HEAD = struct.Struct("<IHHI")  # samples, fault tables, health variables, rows
+_HEAD = struct.Struct("<IHHIB")  # samples, fault tables, health variables, rows, per-run phases
 
 
 @dataclass(frozen=True)
@@ -61,29 +62,36 @@ class RunLabels:
     fault_active: np.ndarray  # (N, F) bool
     health_t: np.ndarray  # (N, 7) bool, True = nominal
     faults: tuple[dict, ...] = ()
+    phases: tuple[np.ndarray, np.ndarray] | None = None  # (UID1, UID2) codes (N,) int8 of a mission run
 
     def encode(self) -> bytes:
         """Compact bytes for the journal (bit-packed, deflated, the rows as JSON)."""
         n, n_faults = self.fault_active.shape
-        head = _HEAD.pack(n, n_faults, self.health_t.shape[1], len(self.faults))
+        head = _HEAD.pack(n, n_faults, self.health_t.shape[1], len(self.faults), self.phases is not None)
         rows = json.dumps([_plain_row(r) for r in self.faults], allow_nan=True).encode("utf-8")
         body = np.packbits(self.fault_active, axis=None).tobytes() + np.packbits(self.health_t, axis=None).tobytes()
+        if self.phases is not None:
+            body += np.concatenate(self.phases).astype(np.int8).tobytes()
         return isal_zlib.compress(head + body + rows, 1)
 
     @classmethod
     def decode(cls, raw: bytes) -> RunLabels:
         data = isal_zlib.decompress(raw)
-        n, n_faults, n_health, n_rows = _HEAD.unpack_from(data, 0)
+        n, n_faults, n_health, n_rows, phased = _HEAD.unpack_from(data, 0)
         offset = _HEAD.size
-        sizes = ((n * n_faults + 7) // 8, (n * n_health + 7) // 8)
+        sizes = ((n * n_faults + 7) // 8, (n * n_health + 7) // 8, 2 * n if phased else 0)
         bits = np.frombuffer(data, np.uint8, sizes[0], offset)
         active = np.unpackbits(bits, count=n * n_faults).astype(bool).reshape(n, n_faults)
         bits = np.frombuffer(data, np.uint8, sizes[1], offset + sizes[0])
         health = np.unpackbits(bits, count=n * n_health).astype(bool).reshape(n, n_health)
+        phases = None
+        if phased:
+            codes = np.frombuffer(data, np.int8, 2 * n, offset + sizes[0] + sizes[1])
+            phases = (codes[:n].copy(), codes[n:].copy())
         rows = tuple(json.loads(data[offset + sum(sizes) :].decode("utf-8")))
         if len(rows) != n_rows:
             raise ValueError(f"labels of {n_rows} faults hold {len(rows)} rows")
-        return cls(active, health, rows)
+        return cls(active, health, rows, phases)
 
 
 def fault_row(table: int, name: str, preset: str, component: str, kind: str, signal: str, magnitude,
@@ -112,17 +120,21 @@ def _plain_row(row: dict) -> dict:
     return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in row.items()}
 
 
-def create(f: h5py.File, n_runs: int, n_samples: int, fault_tables: Sequence[str], health_names: Sequence[str]):
-    """The version 2 datasets, empty, in the file being written."""
+def create(
+    f: h5py.File,
+    n_runs: int,
+    n_samples: int,
+    fault_tables: Sequence[str],
+    health_names: Sequence[str],
+    phase_names: tuple[Sequence[str], Sequence[str]] | None = None,
+):
+    """The version 2 datasets, empty, in the file being written; with `phase_names` (a file of
+    missions) UID1 and UID2 per run, as int8 codes into their `labels` attribute."""
     compression = {"compression": "gzip", "compression_opts": 1, "shuffle": False}
     labels = f["labels"]
+    per_run = {"chunks": (LABEL_CHUNK_RUNS, n_samples, len(fault_tables)), **compression} if fault_tables else {}
     active = labels.create_dataset(
-        "fault_active",
-        shape=(n_runs, n_samples, len(fault_tables)),
-        dtype=bool,
-        chunks=(LABEL_CHUNK_RUNS, n_samples, max(len(fault_tables), 1)),
-        track_times=False,
-        **compression,
+        "fault_active", shape=(n_runs, n_samples, len(fault_tables)), dtype=bool, track_times=False, **per_run
     )
     active.attrs["faults"] = np.array(list(fault_tables), dtype=object).astype(_STR)
     active.attrs["meaning"] = "True = the fault of this scenario table acts at this sample"
@@ -136,6 +148,13 @@ def create(f: h5py.File, n_runs: int, n_samples: int, fault_tables: Sequence[str
     )
     health.attrs["components"] = np.array(list(health_names), dtype=object).astype(_STR)
     health.attrs["meaning"] = "True = nominal component at this sample"
+    for key, names in zip(("UID1", "UID2"), phase_names or (), strict=False):
+        uid = labels.create_dataset(
+            key, shape=(n_runs, n_samples), dtype=np.int8, chunks=(LABEL_CHUNK_RUNS, n_samples), track_times=False,
+            **compression,
+        )  # fmt: skip
+        uid.attrs["labels"] = np.array(list(names), dtype=object).astype(_STR)
+        uid.attrs["meaning"] = "per run and sample: the index of the phase in the attribute labels"
     group = f.create_group("faults", track_order=True)
     for name, (dtype, unit) in FAULT_COLUMNS.items():
         column = group.create_dataset(
@@ -149,6 +168,9 @@ def write(f: h5py.File, start: int, labels: Sequence[RunLabels]) -> None:
     stop = start + len(labels)
     f["labels/fault_active"][start:stop] = np.stack([lab.fault_active for lab in labels])
     f["labels/health_t"][start:stop] = np.stack([lab.health_t for lab in labels])
+    if labels and labels[0].phases is not None:
+        for k, key in enumerate(PHASE_DATASETS):
+            f[key][start:stop] = np.stack([lab.phases[k] for lab in labels])
     rows = [{"run": start + k, **row} for k, lab in enumerate(labels) for row in lab.faults]
     if not rows:
         return
@@ -186,6 +208,11 @@ def problems(f: h5py.File, n_runs: int, n_samples: int) -> list[str]:
     if len(lengths) > 1:
         out.append(f"/faults columns differ in length: {sorted(lengths)}")
     return out
+
+
+def per_run_phases(f: h5py.File) -> bool:
+    """Whether the file's UID1 / UID2 are per run (a file of missions), not the reference's (N,)."""
+    return f["labels/UID1"].ndim == 2
 
 
 def read_faults(f: h5py.File) -> dict[str, np.ndarray]:

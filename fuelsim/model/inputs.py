@@ -20,6 +20,7 @@ from fuelsim.model import simulink_random
 SAMPLE_TIME_S = 0.005
 DURATION_S = 30.0
 N_SAMPLES = 6001  # 0 ... 30 s every 5 ms
+MAX_DURATION_S = 3600.0  # a run (a mission) of up to an hour on the same grid
 
 # Band-limited white noise blocks of the reference: update period [s] and fixed seed (section 5.2).
 NOISE_FAST_PERIOD_S = 0.01
@@ -36,9 +37,20 @@ class NoiseMode(enum.StrEnum):
     off = "off"
 
 
-def time_grid_s() -> np.ndarray:
-    """The reference output grid, 0 to 30 s every 5 ms, computed from integer indices."""
-    return np.arange(N_SAMPLES) * SAMPLE_TIME_S
+def time_grid_s(n_samples: int = N_SAMPLES) -> np.ndarray:
+    """The output grid, 0 to 30 s (or (n_samples - 1) x 5 ms) every 5 ms, from integer indices."""
+    return np.arange(n_samples) * SAMPLE_TIME_S
+
+
+def samples_for(duration_s: float) -> int:
+    """Samples of a run of `duration_s` on the 5 ms grid (30 s: 6001); ParameterError unless the
+    duration is a whole number of steps within (0, MAX_DURATION_S]."""
+    steps = round(float(duration_s) / SAMPLE_TIME_S)
+    if not (0 < duration_s <= MAX_DURATION_S) or abs(steps * SAMPLE_TIME_S - duration_s) > 1e-9:
+        raise ParameterError(
+            f"duration {duration_s!r} s is not a multiple of {SAMPLE_TIME_S * 1e3:g} ms in (0, {MAX_DURATION_S:g}] s"
+        )
+    return steps + 1
 
 
 def _samples_per(period_s: float) -> int:
@@ -84,10 +96,13 @@ def motor_ramp_rad_s(t_s: np.ndarray, prm: Mapping[str, float]) -> np.ndarray:
     return np.clip(ramp, 0.0, prm["motor_speed_max"])
 
 
-def standard_noise(mode: NoiseMode, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-variance sequences (fast, slow) for the two noise blocks, one value per block sample."""
-    n_fast = (N_SAMPLES - 1) // _samples_per(NOISE_FAST_PERIOD_S) + 1
-    n_slow = (N_SAMPLES - 1) // _samples_per(NOISE_SLOW_PERIOD_S) + 1
+def standard_noise(
+    mode: NoiseMode, rng: np.random.Generator | None, n_samples: int = N_SAMPLES
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-variance sequences (fast, slow) for the two noise blocks, one value per block sample
+    (a longer run's sequences start with a shorter one's: the same draws, then more)."""
+    n_fast = (n_samples - 1) // _samples_per(NOISE_FAST_PERIOD_S) + 1
+    n_slow = (n_samples - 1) // _samples_per(NOISE_SLOW_PERIOD_S) + 1
     if mode is NoiseMode.off:
         return np.zeros(n_fast), np.zeros(n_slow)
     if mode is NoiseMode.legacy:
@@ -97,12 +112,24 @@ def standard_noise(mode: NoiseMode, rng: np.random.Generator | None) -> tuple[np
         )
     if rng is None:
         raise ValueError("independent noise needs a random generator")
-    return rng.standard_normal(n_fast), rng.standard_normal(n_slow)
+    if n_samples == N_SAMPLES:
+        return rng.standard_normal(n_fast), rng.standard_normal(n_slow)
+    # a 30 s run's draws first (so a run's first 30 s have the noise of the 30 s run), then the rest
+    ref_fast = (N_SAMPLES - 1) // _samples_per(NOISE_FAST_PERIOD_S) + 1
+    ref_slow = (N_SAMPLES - 1) // _samples_per(NOISE_SLOW_PERIOD_S) + 1
+    fast, slow = rng.standard_normal(ref_fast), rng.standard_normal(ref_slow)
+    more_fast, more_slow = (
+        rng.standard_normal(max(n_fast - ref_fast, 0)),
+        rng.standard_normal(max(n_slow - ref_slow, 0)),
+    )
+    return np.r_[fast, more_fast][:n_fast], np.r_[slow, more_slow][:n_slow]
 
 
-def motor_noise_rad_s(xi_fast: np.ndarray, xi_slow: np.ndarray, prm: Mapping[str, float]) -> np.ndarray:
+def motor_noise_rad_s(
+    xi_fast: np.ndarray, xi_slow: np.ndarray, prm: Mapping[str, float], n_samples: int = N_SAMPLES
+) -> np.ndarray:
     """Noise on every grid point: sqrt(power/Ts) xi per block, zero-order held, switched on at noise_start."""
-    i = np.arange(N_SAMPLES)
+    i = np.arange(n_samples)
     fast = np.sqrt(prm["noise_power"] / NOISE_FAST_PERIOD_S) * xi_fast[i // _samples_per(NOISE_FAST_PERIOD_S)]
     slow = np.sqrt(prm["noise_power"] / NOISE_SLOW_PERIOD_S) * xi_slow[i // _samples_per(NOISE_SLOW_PERIOD_S)]
     on = i >= _first_index_at_or_after(prm["noise_start"])
@@ -144,14 +171,15 @@ def build_inputs(
     noise: tuple[np.ndarray, np.ndarray],
     throttle: ThrottleProfile = REFERENCE_THROTTLE,
     speed=None,
+    n_samples: int = N_SAMPLES,
 ) -> InputTrajectory:
     """Inputs of one run from its parameters, its unit noise sequences, the throttle profile and the
-    speed command (a `fuelsim.model.missions.SpeedProfile`; default: the motor ramp)."""
-    t = time_grid_s()
+    speed command (a `fuelsim.model.missions.SpeedProfile`; default: the motor ramp), `n_samples` long."""
+    t = time_grid_s(n_samples)
     ramp = motor_ramp_rad_s(t, prm) if speed is None else speed.sample(t)
     theta = throttle.sample(t)
     return InputTrajectory(
-        speed_rad_s=ramp + motor_noise_rad_s(*noise, prm),
+        speed_rad_s=ramp + motor_noise_rad_s(*noise, prm, n_samples),
         speed_slope_rad_s2=_secant_slopes(ramp),
         throttle=theta,
         throttle_slope_1_s=_secant_slopes(theta),

@@ -25,11 +25,11 @@ from fuelsim.io.journal import Batch
 from fuelsim.io.output import DatasetOutput
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
-from fuelsim.model.phases import UID1_PHASES, UID2_PHASES, phase_labels
+from fuelsim.model.phases import MISSION_UID1, MISSION_UID2, UID1_PHASES, UID2_PHASES, phase_labels
 from fuelsim.model.sensors import SensorModel
 from fuelsim.model.system import system_json
 from fuelsim.pipeline.labelled import scenario_parameter_names
-from fuelsim.pipeline.runs import DEFAULT_HEALTHY_RUNS, check_fixed, parameter_units, recorded_parameter_names
+from fuelsim.pipeline.runs import DEFAULT_HEALTHY_RUNS, Mission, check_fixed, parameter_units, recorded_parameter_names
 from fuelsim.pipeline.scenario import Scenario, fault_table_label
 from fuelsim.pipeline.sweep import DEFAULT_BATCH_SIZE, SweepSpec, check_execution, run_sweep
 from fuelsim.solver.backends import DEFAULT_OPTIONS, backend
@@ -61,6 +61,17 @@ class DatasetRequest:
             check_int("healthy-runs", self.healthy_runs, 0, self.runs)
         backend(self.solver.backend)  # a registered back-end
         object.__setattr__(self, "fixed", check_fixed(self.fixed))
+        if self.scenario is not None and not self.scenario.reference_mission:
+            object.__setattr__(self, "_mission", self.scenario.mission())  # a throttle CSV read once, here
+
+    @property
+    def mission(self) -> Mission | None:
+        """Where the runs fly: None for the reference throttle and motor ramp over 30 s."""
+        return getattr(self, "_mission", None)
+
+    @property
+    def n_samples(self) -> int:
+        return inp.N_SAMPLES if self.mission is None else self.mission.n_samples
 
     @property
     def labelled(self) -> bool:
@@ -97,6 +108,7 @@ class DatasetRequest:
             parameter_names=self.parameter_names,
             sensor_noise=self.sensors.to_json() if self.sensors is not None else "",
             scenario=self.scenario.text if self.labelled else "",
+            mission=self.mission.to_json() if self.mission is not None else "",
         )
 
 
@@ -120,8 +132,9 @@ def default_output_path(fault: Fault | str) -> Path:
 def dataset_layout(request: DatasetRequest) -> schema.Layout:
     """The fixed part of the request's file: time grid, signals, labels, parameter columns."""
     names = request.parameter_names
+    per_run = request.mission is not None
     return schema.Layout(
-        time_s=inp.time_grid_s(),
+        time_s=inp.time_grid_s(request.n_samples),
         signal_names=REFERENCE.signal_names,
         signal_units=REFERENCE.signal_units,
         uid1=phase_labels(UID1_PHASES),
@@ -130,6 +143,7 @@ def dataset_layout(request: DatasetRequest) -> schema.Layout:
         parameter_units=parameter_units(names),
         health_names=REFERENCE.health_names,
         fault_tables=tuple(fault_table_label(f) for f in request.scenario.faults) if request.labelled else None,
+        phase_names=(MISSION_UID1, MISSION_UID2) if per_run else None,
     )
 
 
@@ -143,13 +157,14 @@ def dataset_attributes(request: DatasetRequest, command_line: str) -> dict[str, 
         "seed": request.seed,
         "noise": request.noise.value,
         "sample_rate_hz": 1.0 / inp.SAMPLE_TIME_S,
-        "duration_s": inp.DURATION_S,
+        "duration_s": (request.n_samples - 1) * inp.SAMPLE_TIME_S,
         **backend(request.solver.backend).attributes(request.solver),
         "fixed_parameters": ", ".join(f"{k}={v!r}" for k, v in request.fixed.items()),
         # present only with sensor noise, so that files without it keep their former attributes
         **({"sensor_noise": request.sensors.to_json()} if request.sensors is not None else {}),
         **({"scenario": request.scenario_text} if request.scenario_text else {}),
         **({"topology": system_json(REFERENCE)} if request.labelled else {}),
+        **({"mission": request.mission.to_json()} if request.mission is not None else {}),
         "fuelsim_version": __version__,
         "casadi_version": casadi.__version__,
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),

@@ -24,7 +24,7 @@ from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.parameters import PARAMETERS
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.model.sensors import SensorModel
-from fuelsim.pipeline.runs import RunPlan, plan_run, run_seed
+from fuelsim.pipeline.runs import Mission, RunPlan, plan_run, run_seed
 from fuelsim.pipeline.scenario import DrawnFault, Scenario, drawn_faults, run_fault_name
 
 
@@ -37,7 +37,7 @@ class LabelledRun:
     fault_id: int
     fault_name: str
 
-    def labels(self, n_tables: int) -> RunLabels:
+    def labels(self, n_tables: int, per_run_phases: bool = False) -> RunLabels:
         """Per-sample fault activity per scenario table, health per sample, and the /faults rows."""
         active = self.plan.timeline.active()  # the preset's column first, then the kinds, as planned
         order = [f for f in self.faults if f.preset is not None] + [f for f in self.faults if f.preset is None]
@@ -49,7 +49,8 @@ class LabelledRun:
             fault_active[:, fault.table] |= active[:, column]
             if fault.health is not None:
                 health_t[:, REFERENCE.health_names.index(fault.health)] &= ~active[:, column]
-        return RunLabels(fault_active, health_t, tuple(f.row() for f in self.faults))
+        uid = self.plan.phase_codes() if per_run_phases else None
+        return RunLabels(fault_active, health_t, tuple(f.row() for f in self.faults), uid)
 
     @property
     def health(self) -> np.ndarray:
@@ -65,8 +66,10 @@ def plan_labelled_run(
     fixed: Mapping[str, float],
     noise: inp.NoiseMode,
     sensors: SensorModel | None = None,
+    mission: Mission | None = None,
 ) -> LabelledRun:
-    """Run `index` of a scenario dataset: healthy before `healthy_runs`, else the scenario's faults."""
+    """Run `index` of a scenario dataset: healthy before `healthy_runs`, else the scenario's faults,
+    flying `mission` (default: the reference)."""
     faults = () if index < healthy_runs else drawn_faults(scenario, int(run_seed(dataset_seed, index)))
     presets = [f for f in faults if f.preset is not None]
     preset = presets[0] if presets else None
@@ -81,6 +84,7 @@ def plan_labelled_run(
         sensors,
         preset.profile if preset else FROM_START,
         extra,
+        mission,
     )
     fault_id, fault_name = run_fault_name(faults)
     return LabelledRun(plan, faults, fault_id, fault_name)

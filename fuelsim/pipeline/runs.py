@@ -8,6 +8,7 @@ run can be recomputed alone, in any order, on any worker, with the same bytes.
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -21,6 +22,7 @@ from fuelsim.faults.timeline import FaultTimeline
 from fuelsim.model import inputs as inp
 from fuelsim.model.missions import SpeedProfile, random_speed, random_throttle
 from fuelsim.model.parameters import BY_NAME, PARAMETERS, ParameterSet, lookup
+from fuelsim.model.phases import mission_phase_codes
 from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS, draw_values
 from fuelsim.model.sensors import SensorModel
 from fuelsim.solver.base import Solver
@@ -53,11 +55,22 @@ class RunPlan:
     extra: tuple[FaultSpec, ...] = ()  # further faults of the run, applied after the preset
     throttle: inp.ThrottleProfile = inp.REFERENCE_THROTTLE
     speed: SpeedProfile | None = None  # the pump-speed command (None: the reference motor ramp)
+    n_samples: int = inp.N_SAMPLES  # the run's length on the 5 ms grid (a mission's duration)
 
     @property
     def timeline(self) -> FaultTimeline:
         """How the run's faults act over its samples (fuelsim.faults.timeline)."""
-        return FaultTimeline(self.fault, self.profile, self.healthy or self.parameters, self.parameters, self.extra)
+        healthy = self.healthy or self.parameters
+        return FaultTimeline(self.fault, self.profile, healthy, self.parameters, self.extra, self.n_samples)
+
+    def speed_command_rad_s(self) -> np.ndarray:
+        """The noise-free pump-speed command at every sample: the mission's, or the motor ramp."""
+        t = inp.time_grid_s(self.n_samples)
+        return inp.motor_ramp_rad_s(t, self.parameters) if self.speed is None else self.speed.sample(t)
+
+    def phase_codes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The run's UID1 / UID2 phases per sample (`fuelsim.model.phases.mission_phase_codes`)."""
+        return mission_phase_codes(self.speed_command_rad_s(), self.throttle.sample(inp.time_grid_s(self.n_samples)))
 
     def fault_active(self) -> np.ndarray:
         """Per sample, is any fault of the run acting? All False for a healthy run."""
@@ -79,8 +92,10 @@ class Mission:
 
     throttle: object = "reference"
     speed: str = "reference"
+    duration_s: float = inp.DURATION_S
 
     def __post_init__(self):
+        inp.samples_for(self.duration_s)  # a whole number of 5 ms steps within the allowed range
         if not (self.throttle in ("reference", "random") or isinstance(self.throttle, inp.ThrottleProfile)):
             raise ParameterError(f"throttle {self.throttle!r} is not reference, random or a throttle profile")
         if self.speed not in ("reference", "random"):
@@ -91,8 +106,36 @@ class Mission:
         if isinstance(self.throttle, inp.ThrottleProfile):
             throttle = self.throttle
         else:
-            throttle = random_throttle(rng) if self.throttle == "random" else inp.REFERENCE_THROTTLE
-        return throttle, random_speed(rng, parameters) if self.speed == "random" else None
+            throttle = random_throttle(rng, self.duration_s) if self.throttle == "random" else inp.REFERENCE_THROTTLE
+        return throttle, random_speed(rng, parameters, self.duration_s) if self.speed == "random" else None
+
+    @property
+    def n_samples(self) -> int:
+        return inp.samples_for(self.duration_s)
+
+    def to_json(self) -> str:
+        """The mission as JSON (a throttle profile as its breakpoints): a dataset's `mission` attribute."""
+        throttle = self.throttle
+        if isinstance(throttle, inp.ThrottleProfile):
+            throttle = {"times_s": list(throttle.times_s), "values": list(throttle.values)}
+        return json.dumps({"throttle": throttle, "speed": self.speed, "duration_s": self.duration_s})
+
+    @classmethod
+    def from_json(cls, text: str) -> Mission:
+        """The mission of `to_json`; ParameterError for anything else (parsed, never evaluated)."""
+        try:
+            data = json.loads(text)
+            throttle = data["throttle"]
+            if isinstance(throttle, dict):
+                throttle = inp.ThrottleProfile(tuple(throttle["times_s"]), tuple(throttle["values"]))
+            return cls(throttle, data["speed"], float(data["duration_s"]))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ParameterError(f"not a mission: {exc}") from None
+
+    @property
+    def is_reference(self) -> bool:
+        """The reference's throttle and motor ramp over 30 s: the runs' phases are the reference's."""
+        return self.throttle == "reference" and self.speed == "reference" and self.n_samples == inp.N_SAMPLES
 
 
 def recorded_parameter_names(fault: Fault, fixed: Mapping[str, float]) -> tuple[str, ...]:
@@ -137,7 +180,8 @@ def plan_run(
     timed = active.id != HEALTHY.id and not profile.from_start
     healthy = parameter_set(HEALTHY) if timed else None
     throttle, speed = (inp.REFERENCE_THROTTLE, None) if mission is None else mission.profiles(seed, parameters)
-    return RunPlan(index, seed, active, parameters, noise, sensors, profile, healthy, tuple(extra), throttle, speed)
+    n = inp.N_SAMPLES if mission is None else mission.n_samples
+    return RunPlan(index, seed, active, parameters, noise, sensors, profile, healthy, tuple(extra), throttle, speed, n)
 
 
 def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile | None = None) -> inp.InputTrajectory:
@@ -146,8 +190,9 @@ def run_inputs(plan: RunPlan, throttle: inp.ThrottleProfile | None = None) -> in
     rng = np.random.default_rng(int(plan.seed))
     rng.standard_normal(NORMALS_PER_RUN)
     timeline = plan.timeline
-    noise = inp.standard_noise(plan.noise, rng)
-    inputs = inp.build_inputs(timeline.input_parameters(), noise, throttle or plan.throttle, plan.speed)
+    noise = inp.standard_noise(plan.noise, rng, plan.n_samples)
+    parameters = timeline.input_parameters()
+    inputs = inp.build_inputs(parameters, noise, throttle or plan.throttle, plan.speed, plan.n_samples)
     factor = timeline.speed_factor()
     if factor is None:
         return inputs

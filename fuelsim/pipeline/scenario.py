@@ -30,7 +30,7 @@ from fuelsim.faults.kinds import MAGNITUDELESS, FaultKind, FaultSpec, get_kind
 from fuelsim.faults.profiles import Profile, ProfileKind
 from fuelsim.io.schema_v2 import fault_row, preset_row
 from fuelsim.model.circuit import SIGNAL_NAMES
-from fuelsim.model.inputs import DURATION_S, NoiseMode
+from fuelsim.model.inputs import DURATION_S, MAX_DURATION_S, SAMPLE_TIME_S, NoiseMode, samples_for
 
 MAX_SCENARIO_BYTES = 1 << 20
 TOP_LEVEL = ("runs", "healthy_runs", "seed", "noise", "sensor_noise", "throttle", "speed", "duration", "faults")
@@ -104,10 +104,35 @@ class Scenario:
     noise: NoiseMode
     sensor_noise: str
     faults: tuple[ScenarioFault, ...]
+    throttle: str = "reference"  # "reference", "random" or a CSV file name (relative to the file's folder)
+    speed: str = "reference"  # "reference" or "random"
+    duration_s: float = DURATION_S
+    base: Path | None = None  # the folder of the file (for the throttle CSV)
+
+    @property
+    def reference_mission(self) -> bool:
+        return self.throttle == "reference" and self.speed == "reference" and self.duration_s == DURATION_S
+
+    def mission(self):
+        """The runs' `Mission` (a throttle CSV read now, relative to the scenario's folder)."""
+        from fuelsim.model.missions import throttle_from_csv
+        from fuelsim.pipeline.runs import Mission
+
+        throttle = self.throttle
+        if throttle not in ("reference", "random"):
+            path = Path(throttle) if self.base is None or os.path.isabs(throttle) else self.base / throttle
+            try:
+                throttle = throttle_from_csv(path)
+            except ParameterError as exc:
+                raise ScenarioError(f"{self.source}: throttle: {exc}") from None
+        return Mission(throttle, self.speed, self.duration_s)
 
     def paper_fault(self) -> Fault | None:
         """The catalogue fault this scenario is, when it is exactly one of the paper's datasets (one
-        preset from the start, or none: healthy); None for anything that needs more."""
+        preset from the start, or none: healthy, under the reference mission); None for anything
+        that needs more."""
+        if not self.reference_mission:
+            return None
         if not self.faults:
             return HEALTHY
         if len(self.faults) == 1 and self.faults[0].paper_preset:
@@ -169,7 +194,7 @@ def _profile_value(where: str, raw) -> Value:
     return Value(fixed=raw)
 
 
-def _fault(where: str, table) -> ScenarioFault:
+def _fault(where: str, table, duration_s: float = DURATION_S) -> ScenarioFault:
     if not isinstance(table, Mapping):
         raise _fail(where, f"must be a table ([[faults]]), got {type(table).__name__}")
     for key in table:
@@ -208,7 +233,7 @@ def _fault(where: str, table) -> ScenarioFault:
             raise _fail(f"{where}.magnitude", f"{kind.key} needs a magnitude in {kind.magnitude_unit(signal)}")
         else:
             values["magnitude"] = _value(f"{where}.magnitude", table["magnitude"], kind.lower, kind.upper)
-    limits = {"onset": (0.0, DURATION_S), "duration": (0.005, 1e6), "period": (0.01, 1e6), "duty": (0.0, 1.0),
+    limits = {"onset": (0.0, duration_s), "duration": (0.005, 1e6), "period": (0.01, 1e6), "duty": (0.0, 1.0),
               "probability": (0.0, 1.0)}  # fmt: skip
     for key, (lower, upper) in limits.items():
         if key in table:
@@ -252,21 +277,31 @@ def parse_scenario(text: str, source: str = "scenario", base: Path | None = None
         raise _fail(f"{source}: sensor_noise", f"must be off, default or a TOML file name, got {sensor_noise!r}")
     if sensor_noise not in ("off", "default") and base is not None and not os.path.isabs(sensor_noise):
         sensor_noise = str(base / sensor_noise)
-    for key, default in (("throttle", "reference"), ("speed", "reference")):
-        if data.get(key, default) != default:
-            reason = "datasets of missions other than the reference need per-run phase labels (schema v2, to come)"
-            raise _fail(f"{source}: {key}", f"{data[key]!r}: {reason}; only 'reference' runs yet")
-    if "duration" in data and _number(f"{source}: duration", data["duration"], 0.005, 1e5) != DURATION_S:
-        raise _fail(f"{source}: duration", f"{data['duration']!r} s: only {DURATION_S:g} s runs are available yet")
+    throttle = data.get("throttle", "reference")
+    if not isinstance(throttle, str) or not throttle:
+        raise _fail(f"{source}: throttle", f"must be reference, random or a CSV file name, got {throttle!r}")
+    if throttle not in ("reference", "random") and not throttle.lower().endswith(".csv"):
+        raise _fail(f"{source}: throttle", f"{throttle!r} is not reference, random or a .csv file of (time, value)")
+    speed = data.get("speed", "reference")
+    if speed not in ("reference", "random"):
+        raise _fail(f"{source}: speed", f"{speed!r} is not one of: reference, random")
+    duration = DURATION_S
+    if "duration" in data:
+        duration = float(_number(f"{source}: duration", data["duration"], SAMPLE_TIME_S, MAX_DURATION_S))
+        try:
+            samples_for(duration)
+        except ParameterError as exc:
+            raise _fail(f"{source}: duration", str(exc)) from None
     faults = data.get("faults", [])
     if not isinstance(faults, list):
         raise _fail(f"{source}: faults", "must be an array of tables ([[faults]])")
-    parsed = tuple(_fault(f"{source}: faults[{i}]", table) for i, table in enumerate(faults))
+    parsed = tuple(_fault(f"{source}: faults[{i}]", table, duration) for i, table in enumerate(faults))
     presets = [fault for fault in parsed if fault.preset is not None]
     if len(presets) > 1:
         raise _fail(f"{presets[1].where}.preset", "one preset per scenario (a run has one catalogue fault); "
                     "give further faults as component + kind (`fuelsim faults --kinds`)")  # fmt: skip
-    return Scenario(source, text, runs, healthy, seed, NoiseMode(noise), sensor_noise, parsed)
+    return Scenario(source, text, runs, healthy, seed, NoiseMode(noise), sensor_noise, parsed, throttle, speed,
+                    duration, base)  # fmt: skip
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:

@@ -29,7 +29,7 @@ from fuelsim.io.schema import encode_signal_chunk, signal_checksum
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.model.sensors import from_json
 from fuelsim.pipeline.labelled import plan_labelled_run
-from fuelsim.pipeline.runs import parameter_row, plan_run, simulate_run
+from fuelsim.pipeline.runs import Mission, parameter_row, plan_run, simulate_run
 from fuelsim.pipeline.scenario import parse_scenario
 from fuelsim.processes import child_context, exit_with_parent, prestart_children
 from fuelsim.solver.backends import get_solver, solver_from
@@ -54,6 +54,7 @@ class SweepSpec:
     libraries: tuple[tuple[str, str], ...] = ()  # compiled by the parent, for workers on this machine
     sensor_noise: str = ""  # the sensor model as JSON (`SensorModel.to_json`), "" for exact signals
     scenario: str = ""  # a scenario beyond the paper (its TOML text): per-sample labels, schema v2
+    mission: str = ""  # its mission (`Mission.to_json`), "" for the reference's
 
 
 @dataclass(frozen=True)
@@ -107,13 +108,14 @@ def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
 def _simulate_labelled_batch(spec: SweepSpec, solver, noise, fixed, sensors, start: int, stop: int) -> BatchResult:
     """A batch of a scenario dataset: each run with the faults its scenario draws, and their labels."""
     scenario = parse_scenario(spec.scenario)
+    mission = Mission.from_json(spec.mission) if spec.mission else None
     runs = [
-        plan_labelled_run(scenario, i, spec.dataset_seed, spec.healthy_runs, fixed, noise, sensors)
+        plan_labelled_run(scenario, i, spec.dataset_seed, spec.healthy_runs, fixed, noise, sensors, mission)
         for i in range(start, stop)
     ]
     plans = [run.plan for run in runs]
     signals = [simulate_run(plan, solver) for plan in plans]
-    labels = [run.labels(len(scenario.faults)) for run in runs]
+    labels = [run.labels(len(scenario.faults), mission is not None) for run in runs]
     return BatchResult(
         start=start,
         chunks=[encode_signal_chunk(y) for y in signals],

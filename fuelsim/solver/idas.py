@@ -24,7 +24,7 @@ import numpy as np
 from fuelsim.checks import check_number
 from fuelsim.errors import SolverError
 from fuelsim.model.declaration import Model
-from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
+from fuelsim.model.inputs import SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver.base import (
     Capabilities,
     Options,
@@ -62,6 +62,17 @@ class IdasOptions(Options):
     def __post_init__(self):
         object.__setattr__(self, "rtol", check_number("rtol", self.rtol, 1e-12, 1e-2))
         object.__setattr__(self, "atol", check_number("atol", self.atol, 1e-14, 1e-2))
+
+
+def _held(columns: np.ndarray, slopes: tuple[int, ...] = ()) -> np.ndarray:
+    """A block of interval columns padded to BLOCK_INTERVALS with its last column held (the rows
+    `slopes` set to 0), for the mapped block functions' fixed width."""
+    missing = BLOCK_INTERVALS - columns.shape[1]
+    if missing <= 0:
+        return columns
+    pad = np.repeat(columns[:, -1:], missing, axis=1)
+    pad[list(slopes)] = 0.0
+    return np.hstack([columns, pad])
 
 
 @register
@@ -143,15 +154,16 @@ class IdasSolver(Solver):
             p = np.asarray(p, dtype=float)
             fast, careful = self.fast_block, self.careful_block
         else:
-            schedule = check_schedule(self.model, schedule, N_SAMPLES)
+            schedule = check_schedule(self.model, schedule, inputs.speed_rad_s.size)
             p = schedule[0]
             fast, careful = self._varying_blocks()
         w = inputs.as_matrix()
+        n = w.shape[1]
         xz = initial_guess(self.model, p)
         samples, signals = [], []
-        for start in range(0, N_SAMPLES, BLOCK_INTERVALS):
-            block = w[:, start : start + BLOCK_INTERVALS]
-            pk = p if schedule is None else schedule[start : start + BLOCK_INTERVALS].T
+        for start in range(0, n, BLOCK_INTERVALS):
+            block = _held(w[:, start : start + BLOCK_INTERVALS], slopes=(1, 3))
+            pk = p if schedule is None else _held(schedule[start : start + BLOCK_INTERVALS].T)
             try:
                 with _quiet_stderr():  # CasADi dumps every failed call's inputs to stderr
                     xz_end, xz_samples, y = fast(xz, block, pk)
@@ -165,8 +177,9 @@ class IdasSolver(Solver):
                     t_fail = (start + failing) * SAMPLE_TIME_S
                     raise SolverError(f"IDAS failed at t = {t_fail:.3f} s ({_reason(exc)})") from None
             xz = np.asarray(xz_end).ravel()
-            samples.append(np.asarray(xz_samples))
-            signals.append(np.asarray(y))
+            kept = min(BLOCK_INTERVALS, n - start)  # a shorter last block ran padded: cut it
+            samples.append(np.asarray(xz_samples)[:, :kept])
+            signals.append(np.asarray(y)[:, :kept])
         states, unknowns = split_samples(self.model, np.hstack(samples).T)
         return Trajectory(state=states, algebraic=unknowns, signals=np.hstack(signals).T)
 

@@ -354,14 +354,19 @@ class TrapezoidSolver(Solver):
         step, tol = attrs.get("solver_step_s"), attrs.get("newton_abstol")
         return f"{super().describe(attrs)}, fixed step {step} s, Newton abstol {tol}"
 
-    def _run(self, run: ca.Function, p: np.ndarray, u: np.ndarray, *extra: np.ndarray, varying=None):
+    def _run(
+        self, run: ca.Function, p: np.ndarray, u: np.ndarray, *extra: np.ndarray, varying=None, xz0=None, t0_s=0.0
+    ):
         """Evaluate a run function and check it (every sample converged and finite, stiffness). With
         `varying` = (schedule, its parametric terms) the varying run, from the parameters of the
-        schedule's first row (p), checked with each sample's own."""
+        schedule's first row (p), checked with each sample's own. `xz0`: the first sample's state
+        and a guess of its unknowns (default: the consistent start of a run, `initial_guess`); `t0_s`
+        the time of the first sample (a later block of a long run), for the messages."""
         if varying is None:
-            samples, signals, diagnostics, *more = evaluate(run, initial_guess(self.model, p), u, p, *extra)
+            xz0 = initial_guess(self.model, p) if xz0 is None else xz0
+            samples, signals, diagnostics, *more = evaluate(run, xz0, u, p, *extra)
         else:
-            (samples, signals, diagnostics), more = self._continued(run, u, *varying), []
+            (samples, signals, diagnostics), more = self._continued(run, u, *varying, xz0=xz0), []
         residual, steps = diagnostics[:, 0], diagnostics[:, 1]
         fallbacks = np.flatnonzero(steps > NEWTON_LEVELS)
         if fallbacks.size and log.isEnabledFor(logging.INFO):
@@ -376,14 +381,14 @@ class TrapezoidSolver(Solver):
         converged = (residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1) & np.isfinite(signals).all(axis=1)
         bad = np.flatnonzero(~converged)
         if bad.size:
-            t = bad[0] * SAMPLE_TIME_S
+            t = t0_s + bad[0] * SAMPLE_TIME_S
             raise SolverError(
                 f"trapezoid: Newton did not converge at t = {t:.3f} s (residual {residual[bad[0]]:.3g} in g/s "
                 "or bar); use --solver idas"
             )
-        return self._checked_trajectory(p if varying is None else varying[0], u, samples, signals), more
+        return self._checked_trajectory(p if varying is None else varying[0], u, samples, signals, t0_s), more
 
-    def _checked_trajectory(self, p: np.ndarray, u: np.ndarray, samples: np.ndarray, signals: np.ndarray):
+    def _checked_trajectory(self, p: np.ndarray, u: np.ndarray, samples: np.ndarray, signals: np.ndarray, t0_s=0.0):
         """The trajectory of checked samples; p is the parameter vector, or the schedule's rows."""
         states, unknowns = split_samples(self.model, samples)
         every = slice(0, None, STIFFNESS_EVERY)
@@ -395,14 +400,14 @@ class TrapezoidSolver(Solver):
             (stiffness,) = evaluate(stiffness_map, states[every], unknowns[every], u[every, :nu], p[every])
         stiff = np.flatnonzero(~(stiffness.ravel() <= STIFFNESS_LIMIT))
         if stiff.size:
-            t = stiff[0] * STIFFNESS_EVERY * SAMPLE_TIME_S
+            t = t0_s + stiff[0] * STIFFNESS_EVERY * SAMPLE_TIME_S
             raise SolverError(
                 f"trapezoid: dynamics too fast for the 5 ms grid at t = {t:.3f} s "
                 f"(|lambda| dt = {stiffness.ravel()[stiff[0]]:.3g}); use --solver idas"
             )
         return Trajectory(state=states, algebraic=unknowns, signals=signals)
 
-    def _continued(self, run: ca.Function, u: np.ndarray, schedule: np.ndarray, terms: np.ndarray):
+    def _continued(self, run: ca.Function, u: np.ndarray, schedule: np.ndarray, terms: np.ndarray, xz0=None):
         """The varying run, restarted where Newton fails after a change of the parameters.
 
         An abrupt fault (a valve's cracking pressure up by 9 bar) can move the network so far in one
@@ -411,7 +416,7 @@ class TrapezoidSolver(Solver):
         by one Euler step from the last good sample: it moves by 1e-9 of itself per step), at most
         `MAX_RESTARTS` times; runs that converge are the plain varying run, bit for bit."""
         n = len(u)
-        xz0, start = initial_guess(self.model, schedule[0]), 0
+        xz0, start = initial_guess(self.model, schedule[0]) if xz0 is None else xz0, 0
         parts = []
         for _ in range(MAX_RESTARTS + 1):
             pad = np.repeat(u[-1:], start, axis=0), np.repeat(terms[-1:], start, axis=0)
@@ -461,13 +466,56 @@ class TrapezoidSolver(Solver):
         return np.concatenate([x_k, z])
 
     def simulate(self, p: np.ndarray, inputs: InputTrajectory, schedule: np.ndarray | None = None) -> Trajectory:
+        u = inputs.at_samples()
+        if schedule is not None:
+            schedule = check_schedule(self.model, schedule, len(u))
+        if len(u) != N_SAMPLES:
+            return self._chained(np.asarray(p, dtype=float), u, schedule)
+        return self._block(np.asarray(p, dtype=float), u, schedule)
+
+    def _block(self, p: np.ndarray, u: np.ndarray, schedule: np.ndarray | None, xz0=None, t0_s=0.0) -> Trajectory:
+        """One compiled run of N_SAMPLES samples (the run functions' fixed length). A constant-parameter
+        run whose Newton fails (an abrupt input change: a motor-speed fault that comes and goes) is
+        redone as a varying run with constant rows, which continues through the failing sample
+        (`_continued`); a run that converges is the plain run, bit for bit."""
         if schedule is None:
-            p = np.asarray(p, dtype=float)
-            return self._run(self.run, p, inputs.at_samples())[0]
-        schedule = check_schedule(self.model, schedule, N_SAMPLES)
+            try:
+                return self._run(self.run, p, u, xz0=xz0, t0_s=t0_s)[0]
+            except SolverError as exc:
+                if "Newton did not converge" not in str(exc):
+                    raise
+                log.info("trapezoid: %s; continuing through it", exc)
+                schedule = np.repeat(p[None, :], len(u), axis=0)
         functions = self._varying_functions()
         (terms,) = evaluate(functions["parametric"], schedule)
-        return self._run(functions["run"], schedule[0], inputs.at_samples(), varying=(schedule, terms))[0]
+        return self._run(functions["run"], schedule[0], u, varying=(schedule, terms), xz0=xz0, t0_s=t0_s)[0]
+
+    def _chained(self, p: np.ndarray, u: np.ndarray, schedule: np.ndarray | None) -> Trajectory:
+        """A run of any length as consecutive compiled blocks of N_SAMPLES samples (docs/model.md 6.4):
+        each block starts from the last sample of the one before (its state exactly, its unknowns
+        as the guess of the first solve), and the last is padded with held inputs, then cut."""
+        n, block = len(u), N_SAMPLES
+        parts, xz0, start = [], None, 0
+        while True:
+            stop = min(start + block, n)
+            pad = block - (stop - start)
+            ub = np.vstack([u[start:stop], np.repeat(u[stop - 1 : stop], pad, axis=0)])
+            ub[stop - start :, u.shape[1] // 2 :] = 0.0  # held inputs: no jumps
+            sb = (
+                None
+                if schedule is None
+                else np.vstack([schedule[start:stop], np.repeat(schedule[stop - 1 : stop], pad, axis=0)])
+            )
+            piece = self._block(p, ub, sb, xz0, start * SAMPLE_TIME_S)
+            keep = slice(0 if not parts else 1, stop - start)
+            parts.append(Trajectory(piece.state[keep], piece.algebraic[keep], piece.signals[keep]))
+            if stop == n:
+                break
+            xz0 = np.concatenate([piece.state[stop - start - 1], piece.algebraic[stop - start - 1]])
+            start = stop - 1
+        return Trajectory(
+            *(np.concatenate([getattr(t, name) for t in parts]) for name in ("state", "algebraic", "signals"))
+        )
 
     def _varying_functions(self) -> dict[str, ca.Function]:
         """The run with per-sample parameters, its parametric map and stiffness check, built (compiled

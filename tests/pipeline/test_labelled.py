@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 import fuelsim
 from fuelsim.cli import app
 from fuelsim.errors import ParameterError, SchemaError
-from fuelsim.faults.catalogue import HEALTHY
+from fuelsim.faults.catalogue import HEALTHY, get_fault
 from fuelsim.faults.kinds import PRESET_KINDS, get_kind
 from fuelsim.io.journal import journal_path
 from fuelsim.model.circuit import REFERENCE, SIGNAL_NAMES
@@ -240,3 +240,41 @@ def test_a_kind_whose_magnitude_changes_nothing_is_not_labelled(solver):
     faulty, healthy, run, _ = faulty_and_healthy(solver, one_fault(table))
     assert np.array_equal(faulty, healthy) and not run.labels(1).fault_active.any()
     assert get_kind("sensor", "bias").neutral == 0.0
+
+
+def test_a_longer_run_starts_as_the_30_s_run_and_idas_agrees_over_its_blocks(solver):
+    from fuelsim.pipeline.runs import Mission
+    from fuelsim.solver.backends import options_for
+
+    leak = get_fault("pump_leakage")
+    short = plan_run(3, 1, leak, 0, {}, NoiseMode.independent)
+    long = plan_run(3, 1, leak, 0, {}, NoiseMode.independent, mission=Mission(duration_s=47.5))
+    y30, y47 = simulate_run(short, solver), simulate_run(long, solver)
+    assert y47.shape == (9501, 13) and np.array_equal(y47[:6001], y30)  # blocks chain exactly
+    idas = simulate_run(long, get_solver(options_for("idas")))
+    assert np.max(np.abs(idas - y47) / np.maximum(np.abs(y47).max(axis=0), 1e-300)) < 1e-6
+
+
+def test_a_mission_with_a_throttle_csv_is_stored_with_its_profile_and_own_phases(tmp_path):
+    (tmp_path / "climb.csv").write_text("t,throttle\n0,0.2\n12,0.2\n16,0.95\n30,0.95\n34,0.3\n")
+    scenario = tmp_path / "climb.toml"
+    scenario.write_text('runs = 3\nhealthy_runs = 1\nthrottle = "climb.csv"\nspeed = "random"\nduration = 40.0\n'
+                        '[[faults]]\ncomponent = "fmu"\nkind = "orifice"\nmagnitude = 0.6\nonset = 31.0\n')  # fmt: skip
+    out = tmp_path / "climb.h5"
+    assert runner.invoke(app, ["run", "--scenario", str(scenario), "--out", str(out), "--jobs", "1"]).exit_code == 0
+    (tmp_path / "climb.csv").unlink()  # the file holds the profile: it validates without the CSV
+    report = validate_dataset(out)
+    assert report.ok, report.format()
+    with fuelsim.load(out) as ds:
+        assert ds.n_samples == 8001 and ds.per_run_phases
+        t = ds.time_s
+        throttle = ds.run_signals(2)[:, SIGNAL_NAMES.index("Signal_Throttle")] * 1e3
+        assert np.allclose(throttle, np.interp(t, [0, 12, 16, 30, 34], [0.2, 0.2, 0.95, 0.95, 0.3]))
+        uid1, uid2 = ds.phases(2)
+        assert set(uid2[(t > 12.5) & (t < 15.5)]) == {"accelerating"} and set(uid2[(t > 17) & (t < 29)]) == {"fast"}
+        assert uid1[0] == "idle" and uid1[-1] == "running"
+        assert not ds.faulty_samples(2)[t < 31.0 - 1e-9].any() and ds.faulty_samples(2)[t >= 31.0].all()
+        with pytest.raises(ParameterError, match="phases of their own"):
+            _ = ds.uid1
+        df = ds.to_pandas(2)
+        assert list(df["UID2"]) == list(uid2)

@@ -78,12 +78,15 @@ def test_the_shipped_scenarios_beyond_the_paper_write_schema_v2(tmp_path, name):
         assert f["labels/fault_active"].shape == (4, 6001, 2)
 
 
-def test_missions_are_refused_until_they_can_be_written(tmp_path):
-    result = runner.invoke(
-        app, ["run", "--scenario", str(SCENARIOS / "missions.toml"), "--out", str(tmp_path / "x.h5")]
-    )
-    assert result.exit_code == 2 and "throttle" in result.stderr
-    assert not list(tmp_path.iterdir())
+def test_the_shipped_missions_scenario_writes_ten_minute_runs_with_their_own_phases(tmp_path):
+    out = tmp_path / "m.h5"
+    args = ["run", "--scenario", str(SCENARIOS / "missions.toml"), "--out", str(out), "--runs", "2",
+            "--healthy-runs", "1", "--jobs", "1"]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    with h5py.File(out) as f:
+        assert f["signals"].shape == (2, 120001, 13) and f.attrs["duration_s"] == 600.0
+        assert f["labels/UID1"].shape == (2, 120001) and f["labels/UID1"].dtype == np.int8
 
 
 def test_the_shipped_scenarios_parse():
@@ -102,8 +105,13 @@ def test_the_shipped_scenarios_parse():
         ('runs = "10"', r"runs: must be a whole number, got str '10'"),
         ("runs = 5\nhealthy_runs = 6", r"healthy_runs: 6 is out of range \[0, 5\]"),
         ('noise = "loud"', r"noise: 'loud' is not one of: independent, legacy, off"),
-        ('throttle = "random"', r"throttle: 'random': datasets of missions other than the reference need"),
-        ("duration = 600", r"duration: 600 s: only 30 s runs"),
+        ('throttle = "fast"', r"throttle: 'fast' is not reference, random or a .csv file"),
+        ("throttle = 1", r"throttle: must be reference, random or a CSV file name, got 1"),
+        ('speed = "fast"', r"speed: 'fast' is not one of: reference, random"),
+        ("duration = 30.001", r"duration: duration 30.001 s is not a multiple of 5 ms in \(0, 3600\] s"),
+        ("duration = 4000", r"duration: 4000 is out of range \[0.005, 3600\]"),
+        ("duration = 40\n" + FMU + "0.5\nonset = 41", r"faults\[0\].onset: 41 is out of range \[0, 40\]"),
+        ('throttle = "none.csv"', r"throttle: .*none.csv: no such file"),
         ("faults = 3", r"faults: must be an array of tables"),
         ('[[faults]]\npreset = "pump_leak"', r"faults\[0\].preset: 'pump_leak' is not a preset; presets: white_noise"),
         ('[[faults]]\npreset = "healthy"', r"'healthy' is not a preset"),
