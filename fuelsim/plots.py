@@ -191,7 +191,11 @@ def _fit_phase_names(fig: Figure, strips) -> None:
     renderer = fig.canvas.get_renderer()
     for ax, texts, phases in strips:
         widths = [abs(np.diff(ax.transData.transform([(start, 0), (end, 0)])[:, 0])[0]) for _, start, end in phases]
-        if any(t.get_window_extent(renderer).width > w for t, w in zip(texts, widths, strict=True)):
+        fits = [t.get_window_extent(renderer).width <= w for t, w in zip(texts, widths, strict=True)]
+        if sum(not f for f in fits) > 4:  # a mission's many short phases: name only those with room
+            for text, fit in zip(texts, fits, strict=True):
+                text.set_visible(fit)
+        elif not all(fits):
             for k, text in enumerate(texts):
                 text.set_y(0.73 if k % 2 == 0 else 0.28)
                 text.set_fontsize(8)

@@ -278,3 +278,13 @@ def test_a_mission_with_a_throttle_csv_is_stored_with_its_profile_and_own_phases
             _ = ds.uid1
         df = ds.to_pandas(2)
         assert list(df["UID2"]) == list(uid2)
+    csv = tmp_path / "climb.csv"
+    assert runner.invoke(app, ["export", str(out), "--out", str(csv), "--runs", "2"]).exit_code == 0
+    rows = csv.read_text().splitlines()
+    assert len(rows) == 1 + 8001 and rows[1 + 2800].endswith(",running,accelerating")  # t = 14 s
+    parquet = tmp_path / "climb.parquet"
+    assert runner.invoke(app, ["export", str(out), "--out", str(parquet), "--format", "parquet"]).exit_code == 0
+    import pandas as pd
+
+    table = pd.read_parquet(parquet)
+    assert len(table) == 3 * 8001 and table.loc[table["run"] == 2, "fault_active"].sum() == (t >= 31.0 - 1e-9).sum()
