@@ -115,28 +115,49 @@ def compile_cached(
     if compiler is None:
         _warn_no_compiler()
         return CompiledFunction(build(), None, False, 0.0)
+
+    def write_source(folder: Path) -> Path:
+        function = build()
+        if function.name() != name:
+            raise ValueError(f"built function {function.name()!r}, expected {name!r}")
+        return write_c_source(function, folder)
+
+    library, hit, seconds = cached_library(name, material, write_source, compiler, flags)
+    if hit:
+        log.debug("loaded %s from the cache %s", name, library)
+    else:
+        log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
+    return CompiledFunction(ca.external(name, str(library)), library, hit, seconds)
+
+
+def cached_library(
+    name: str,
+    material: Iterable[str | bytes],
+    write_source: Callable[[Path], Path],
+    compiler: str,
+    flags: tuple[str, ...] = FLAGS,
+    libraries: tuple[str, ...] = ("-lm",),
+) -> tuple[Path, bool, float]:
+    """(library, cache hit, compile seconds): the shared library built by `compiler` with `flags` from
+    the C file that `write_source(folder)` writes into a build folder, kept in the cache under a key
+    of `material` (which must determine that C), the compiler and the flags. The build goes to a
+    temporary file renamed into place, so concurrent builds of one library cannot corrupt it."""
     folder = cache_dir()
     library = folder / f"{name}-{cache_key(material, compiler, flags)}.so"
     if library.is_file():
-        log.debug("loaded %s from the cache %s", name, library)
-        return CompiledFunction(ca.external(name, str(library)), library, True, 0.0)
-    function = build()
-    if function.name() != name:
-        raise ValueError(f"built function {function.name()!r}, expected {name!r}")
+        return library, True, 0.0
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
-        source = write_c_source(function, Path(tmp))
+        source = write_source(Path(tmp))
         partial = Path(tmp) / library.name
         result = subprocess.run(
-            [compiler, *flags, str(source), "-o", str(partial), "-lm"], capture_output=True, text=True
+            [compiler, *flags, str(source), "-o", str(partial), *libraries], capture_output=True, text=True
         )
         if result.returncode != 0:
             raise CompileError(f"compiling {name} with {compiler} failed: {result.stderr.strip()[-500:]}")
         os.replace(partial, library)
-    seconds = time.perf_counter() - start
-    log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
-    return CompiledFunction(ca.external(name, str(library)), library, False, seconds)
+    return library, False, time.perf_counter() - start
 
 
 def library_path(name: str, material: Iterable[str | bytes], flags: tuple[str, ...] = FLAGS) -> Path | None:

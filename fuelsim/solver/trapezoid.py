@@ -64,14 +64,15 @@ def _hoisted(model: Model, expressions: list[ca.SX]) -> tuple[list[ca.SX], ca.SX
 
 @dataclass(frozen=True)
 class StepFunctions:
-    """The pieces every use of the trapezoid shares: one run walks the grid with them, and so would
-    any other driver of the same step (docs/model.md section 6.4).
+    """The pieces every use of the trapezoid shares: one run walks the grid with them, and the FMU
+    (fuelsim.fmu) drives the same step from its own loop (docs/model.md sections 6.4 and 12).
 
     parametric(p) -> e                    the parameter-only subexpressions, once per run
     first(z_guess, [x; u; e]) -> z        the sample at t = 0 (the network at x(0))
     sample(x, z, u, e) -> (f, y, max|g|)  the derivative, signals and residual at a solution
-    interval(state, [u; jump], e) -> (state', v, y, [max|g|; Newton steps])
-                                          one 5 ms step; state = [v; f; u; P], v = [x; z]
+    interval(state, [u; jump], e[, dt]) -> (state', v, y, [max|g|; Newton steps])
+                                          one step, 5 ms (or dt with `variable_step`);
+                                          state = [v; f; u; P], v = [x; z]
     """
 
     parametric: ca.Function
@@ -85,8 +86,10 @@ class Residual:
     """The trapezoid's equations for one 5 ms step, in symbols (SX), parameters hoisted into e.
 
     trap(v; q, c, e) = [x1 - x0 - dt/2 (f0 + f1 + c); g(x1, z1, u1)] with v = [x1; z1] the unknowns
-    and q = [x0; f0; u1] what changes between intervals; f1, y1 and gnorm are the derivative, the
-    signals and max|g| at v; jump is the input's jump at the step's end (see `step_functions`).
+    and q = [x0; f0; u1] (and dt, when it is a symbol) what changes between intervals; f1, y1 and
+    gnorm are the derivative, the signals and max|g| at v; jump is the input's jump at the step's end
+    (see `step_functions`). dt is the 5 ms grid step, or a symbol (`variable_step`) for a driver
+    whose steps are of any length: the same expressions with the constant left unfolded.
     """
 
     x0: ca.SX
@@ -97,6 +100,7 @@ class Residual:
     u1: ca.SX
     jump: ca.SX
     e: ca.SX
+    dt: ca.SX | float
     parametric: ca.Function
     trap: ca.SX
     g: ca.SX
@@ -110,13 +114,14 @@ class Residual:
 
     @property
     def q(self) -> ca.SX:
-        return ca.vertcat(self.x0, self.f0, self.u1)
+        step = [self.dt] if isinstance(self.dt, ca.SX) else []
+        return ca.vertcat(self.x0, self.f0, self.u1, *step)
 
 
-def trapezoid_residual(model: Model) -> Residual:
-    """The step's equations for `model` (docs/model.md section 6.4)."""
+def trapezoid_residual(model: Model, variable_step: bool = False) -> Residual:
+    """The step's equations for `model` (docs/model.md section 6.4); dt a symbol with `variable_step`."""
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
-    dt = SAMPLE_TIME_S
+    dt = ca.SX.sym("dt") if variable_step else SAMPLE_TIME_S
     x0, f0, c = ca.SX.sym("x0", nx), ca.SX.sym("f0", nx), ca.SX.sym("c", nx)
     x1, z1, u1, jump = ca.SX.sym("x1", nx), ca.SX.sym("z1", nz), ca.SX.sym("u1", nu), ca.SX.sym("jump", nu)
     f1, g1 = model.dae(x1, z1, u1, model.p)
@@ -124,15 +129,17 @@ def trapezoid_residual(model: Model) -> Residual:
     trap = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1 + c), g1)
     y1 = model.signals(x1, z1, u1, model.p)
     (trap, g, f1e, y1e, gnorm), e, parametric = _hoisted(model, [trap, g1, f1, y1, ca.norm_inf(g1)])
-    return Residual(x0, f0, c, x1, z1, u1, jump, e, parametric, trap, g, f1e, y1e, gnorm)
+    return Residual(x0, f0, c, x1, z1, u1, jump, e, dt, parametric, trap, g, f1e, y1e, gnorm)
 
 
-def step_functions(model: Model, newton_name: str = "robust") -> StepFunctions:
-    """Build the trapezoid's step for `model`, with `newton_name` ("robust" or "plain") as the fallback."""
+def step_functions(model: Model, newton_name: str = "robust", variable_step: bool = False) -> StepFunctions:
+    """Build the trapezoid's step for `model`, with `newton_name` ("robust" or "plain") as the fallback.
+
+    With `variable_step` the interval takes the step length dt as a fourth input (the FMU's sub-steps);
+    otherwise it is the 5 ms grid step, folded into the expressions (the back-end's runs)."""
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
-    dt = SAMPLE_TIME_S
-    r = trapezoid_residual(model)
-    x1, z1, u1, jump, c, e = r.x1, r.z1, r.u1, r.jump, r.c, r.e
+    r = trapezoid_residual(model, variable_step)
+    x1, z1, u1, jump, c, e, dt = r.x1, r.z1, r.u1, r.jump, r.c, r.e, r.dt
     trap, g, f1e, y1e, gnorm, parametric = r.trap, r.g, r.f1, r.y1, r.gnorm, r.parametric
     v, q = r.v, r.q  # the unknowns, and what changes between intervals
     jac_v, jac_u = ca.jacobian(trap, v), ca.jacobian(trap, u1)
@@ -156,15 +163,16 @@ def step_functions(model: Model, newton_name: str = "robust") -> StepFunctions:
     nv = nx + nz
     state = ca.MX.sym("state", nv + nx + nu + nv * nu)
     uk, em = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", e.numel())
+    dt_in = [ca.MX.sym("dt")] if variable_step else []
     v_k, f_k = state[:nv], state[nv : nv + nx]
     u_k, p_k = state[nv + nx : nv + nx + nu], ca.reshape(state[nv + nx + nu :], nv, nu)
     v_guess = v_k - ca.mtimes(p_k, uk[:nu] - u_k)
     v_next, p_next, f_next, y_next, r_next, steps = solve(
-        v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu]), uk[nu:], ca.DM.zeros(nx), em
+        v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu], *dt_in), uk[nu:], ca.DM.zeros(nx), em
     )
     interval = ca.Function(
         "interval",
-        [state, uk, em],
+        [state, uk, em, *dt_in],
         [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next)), v_next, y_next, ca.vertcat(r_next, steps)],
     )
     sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
