@@ -36,6 +36,7 @@ __all__ = [
     "diagnose_runs",
     "export_dataset",
     "fault_kind_table",
+    "fmu",
     "fault_table",
     "generate_dataset",
     "generate_suite",
@@ -366,6 +367,14 @@ def codegen(folder: str | os.PathLike, overwrite: bool = False) -> list[Path]:
     from fuelsim.solver.c_sources import export_c_sources
 
     return export_c_sources(Path(folder), overwrite=overwrite)
+
+
+def fmu(out: str | os.PathLike, fault: str = "healthy", with_sources: bool = False, overwrite: bool = False):
+    """`fuelsim fmu`: the circuit as an FMI 2.0 Co-Simulation FMU (a `fuelsim.fmu.build.BuiltFmu`),
+    its parameters starting at `fault`'s values (docs/model.md section 12)."""
+    from fuelsim.fmu.build import build_fmu
+
+    return build_fmu(out, fault=fault, with_sources=with_sources, overwrite=overwrite)
 
 
 def cache_info() -> dict[str, object]:

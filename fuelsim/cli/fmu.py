@@ -1,0 +1,33 @@
+"""`fuelsim fmu`: the circuit as an FMI 2.0 Co-Simulation FMU."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+import typer
+
+from fuelsim.cli.app import app, cli_errors, summary
+
+
+@app.command()
+@cli_errors
+def fmu(
+    out: Annotated[str, typer.Option("--out", metavar="PATH.fmu", help="The FMU file to write.")],
+    fault: Annotated[
+        str, typer.Option(help="Start the parameters at this fault's values (name or id, see `fuelsim faults`).")
+    ] = "healthy",
+    with_sources: Annotated[
+        bool, typer.Option("--with-sources", help="Ship the C sources too, for importers that compile the FMU.")
+    ] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
+) -> None:
+    """Export the circuit as an FMI 2.0 Co-Simulation FMU, faults as tunable parameters (linux64)."""
+    from fuelsim import api
+
+    started = time.perf_counter()
+    built = api.fmu(out, fault=fault, with_sources=with_sources, overwrite=overwrite)
+    how = "compiled" if not built.cache_hit else "library from the compile cache"
+    sources = ", with sources" if built.with_sources else ""
+    detail = f"FMI 2.0 Co-Simulation, fault {built.fault.name}{sources}, {how}, GUID {built.guid}"
+    summary(f"wrote {built.path}", detail, [built.path], started)

@@ -1,0 +1,245 @@
+"""The FMU's variables and its modelDescription.xml, written from the model declaration (docs/model.md
+section 12).
+
+Every name, unit, description and order comes from the frozen `Model` and the parameter registry;
+nothing here restates them. Value references are the variables' positions in `variables()`: time,
+the inputs, the logged signals (outputs), the state, the algebraic unknowns and the Newton residual
+(locals), then every model parameter in the order of p. The parameters drawn per run and those any
+fault changes (the catalogue's presets and the fault kinds) are tunable, so that a master can switch
+a fault on mid-run; the rest are fixed once the FMU is initialised.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fuelsim import __version__
+from fuelsim.errors import ParameterError
+from fuelsim.faults.catalogue import FAULTS, Fault
+from fuelsim.faults.kinds import KINDS
+from fuelsim.model.declaration import Model
+from fuelsim.model.inputs import DURATION_S, REFERENCE_THROTTLE, SAMPLE_TIME_S
+from fuelsim.model.parameters import BY_NAME, DEFAULTS
+from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS
+from fuelsim.solver.trapezoid import RESIDUAL_LIMIT
+
+MODEL_IDENTIFIER = "fuelsim_circuit"
+GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
+RESIDUAL_NAME = "newton_residual"
+
+# SI base-unit exponents and factor of every unit the FMU uses (FMI 2.0 UnitDefinitions: value in SI
+# = factor x value). A unit missing here is an error of `unit_definitions`, so a new one is noticed.
+_BASE_UNITS: Mapping[str, tuple[dict[str, int], float]] = {
+    "1": ({}, 1.0),
+    "s": ({"s": 1}, 1.0),
+    "m": ({"m": 1}, 1.0),
+    "m^2": ({"m": 2}, 1.0),
+    "m^3": ({"m": 3}, 1.0),
+    "m/s^2": ({"m": 1, "s": -2}, 1.0),
+    "m^2/s": ({"m": 2, "s": -1}, 1.0),
+    "m^3/s": ({"m": 3, "s": -1}, 1.0),
+    "m^3/rev": ({"m": 3, "rad": -1}, 1.0 / (2.0 * math.pi)),
+    "rad/s": ({"rad": 1, "s": -1}, 1.0),
+    "kg/m^3": ({"kg": 1, "m": -3}, 1.0),
+    "g/s": ({"kg": 1, "s": -1}, 1e-3),
+    "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
+    "bar": ({"kg": 1, "m": -1, "s": -2}, 1e5),
+}
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One scalar variable of the FMU (all are Real); its value reference is its position."""
+
+    name: str
+    causality: str  # independent, input, output, local, parameter
+    variability: str  # continuous, fixed, tunable
+    unit: str | None
+    description: str
+    start: float | None = None
+    lower: float | None = None
+    upper: float | None = None
+
+    @property
+    def initial(self) -> str | None:
+        return {"output": "calculated", "local": "calculated", "parameter": "exact"}.get(self.causality)
+
+
+def _section(text: str, section: str) -> str:
+    return f"{text} (docs/model.md section {section})" if section else text
+
+
+def tunable_parameters(model: Model) -> tuple[str, ...]:
+    """The model parameters a master may change during a simulation: the per-run draws and every
+    parameter a catalogue fault or a fault kind changes, in the order of p."""
+    names = {d.parameter for d in REFERENCE_DRAWS}
+    for fault in FAULTS:
+        names |= set(fault.parameters) | {d.parameter for d in fault.draws}
+    for kind in KINDS:
+        if kind.target == "parameter":
+            names |= set(kind.parameters)
+    return tuple(n for n in model.parameter_names if n in names)
+
+
+def start_values(model: Model, fault: Fault) -> dict[str, float]:
+    """The parameters' start values for an FMU of `fault`: the registry's defaults with the fault's
+    values, and the centre of a fault's draw (pump leakage: eta_vol 0.80). ParameterError for a fault
+    that does not act through the model's parameters (the motor noise, a dropped sensor)."""
+    if fault.dropped_signal is not None:
+        raise ParameterError(
+            f"fault {fault.name} drops the logged {fault.dropped_signal} after the simulation; an FMU carries "
+            "the circuit's parameter faults only (zero that output in the master instead)"
+        )
+    outside = [name for name in fault.parameters if name not in model.parameter_names]
+    if outside:
+        raise ParameterError(
+            f"fault {fault.name} changes {', '.join(outside)}, which shapes the motor speed input; an FMU takes "
+            "motor_speed as an input, so the master makes that fault"
+        )
+    values = {name: DEFAULTS[name] for name in model.parameter_names}
+    values.update(fault.parameters)
+    values.update({d.parameter: d.value(np.zeros(NORMALS_PER_RUN)) for d in fault.draws})
+    return values
+
+
+def variables(model: Model, fault: Fault) -> tuple[Variable, ...]:
+    """The FMU's variables in value-reference order (see the module's docstring)."""
+    starts, tunable = start_values(model, fault), set(tunable_parameters(model))
+    input_start = {"motor_speed": 0.0, "throttle": REFERENCE_THROTTLE.values[0]}
+    input_range = {"throttle": (0.0, 1.0)}  # the throttle profile's range; the speed is any finite value
+    out = [Variable("time", "independent", "continuous", "s", "simulation time")]
+    for d in model.declared["input"]:
+        lower, upper = input_range.get(d.name, (None, None))
+        description = _section(d.description, d.section)
+        out.append(Variable(d.name, "input", "continuous", d.unit, description, input_start[d.name], lower, upper))
+    for d in model.declared["output"]:
+        out.append(Variable(d.name, "output", "continuous", d.unit, _section(d.description, d.section)))
+    for role in ("state", "algebraic"):
+        for d in model.declared[role]:
+            out.append(Variable(d.name, "local", "continuous", d.unit, _section(d.description, d.section)))
+    out.append(
+        Variable(
+            RESIDUAL_NAME,
+            "local",
+            "continuous",
+            None,
+            f"max |g| of the sample's network equations (g/s or bar); a sample is accepted at most "
+            f"{RESIDUAL_LIMIT:g} (docs/model.md section 6.4)",
+        )
+    )
+    for name in model.parameter_names:
+        p = BY_NAME[name]
+        variability = "tunable" if name in tunable else "fixed"
+        description = _section(p.description, p.section)
+        out.append(Variable(name, "parameter", variability, p.unit, description, starts[name], p.lower, p.upper))
+    return tuple(out)
+
+
+def output_dependencies(model: Model) -> list[tuple[int, ...]]:
+    """Per logged signal, the inputs (positions in u) it depends on at a sample, directly or through
+    the network solved for z: the structural nonzeros of dy/du - dy/dz (dg/dz)^-1 dg/du."""
+    x, z, u, p = model.x, model.z, model.u, model.p
+    y = model.signals(x, z, u, p)
+    total = ca.jacobian(y, u) - ca.mtimes(
+        ca.jacobian(y, z), ca.solve(ca.jacobian(model.alg, z), ca.jacobian(model.alg, u))
+    )
+    pattern = np.array(ca.DM(total.sparsity(), 1)) != 0
+    return [tuple(int(j) for j in np.flatnonzero(row)) for row in pattern]
+
+
+def unit_definitions(units: list[str]) -> ET.Element:
+    """<UnitDefinitions> for `units`, each with its SI base units."""
+    element = ET.Element("UnitDefinitions")
+    for name in units:
+        if name not in _BASE_UNITS:
+            raise KeyError(f"unit {name!r} has no SI definition in fuelsim.fmu.description")
+        exponents, factor = _BASE_UNITS[name]
+        unit = ET.SubElement(element, "Unit", name=name)
+        base = {key: str(value) for key, value in exponents.items()}
+        if factor != 1.0:
+            base["factor"] = repr(factor)
+        ET.SubElement(unit, "BaseUnit", base)
+    return element
+
+
+def model_description(model: Model, fault: Fault, guid: str = GUID_PLACEHOLDER, sources: tuple[str, ...] = ()) -> str:
+    """modelDescription.xml of the FMU (FMI 2.0 Co-Simulation); `sources` names the C files listed
+    for importers that compile the FMU themselves."""
+    variables_ = variables(model, fault)
+    root = ET.Element(
+        "fmiModelDescription",
+        {
+            "fmiVersion": "2.0",
+            "modelName": model.name,
+            "guid": guid,
+            "description": f"fuelsim aircraft fuel pump circuit, parameters of fault {fault.name} "
+            f"({fault.change}); fixed-grid trapezoid of docs/model.md section 6.4 in 5 ms sub-steps",
+            "generationTool": f"fuelsim {__version__}",
+            "variableNamingConvention": "flat",
+            "numberOfEventIndicators": "0",
+        },
+    )
+    cs = ET.SubElement(
+        root,
+        "CoSimulation",
+        {
+            "modelIdentifier": MODEL_IDENTIFIER,
+            "needsExecutionTool": "false",
+            "canHandleVariableCommunicationStepSize": "true",
+            "canInterpolateInputs": "true",
+            "maxOutputDerivativeOrder": "0",
+            "canRunAsynchronuously": "false",
+            "canBeInstantiatedOnlyOncePerProcess": "false",
+            "canNotUseMemoryManagementFunctions": "false",
+            "canGetAndSetFMUstate": "true",
+            "canSerializeFMUstate": "true",
+            "providesDirectionalDerivative": "false",
+        },
+    )
+    if sources:
+        files = ET.SubElement(cs, "SourceFiles")
+        for name in sources:
+            ET.SubElement(files, "File", name=name)
+    used = sorted({v.unit for v in variables_ if v.unit is not None})
+    root.append(unit_definitions(used))
+    categories = ET.SubElement(root, "LogCategories")
+    for name, text in (
+        ("logStatusError", "calls that return fmi2Error, and why"),
+        ("logStatusWarning", "calls that return fmi2Warning, and why"),
+        ("logNonlinearSystems", "samples that needed the fallback rootfinder (with debug logging on)"),
+    ):
+        ET.SubElement(categories, "Category", name=name, description=text)
+    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(DURATION_S), stepSize=repr(SAMPLE_TIME_S))
+    listed = ET.SubElement(root, "ModelVariables")
+    for vr, v in enumerate(variables_):
+        attributes = {"name": v.name, "valueReference": str(vr), "description": v.description}
+        attributes |= {"causality": v.causality, "variability": v.variability}
+        if v.initial is not None:
+            attributes["initial"] = v.initial
+        element = ET.SubElement(listed, "ScalarVariable", attributes)
+        real = {}
+        if v.unit is not None:
+            real["unit"] = v.unit
+        for key, value in (("min", v.lower), ("max", v.upper), ("start", v.start)):
+            if value is not None:
+                real[key] = repr(float(value))
+        ET.SubElement(element, "Real", real)
+    structure = ET.SubElement(root, "ModelStructure")
+    index = {v.name: i + 1 for i, v in enumerate(variables_)}  # ModelStructure counts from 1
+    inputs = [index[name] for name in model.names("input")]
+    outputs = ET.SubElement(structure, "Outputs")
+    for name, depends in zip(model.signal_names, output_dependencies(model), strict=True):
+        ET.SubElement(
+            outputs, "Unknown", index=str(index[name]), dependencies=" ".join(str(inputs[j]) for j in depends)
+        )
+    initial = ET.SubElement(structure, "InitialUnknowns")
+    for name in model.signal_names:
+        ET.SubElement(initial, "Unknown", index=str(index[name]))
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
