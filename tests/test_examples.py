@@ -30,3 +30,12 @@ def test_gradient_check(tmp_path):
     row = re.search(r"^pump_eta_vol\s+(\S+)\s+(\S+)$", out, re.MULTILINE)
     versus_differences, versus_idas = (float(v) for v in row.groups())
     assert versus_differences < 1e-6 and versus_idas < 1e-6
+
+
+def test_fmu_fault_injection(tmp_path):
+    out = _run("fmu_fault_injection.py", "--out", "fault.png", cwd=tmp_path)
+    plateau = dict(re.findall(r"^(\w+)\s+healthy .*\(([+-][0-9.]+)%\)$", out, re.MULTILINE))
+    assert float(plateau["p_FMU"]) < -30 and float(plateau["Flow_Engine1"]) < -30  # half the metering area
+    assert abs(float(plateau["p_Pump"])) < 1  # the bypass holds the pump pressure
+    assert (tmp_path / "fault.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fault.png"]
