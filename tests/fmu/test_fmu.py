@@ -361,15 +361,22 @@ def test_a_fixed_parameter_after_initialisation_and_out_of_range_values_are_fmi2
         for values in ({"tank_area": 2.0}, {"fmu_area_max": -1.0}, {"throttle": 1.5}, {"motor_speed": float("nan")}):
             with pytest.raises(FMICallException, match="status 3"):
                 s.set(values)
+        with pytest.raises(FMICallException, match="status 3"):
+            s.set({"throttle": 0.5, "tank_area": 2.0})  # all or nothing: the throttle stays
+        assert s.slave.getReal([fmu.vr["throttle"], fmu.vr["tank_area"]]) == [0.2, 1.0]
         s.set({"fmu_area_max": 5e-5, "throttle": 0.3})  # a tunable parameter and an input in range
         status, y = s.raw_outputs()
         assert status == 0 and np.isfinite(y).all()
     finally:
         s.free()
     errors = s.errors()
-    assert "fmu_area_max = 1 is not finite or out of its range [1e-07, 0.001]" in errors[0]
-    assert "parameter tank_area is fixed: set it before fmi2ExitInitializationMode" in errors[1]
-    assert "throttle = 1.5" in errors[3] and "motor_speed = nan" in errors[4] and len(errors) == 5
+    assert len(errors) == 6
+    assert "parameter fmu_area_max = 1 is not finite or out of its range [1e-07, 0.001]" in errors[0]
+    assert (
+        errors[1] == errors[5] == ("parameter tank_area is fixed: set it before fmi2ExitInitializationMode (t = 0 s)")
+    )
+    assert "fmu_area_max = -1 is not" in errors[2] and "input throttle = 1.5 is not" in errors[3]
+    assert "input motor_speed = nan is not finite" in errors[4]
 
 
 def test_a_sample_newton_cannot_solve_is_an_fmi2_error_and_never_a_nan(fmu):

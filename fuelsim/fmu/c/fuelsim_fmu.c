@@ -210,36 +210,38 @@ static fmi2Status sub_step(Instance* c, double h, const double* u1, double t_end
 
 /* ---------------------------------------------------------------- variables -------------------- */
 
-static fmi2Status set_one(Instance* c, fmi2ValueReference vr, double value) {
+/* Whether `value` may be set to `vr` now (fmi2Error with a message if not). */
+static fmi2Status check_one(Instance* c, fmi2ValueReference vr, double value) {
     const char* name = vr < FS_N_VARIABLES ? fs_names[vr] : "?";
+    int k;
     if (vr >= FS_N_VARIABLES) return refuse(c, "no variable has value reference %u", (unsigned)vr);
     if (vr >= FS_VR_INPUT && vr < FS_VR_INPUT + FS_NU) {
-        int k = (int)(vr - FS_VR_INPUT);
+        k = (int)(vr - FS_VR_INPUT);
         if (!isfinite(value) || value < fs_input_min[k] || value > fs_input_max[k])
             return refuse(c, "input %s = %.17g is not finite or out of its range [%g, %g]", name, value, fs_input_min[k],
                           fs_input_max[k]);
-        if (value != c->d.u[k]) {
-            c->d.u[k] = value;
-            c->d.stale = 1;
-        }
         return fmi2OK;
     }
     if (vr >= FS_VR_PARAMETER && vr < FS_VR_PARAMETER + FS_NP) {
-        int k = (int)(vr - FS_VR_PARAMETER);
+        k = (int)(vr - FS_VR_PARAMETER);
         if (!fs_parameter_tunable[k] && c->d.mode != MODE_INSTANTIATED && c->d.mode != MODE_INITIALIZATION)
             return refuse(c, "parameter %s is fixed: set it before fmi2ExitInitializationMode (t = %g s)", name,
                           c->d.time);
         if (!isfinite(value) || value < fs_parameter_min[k] || value > fs_parameter_max[k])
             return refuse(c, "parameter %s = %.17g is not finite or out of its range [%g, %g]", name, value,
                           fs_parameter_min[k], fs_parameter_max[k]);
-        if (value != c->d.p[k]) {
-            c->d.p[k] = value;
-            c->d.e_stale = 1;
-            c->d.stale = 1;
-        }
         return fmi2OK;
     }
     return refuse(c, "%s cannot be set: only inputs and parameters can", name);
+}
+
+/* Set a checked value; a change leaves the sample at the current time to be solved again. */
+static void set_one(Instance* c, fmi2ValueReference vr, double value) {
+    double* slot = vr < FS_VR_PARAMETER ? &c->d.u[vr - FS_VR_INPUT] : &c->d.p[vr - FS_VR_PARAMETER];
+    if (value == *slot) return;
+    *slot = value;
+    c->d.stale = 1;
+    if (vr >= FS_VR_PARAMETER) c->d.e_stale = 1;
 }
 
 /* ---------------------------------------------------------------- the interface ---------------- */
@@ -411,8 +413,9 @@ fmi2Status fmi2SetReal(fmi2Component component, const fmi2ValueReference vr[], s
     if (c == NULL) return fmi2Error;
     if (c->d.mode == MODE_ERROR || c->d.mode == MODE_TERMINATED)
         return refuse(c, "fmi2SetReal after an error or fmi2Terminate: reset the instance");
-    for (i = 0; i < nvr; i++)
-        if (set_one(c, vr[i], value[i]) != fmi2OK) return fmi2Error;
+    for (i = 0; i < nvr; i++) /* all or nothing */
+        if (check_one(c, vr[i], value[i]) != fmi2OK) return fmi2Error;
+    for (i = 0; i < nvr; i++) set_one(c, vr[i], value[i]);
     return fmi2OK;
 }
 
@@ -536,10 +539,12 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component component, const fmi2ValueR
     if (c == NULL) return fmi2Error;
     if (c->d.mode == MODE_ERROR || c->d.mode == MODE_TERMINATED)
         return refuse(c, "input derivatives after an error or fmi2Terminate");
-    for (i = 0; i < nvr; i++) {
+    for (i = 0; i < nvr; i++) { /* all or nothing */
         if (vr[i] < FS_VR_INPUT || vr[i] >= FS_VR_INPUT + FS_NU)
             return refuse(c, "value reference %u is not an input", (unsigned)vr[i]);
         if (!isfinite(value[i])) return refuse(c, "an input derivative is not finite");
+    }
+    for (i = 0; i < nvr; i++) {
         if (order[i] == 1) {
             c->d.du[vr[i] - FS_VR_INPUT] = value[i];
         } else {
