@@ -4,6 +4,7 @@ answers what it cannot do with fmi2Error and a message."""
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import threading
@@ -198,6 +199,13 @@ def test_fmpy_finds_no_problem_and_the_library_exports_only_the_fmi2_functions(f
     library = fmu.unzipped / "binaries" / "linux64" / "fuelsim_circuit.so"
     listed = subprocess.run(["nm", "-D", "--defined-only", str(library)], capture_output=True, text=True, check=True)
     assert {line.split()[-1] for line in listed.stdout.splitlines()} == FMI2_CS_FUNCTIONS
+
+
+def test_the_library_needs_no_newer_glibc_than_the_documented_2_29(fmu):
+    library = fmu.unzipped / "binaries" / "linux64" / "fuelsim_circuit.so"
+    table = subprocess.run(["objdump", "-T", str(library)], capture_output=True, text=True, check=True).stdout
+    versions = {tuple(int(n) for n in v.split(".")) for v in re.findall(r"GLIBC_([0-9.]+)", table)}
+    assert versions and max(versions) <= (2, 29)  # README and docs/model.md section 12 say 2.29
 
 
 def test_the_model_description_comes_from_the_declaration(fmu):
