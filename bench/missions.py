@@ -88,8 +88,10 @@ def main() -> None:
             totals["balance_failures"] += part["balance_failures"]
             totals["kinds"].update(part["kinds"])
             totals["worst"] = max(totals["worst"], part["worst"] or 0.0)
-            if done % 20 == 0:
-                print(f"  {totals['runs']} runs, {time.perf_counter() - started:.0f} s", flush=True)
+            if done % 5 == 0:  # the totals so far, so that a run stopped early still says something
+                print(f"  {totals['runs']} runs: {len(totals['failures'])} solver failures, {totals['refusals']} "
+                      f"refused, worst residual {totals['worst']:.2g}, {time.perf_counter() - started:.0f} s",
+                      flush=True)  # fmt: skip
     wall = time.perf_counter() - started
     simulated = totals["runs"] - totals["refusals"]
     print(f"{totals['runs']} missions of {args.duration:g} s with 1-3 random circuit faults (+ the scenario's): "
