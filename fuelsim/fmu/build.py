@@ -26,7 +26,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from fuelsim.errors import CompileError
+from fuelsim.errors import CompileError, ParameterError
 from fuelsim.faults.catalogue import Fault, get_fault
 from fuelsim.files import atomic_output, check_output_file
 from fuelsim.fmu.description import GUID_PLACEHOLDER, MODEL_IDENTIFIER, Variable, model_description, variables
@@ -177,6 +177,8 @@ def build_fmu(
     FaultError for an unknown fault, ParameterError for one the FMU cannot carry; CompileError
     without a compiler or on another platform than x86_64 Linux.
     """
+    if Path(out).suffix.lower() != ".fmu":  # importers (FMPy, OpenModelica, Simulink) look for .fmu
+        raise ParameterError(f"--out {out}: an FMU file name ends in .fmu")
     target = check_output_file(out, overwrite)
     the_fault = get_fault(fault)
     model = build_circuit()

@@ -258,6 +258,8 @@ def test_the_command_writes_the_fmu_and_refuses_to_overwrite_it(fmu, tmp_path):
     again = CliRunner().invoke(app, ["fmu", "--out", str(out)])
     assert again.exit_code == 2 and "exists; pass --overwrite" in again.output and again.output.count("\n") == 1
     assert out.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["healthy.fmu"]
+    wrong = CliRunner().invoke(app, ["fmu", "--out", str(tmp_path / "healthy.zip")])
+    assert wrong.exit_code == 2 and "ends in .fmu" in wrong.output and not (tmp_path / "healthy.zip").exists()
 
 
 def test_fmpy_compile_rebuilds_the_binary_from_the_sources(fmu, tmp_path, runs):
