@@ -36,6 +36,19 @@ class Law(enum.StrEnum):
     remaining = "remaining"  # h m  (m: the fraction left)
     loss = "loss"  # h (1 - m)  (m: the fraction lost)
 
+    def derivatives(self, healthy, m):
+        """(d law / d m, d law / d h) at (h, m): how the faulty value moves with the magnitude and with
+        the value it acts on (a fault after another on the same parameter)."""
+        h = np.asarray(healthy, dtype=float)
+        one, zero = np.ones_like(h), np.zeros_like(h)
+        return {
+            Law.set: (one, zero),
+            Law.add: (one, one),
+            Law.subtract: (-one, one),
+            Law.remaining: (h, m * one),
+            Law.loss: (-h, (1.0 - m) * one),
+        }[self]
+
     def apply(self, healthy, m):
         return {
             Law.set: lambda: np.full_like(np.asarray(healthy, dtype=float), m),

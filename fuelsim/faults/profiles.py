@@ -88,6 +88,16 @@ class Profile:
         phase = np.mod(np.maximum(since, 0.0) + 1e-9, self.period_s)
         return (started & (phase < self.duty * self.period_s - 1e-9)).astype(float)
 
+    def onset_derivative(self, t_s: np.ndarray | None = None) -> np.ndarray:
+        """d a / d onset at the samples: -1/duration on an incipient fault's ramp, 0 elsewhere.
+        An abrupt or intermittent fault's activation jumps at its onset (no derivative there):
+        ParameterError (fit such an onset by a search over it instead)."""
+        if self.kind is not ProfileKind.incipient:
+            raise ParameterError(f"the onset of a {self.kind.value} fault has no derivative (its activation jumps)")
+        t = time_grid_s() if t_s is None else np.asarray(t_s, dtype=float)
+        since = t - self.onset_s
+        return np.where((since > 1e-9) & (since < self.duration_s - 1e-9), -1.0 / self.duration_s, 0.0)
+
 
 FROM_START = Profile()
 

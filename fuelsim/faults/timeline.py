@@ -11,11 +11,12 @@ presets give today's datasets byte for byte).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from fuelsim.errors import ParameterError
 from fuelsim.faults.catalogue import HEALTHY, Fault
 from fuelsim.faults.kinds import FaultSpec
 from fuelsim.faults.profiles import Profile, blend
@@ -79,6 +80,48 @@ class FaultTimeline:
                     BY_NAME[name].check(float(extreme))
         return out
 
+    def directions(self, wrt: Sequence[tuple[int, str]]) -> np.ndarray:
+        """d schedule / d theta, (n_samples, n_p, k), for theta = the magnitude or onset of further
+        fault j (`wrt` = [(j, "magnitude" | "onset"), ...]; parameter kinds; an onset only of an
+        incipient profile). Carried through every later fault on the same parameter."""
+        specs = self._model_specs()
+        for j, what in wrt:
+            spec = self.extra[j] if 0 <= j < len(self.extra) else None
+            if spec is None or spec not in specs:
+                raise ParameterError(f"fault {j} is not a parameter fault of this run (its kinds: "
+                                     f"{', '.join(s.kind.key for s in self.extra)})")  # fmt: skip
+            if what not in ("magnitude", "onset"):
+                raise ParameterError(f"{what!r}: a fault's derivative is along its magnitude or onset")
+            if what == "magnitude" and spec.magnitude is None:
+                raise ParameterError(f"{spec.kind.key} has no magnitude")
+        schedule = self.schedule()
+        out = np.zeros((*schedule.shape, len(wrt)))
+        t = self.t_s
+        if self.timed_preset:
+            a0 = self.profile.activation(t)
+            base = [
+                blend(h, f, a0) for h, f in zip(self.healthy.model_vector(), self.faulty.model_vector(), strict=True)
+            ]
+        else:
+            base = [np.full(self.n_samples, f) for f in self.faulty.model_vector()]
+        columns = {i: np.asarray(c, dtype=float) for i, c in enumerate(base)}
+        for spec in specs:
+            a = spec.activation(t)
+            for name in spec.kind.parameters:
+                i = _MODEL_INDEX[name]
+                current = columns[i]
+                faulty = spec.kind.law.apply(current, spec.magnitude)
+                d_m, d_h = spec.kind.law.derivatives(current, spec.magnitude)
+                # value = current + a (faulty - current): propagate earlier directions, add this fault's own
+                out[:, i, :] *= (1.0 + a * (d_h - 1.0))[:, None]
+                for c, (j, what) in enumerate(wrt):
+                    if self.extra[j] is spec:
+                        out[:, i, c] += (
+                            a * d_m if what == "magnitude" else spec.profile.onset_derivative(t) * (faulty - current)
+                        )
+                columns[i] = blend(current, faulty, a)
+        return out
+
     def input_parameters(self) -> Mapping[str, object]:
         """The parameters that shape the inputs, with the noise power per sample where it changes."""
         power = self.faulty["noise_power"]
@@ -101,6 +144,28 @@ class FaultTimeline:
                 step = blend(np.ones(self.n_samples), one, spec.activation(self.t_s))
                 factor = step if factor is None else factor * step
         return factor
+
+    def transform_jacobian(self, jacobian: np.ndarray) -> np.ndarray:
+        """d logged / d theta from d exact / d theta (n_samples, n_signals, k): the sensor faults'
+        transforms differentiated (offsets pass it on, a gain scales it, a dropped or stuck
+        reading holds 0 or the derivative at its first sample)."""
+        out = np.array(jacobian, copy=True)
+        t = self.t_s
+        if self.preset.dropped_signal is not None:
+            rows = self.profile.activation(t) > 0 if self.timed_preset else slice(None)
+            out[rows, REFERENCE.index("output", self.preset.dropped_signal)] = 0.0
+        for spec in self.extra:
+            if spec.kind.target != "signal":
+                continue
+            j, a = REFERENCE.index("output", spec.signal), spec.activation(t)
+            on = a > 0
+            if spec.kind.kind == "gain":
+                out[:, j] *= (1.0 + a * (spec.magnitude - 1.0))[:, None]
+            elif spec.kind.kind == "dropout":
+                out[on, j] = 0.0
+            elif spec.kind.kind == "stuck" and on.any():
+                out[on, j] = out[int(np.argmax(on)), j]
+        return out
 
     def apply_to_signals(self, signals: np.ndarray, run_seed: int) -> np.ndarray:
         """The logged signals after the preset's sensor transform and every sensor fault, in order."""

@@ -216,6 +216,21 @@ def simulate_run(plan: RunPlan, solver: Solver) -> np.ndarray:
     return plan.timeline.apply_to_signals(signals, int(plan.seed))
 
 
+def fault_sensitivities(plan: RunPlan, solver: Solver, wrt) -> tuple[np.ndarray, np.ndarray]:
+    """The run's logged signals and their derivatives (n_samples, n_signals, k) along the magnitude
+    or onset of its further faults (`wrt` = [(index into plan.extra, "magnitude" | "onset")]: parameter
+    kinds; an onset of an incipient profile), through the compiled varying sensitivities
+    (docs/model.md 6.7). The measurement noise and sensor faults are applied as in `simulate_run`."""
+    timeline = plan.timeline
+    directions = timeline.directions(list(wrt))
+    schedule = timeline.schedule()
+    result = solver.varying_sensitivities(run_inputs(plan), schedule, directions)
+    signals = result.trajectory.signals
+    if plan.sensors is not None:
+        signals = plan.sensors.measure(solver.model.signal_names, signals, int(plan.seed))
+    return timeline.apply_to_signals(signals, int(plan.seed)), timeline.transform_jacobian(result.jacobian)
+
+
 def parameter_row(plan: RunPlan, names: tuple[str, ...]) -> np.ndarray:
     return np.array([plan.parameters[n] for n in names], dtype=float)
 

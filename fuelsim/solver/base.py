@@ -96,6 +96,11 @@ class Solver(abc.ABC):
         back-ends whose capabilities say `differentiable`."""
         raise ParameterError(f"solver {self.name} gives no sensitivities; use one that is differentiable")
 
+    def varying_sensitivities(self, inputs: InputTrajectory, schedule: np.ndarray, directions: np.ndarray):
+        """A run with per-sample parameters and its signals' derivatives along per-sample parameter
+        directions (n_samples x n_p x k), for back-ends that have them (the compiled trapezoid)."""
+        raise ParameterError(f"solver {self.name} gives no sensitivities of a varying run; use trapezoid")
+
     def prepare_sensitivities(self, k: int) -> None:
         """Build (or load from the cache) what `sensitivities` needs for k columns, ahead of use (so
         that worker processes find it in the compile cache); nothing to do for most back-ends."""

@@ -171,6 +171,82 @@ def sensitivity_run_function(model: Model, k: int, newton_name: str = "robust", 
     )
 
 
+def varying_sensitivity_run_function(model: Model, k: int, newton_name: str = "robust", n_samples: int = N_SAMPLES):
+    """run(xz0, U, E, dE, Sx0) -> (samples, y, diagnostics, dy): the varying run (parameters per
+    sample, `trapezoid_run_function(varying=True)`) and its signals' derivatives, for per-sample
+    directions: column k of dE holds d(parametric terms of sample k)/d theta (ne x k, flattened
+    column-major), Sx0 = d x(0)/d theta. A fault's magnitude or onset moves the parameters of the
+    samples where it acts; this carries that through every later step."""
+    fns = step_functions(model, newton_name)
+    first_sens, step_sens = _sensitivity_steps(model, k)
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    nv = nx + nz
+    ne = fns.parametric.size1_out(0)
+    n_state = fns.interval.size1_in(0)
+    state = ca.MX.sym("state", n_state + (nv + nx) * k)
+    uk, em, dem = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
+    sv = ca.reshape(state[n_state : n_state + nv * k], nv, k)
+    sf = ca.reshape(state[n_state + nv * k :], nx, k)
+    next_state, v_next, y_next, diag = fns.interval(state[:n_state], uk, em)
+    sv1, sf1, dy1 = step_sens(v_next, uk[:nu], em, sv[:nx, :], sf, ca.reshape(dem, ne, k))
+    interval = ca.Function(
+        "varying_sensitivity_interval",
+        [state, uk, em, dem],
+        [ca.vertcat(next_state, ca.vec(sv1), ca.vec(sf1)), v_next, y_next, diag, ca.vec(dy1)],
+    )
+    chained = interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
+    xz0, u_all = ca.MX.sym("xz0", nv), ca.MX.sym("U", 2 * nu, n_samples)
+    e_all, de_all = ca.MX.sym("E", ne, n_samples), ca.MX.sym("dE", ne * k, n_samples)
+    sx0 = ca.MX.sym("Sx0", nx, k)
+    ev, de0 = e_all[:, 0], ca.reshape(de_all[:, 0], ne, k)
+    u_first = u_all[:nu, 0]
+    z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
+    f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
+    sz_first, sf_first, dy_first = first_sens(xz0[:nx], z_first, u_first, ev, sx0, de0)
+    start = ca.vertcat(
+        xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(nv * nu), ca.vec(ca.vertcat(sx0, sz_first)), ca.vec(sf_first)
+    )
+    _, samples, y, r, dy = chained(start, u_all[:, 1:], e_all[:, 1:], de_all[:, 1:])
+    return ca.Function(
+        f"trapezoid_varying_sensitivities{k}_{newton_name}",
+        [xz0, u_all, e_all, de_all, sx0],
+        [
+            ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
+            ca.horzcat(y_first, y),
+            ca.horzcat(ca.vertcat(r_first, 0), r),
+            ca.densify(ca.horzcat(ca.vec(dy_first), dy)),
+        ],
+        ["xz0", "U", "E", "dE", "Sx0"],
+        ["samples", "y", "diagnostics", "dy"],
+    )
+
+
+def parametric_directions_map(model: Model, k: int, n_samples: int = N_SAMPLES) -> ca.Function:
+    """(P, D) -> dE: per sample, the parametric terms' derivative along that sample's k parameter
+    directions (P: n_p x n_samples; D: n_p k x n_samples, each column a flattened n_p x k matrix)."""
+    parametric = trapezoid_residual(model).parametric
+    p = ca.MX.sym("p", model.p.numel())
+    d = ca.MX.sym("d", model.p.numel() * k)
+    de = ca.jtimes(parametric(p), p, ca.reshape(d, model.p.numel(), k))
+    one = ca.Function("parametric_directions", [p, d], [ca.vec(de)])
+    return one.map(f"parametric_directions{k}_map", "serial", n_samples, [], [])
+
+
+def varying_sensitivity_functions(model: Model, width: int, compile: bool = True) -> dict[str, ca.Function]:
+    """The varying run with `width` columns and its directions map, compiled and cached."""
+    builders = {
+        "run": (
+            f"trapezoid_varying_sensitivities{width}_robust",
+            lambda: varying_sensitivity_run_function(model, width),
+        ),
+        "directions": (f"parametric_directions{width}_map", lambda: parametric_directions_map(model, width)),
+    }
+    if not compile:
+        return {key: build() for key, (_, build) in builders.items()}
+    material = [*trapezoid._run_key_material(model), source_of(sys.modules[__name__]), f"width={width}"]
+    return {key: compile_cached(name, [*material, name], build).function for key, (name, build) in builders.items()}
+
+
 def column_errors(jacobian: np.ndarray, reference: np.ndarray, signals: np.ndarray) -> np.ndarray:
     """Per column, the largest difference from the reference relative to the column's size, both in
     units of each signal's own magnitude (max_t |y_i|; signals that are zero throughout count 1):

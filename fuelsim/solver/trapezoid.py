@@ -21,7 +21,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from fuelsim.errors import SolverError
+from fuelsim.errors import ParameterError, SolverError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver import base, newton
@@ -310,6 +310,8 @@ class TrapezoidSolver(Solver):
         self._libraries: dict[str, str] = {}
         self._compile = compile
         self._sensitivity_runs: dict[int, ca.Function] = {}
+        self._varying_sensitivity_runs: dict[int, dict[str, ca.Function]] = {}
+        self._x0_jacobian: ca.Function | None = None
         self._varying: dict[str, ca.Function] | None = None
         self._continuation_functions: tuple[ca.Function, ca.Function] | None = None
         if functions is None:
@@ -559,6 +561,53 @@ class TrapezoidSolver(Solver):
         n_signals = trajectory.signals.shape[1]
         jacobian = dy.reshape(dy.shape[0], width, n_signals).transpose(0, 2, 1)[:, :, :k]
         return Sensitivities(trajectory, np.ascontiguousarray(jacobian))
+
+    def varying_sensitivities(self, inputs: InputTrajectory, schedule: np.ndarray, directions: np.ndarray):
+        """A varying run (parameters per sample, `schedule` n_samples x n_p) and its signals'
+        derivatives along per-sample parameter directions (`directions` n_samples x n_p x k:
+        d schedule / d theta, e.g. a fault's magnitude or onset; docs/model.md 6.7). 30 s runs."""
+        from fuelsim.solver.sensitivities import column_width, varying_sensitivity_functions
+
+        u = inputs.at_samples()
+        schedule = check_schedule(self.model, schedule, N_SAMPLES)
+        directions = np.asarray(directions, dtype=float)
+        n_p = self.model.p.numel()
+        if len(u) != N_SAMPLES or directions.ndim != 3 or directions.shape[:2] != (N_SAMPLES, n_p):
+            raise ParameterError(
+                f"varying sensitivities need a {N_SAMPLES}-sample run and directions ({N_SAMPLES}, {n_p}, k), "
+                f"got {len(u)} samples and {directions.shape}"
+            )
+        k = directions.shape[2]
+        width = column_width(k)
+        if width not in self._varying_sensitivity_runs:
+            self._varying_sensitivity_runs[width] = varying_sensitivity_functions(self.model, width, self._compile)
+        functions = self._varying_sensitivity_runs[width]
+        padded = np.zeros((N_SAMPLES, n_p, width))
+        padded[:, :, :k] = directions
+        rows = padded.transpose(0, 2, 1).reshape(N_SAMPLES, n_p * width)  # each sample's matrix, column-major
+        (terms,) = evaluate(self._varying_functions()["parametric"], schedule)
+        (d_terms,) = evaluate(functions["directions"], schedule, rows)
+        sx0 = (self._initial_state_jacobian(schedule[0]) @ padded[0]).T  # column-major nx x width
+        samples, signals, diagnostics, dy = evaluate(
+            functions["run"], initial_guess(self.model, schedule[0]), u, terms, d_terms, sx0
+        )
+        residual = diagnostics[:, 0]
+        bad = np.flatnonzero(~((residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1)))
+        if bad.size:
+            raise SolverError(
+                f"trapezoid: Newton did not converge at t = {bad[0] * SAMPLE_TIME_S:.3f} s in the sensitivity run "
+                f"(residual {residual[bad[0]]:.3g})"
+            )
+        trajectory = self._checked_trajectory(schedule, u, samples, signals)
+        n_signals = trajectory.signals.shape[1]
+        jacobian = dy.reshape(dy.shape[0], width, n_signals).transpose(0, 2, 1)[:, :, :k]
+        return Sensitivities(trajectory, np.ascontiguousarray(jacobian))
+
+    def _initial_state_jacobian(self, p: np.ndarray) -> np.ndarray:
+        if self._x0_jacobian is None:
+            pp = ca.SX.sym("p", self.model.p.numel())
+            self._x0_jacobian = ca.Function("x0_p", [pp], [ca.jacobian(self.model.initial_state(pp), pp)])
+        return np.asarray(self._x0_jacobian(p)).reshape(self.model.x.numel(), -1)
 
     def prepare_sensitivities(self, k: int) -> None:
         from fuelsim.solver.sensitivities import column_width
