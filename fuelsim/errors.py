@@ -31,3 +31,7 @@ class CompileError(FuelsimError, RuntimeError):
 
 class WorkerError(FuelsimError, RuntimeError):
     """A worker process of a sweep died (killed, or out of memory) before it returned its batch."""
+
+
+class ExtraMissing(FuelsimError, ImportError):
+    """A model asked for needs an optional extra (fuelsim[ml]: PyTorch) that is not installed."""

@@ -78,6 +78,19 @@ def small_dataset(path, fault="pump_leakage", runs=2, seed=5, healthy_runs=1, jo
     return api.generate_dataset(request, path, execution=api.Execution(jobs=jobs))
 
 
+@pytest.fixture(scope="session")
+def small_suite(tmp_path_factory):
+    """A suite of 15 runs per dataset (`fuelsim suite`), made once for every test that reads one."""
+    from typer.testing import CliRunner
+
+    from fuelsim.cli import app
+
+    folder = tmp_path_factory.mktemp("suite")
+    result = CliRunner().invoke(app, ["suite", "--out", str(folder), "--runs", "15", "--jobs", "2"])
+    assert result.exit_code == 0, result.output
+    return folder
+
+
 def read_stored(path) -> dict:
     """A dataset read directly with h5py: the reference the API and export tests compare against."""
     import h5py
