@@ -91,6 +91,12 @@ def small_suite(tmp_path_factory):
     return folder
 
 
+@pytest.fixture
+def without_torch(monkeypatch):
+    """PyTorch hidden, as on an install without the fuelsim[ml] extra: `import torch` fails."""
+    monkeypatch.setitem(sys.modules, "torch", None)
+
+
 def read_stored(path) -> dict:
     """A dataset read directly with h5py: the reference the API and export tests compare against."""
     import h5py

@@ -1,14 +1,15 @@
-"""`fuelsim evaluate`: score the baseline detectors on a suite with the benchmark's protocol."""
+"""`fuelsim evaluate`: score the detectors (or discretisers) on a suite with the benchmark's protocol."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, err
+from fuelsim.cli.app import app, cli_errors, err, progress_bar
 
 
 def _finite(value):
@@ -22,6 +23,18 @@ def _finite(value):
     return value
 
 
+@contextlib.contextmanager
+def _training_bar():
+    """A progress bar of a neural model's epochs (shown once one trains), and its callback."""
+    with progress_bar("{task.description:40s}") as bar:
+        task = bar.add_task("", total=None, visible=False)
+
+        def update(description: str, done: int, total: int) -> None:
+            bar.update(task, description=description, completed=done, total=total, visible=done < total)
+
+        yield update
+
+
 @app.command()
 @cli_errors
 def evaluate(
@@ -29,7 +42,11 @@ def evaluate(
         Path, typer.Option("--data", help="A suite folder (fuelsim suite --out): healthy.h5 and fault files.")
     ],
     detector: Annotated[
-        str, typer.Option(help="pca_spe, hotelling_t2, phase_mahalanobis, isolation_forest, run_phase_spe or all.")
+        str,
+        typer.Option(
+            help="pca_spe, hotelling_t2, phase_mahalanobis, isolation_forest, run_phase_spe, rnn_vae (fuelsim[ml]) "
+            "or all; with --discretize: kmeans, gmm, som_vae (fuelsim[ml]) or all."
+        ),
     ] = "all",
     seeds: Annotated[int, typer.Option(help="Seeds of the split and the detectors (mean and spread over them).")] = 3,
     window: Annotated[int, typer.Option(help="Window length in samples (200 = 1 s).")] = 200,
@@ -41,15 +58,18 @@ def evaluate(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing report.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     discretize: Annotated[
-        bool, typer.Option("--discretize", help="Score k-means and Gaussian-mixture states against the phases instead.")
+        bool,
+        typer.Option("--discretize", help="Score k-means, Gaussian-mixture and SOM-VAE states against the phases."),
     ] = False,
 ) -> None:
-    """Score baseline detectors (or, with --discretize, discretisers) on a suite (docs/evaluation.md).
+    """Score detectors (or, with --discretize, discretisers) on a suite (docs/evaluation.md).
 
     Recorded splits, thresholds from healthy validation runs only, balanced tests, Composite F1
-    next to the all-positive and random baselines and the paper's numbers."""
+    next to the all-positive and random baselines and the paper's numbers. The RNN-VAE and
+    SOM-VAE need the extra fuelsim[ml] (PyTorch); without it, all leaves them out and says so."""
     from fuelsim.checks import check_int
     from fuelsim.evaluation.baselines import DETECTORS
+    from fuelsim.evaluation.ml import split_available
     from fuelsim.evaluation.protocol import (
         Settings,
         discretize_markdown,
@@ -57,6 +77,7 @@ def evaluate(
         evaluate_suite,
         markdown,
         roc_figure,
+        skipped_markdown,
     )
     from fuelsim.files import atomic_output, check_output_file, output_path
 
@@ -65,14 +86,17 @@ def evaluate(
     target = None if out is None else check_output_file(output_path(out), overwrite)
     figure = None if target is None or discretize else check_output_file(target.with_suffix(".roc.png"), overwrite)
     settings = Settings(window=window, stride=stride, alpha=alpha, seeds=tuple(range(seeds)))
-    if discretize:
-        reports = [discretize_suite(data, settings)]
-        text = discretize_markdown(reports[0])
-    else:
-        names = list(DETECTORS) if detector == "all" else [detector]
-        reports = [evaluate_suite(data, name, settings, progress=lambda t: err.log(t) if err.is_terminal else None)
-                   for name in names]  # fmt: skip
-        text = "\n".join(markdown(r) for r in reports)
+    with _training_bar() as training:
+        if discretize:
+            methods = None if detector == "all" else [detector]  # None: every one that can be built here
+            reports = [discretize_suite(data, settings, methods=methods, training=training)]
+            skipped = reports[0]["skipped"]
+            text = discretize_markdown(reports[0])
+        else:
+            names, skipped = split_available(DETECTORS, list(DETECTORS)) if detector == "all" else ([detector], {})
+            log = lambda t: err.log(t) if err.is_terminal else None  # noqa: E731
+            reports = [evaluate_suite(data, name, settings, progress=log, training=training) for name in names]
+            text = "\n".join(markdown(r) for r in reports) + skipped_markdown(skipped)
     if target is not None:
         if figure is not None:
             with atomic_output(figure) as tmp:
@@ -81,6 +105,6 @@ def evaluate(
         with atomic_output(target) as tmp:
             Path(tmp).write_text(text, encoding="utf-8")
     if as_json:
-        typer.echo(json.dumps({"reports": _finite(reports)}, indent=1))
+        typer.echo(json.dumps({"reports": _finite(reports), "skipped": skipped}, indent=1))
     else:
         typer.echo(text)

@@ -11,10 +11,13 @@ training windows and scores windows (higher = more anomalous):
 - `PhaseMahalanobis`: Mahalanobis distance to the training windows of the same operating phase
   (the window's last UID label), with a ridge of `ridge` times the mean variance;
 - `IsolationForestDetector`: scikit-learn's Isolation Forest, seeded;
-- `RunPhaseResidual`: a run-level PCA residual of the per-phase averages of a run's windows.
+- `RunPhaseResidual`: a run-level PCA residual of the per-phase averages of a run's windows;
+- `rnn_vae` (optional extra `fuelsim[ml]`): the paper's RNN-VAE, `fuelsim.evaluation.ml.rnn_vae`.
 
 Discretisers (`kmeans_clusters`, `gmm_clusters`) give each window a cluster at the SOM-VAE's map
-sizes (9, 36, 144), to score with `purity`, `nmi` and `ari`.
+sizes (9, 36, 144), to score with `purity`, `nmi` and `ari`; so does `som_vae` (optional extra `fuelsim[ml]`), the
+paper's SOM-VAE, `fuelsim.evaluation.ml.som_vae`. The two ML entries are `LazyModel`s: torch is
+imported only when one is built.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fuelsim.errors import ParameterError
+from fuelsim.evaluation.ml import RNN_VAE, SOM_VAE
 
 FEATURES = ("mean", "std", "diff_std", "min", "max")
 SOM_SIZES = (9, 36, 144)
@@ -146,6 +150,7 @@ class IsolationForestDetector:
     """scikit-learn's Isolation Forest on the standardised features (score: minus its sample score)."""
 
     name = "isolation_forest"
+    seeded = True
 
     def __init__(self, seed: int = 0, n_estimators: int = 200):
         self.seed, self.n_estimators = seed, n_estimators
@@ -231,7 +236,9 @@ class RunPhaseResidual:
         return np.concatenate(parts)
 
 
-DETECTORS = {d.name: d for d in (PCAResidual, HotellingT2, PhaseMahalanobis, IsolationForestDetector, RunPhaseResidual)}
+DETECTORS = {
+    d.name: d for d in (PCAResidual, HotellingT2, PhaseMahalanobis, IsolationForestDetector, RunPhaseResidual, RNN_VAE)
+}
 
 
 class _Discretiser:
@@ -272,7 +279,7 @@ class GMMDiscretiser(_Discretiser):
         return GaussianMixture(n_components=self.k, covariance_type="diag", random_state=self.seed, reg_covar=1e-4)
 
 
-DISCRETISERS = {d.name: d for d in (KMeansDiscretiser, GMMDiscretiser)}
+DISCRETISERS = {d.name: d for d in (KMeansDiscretiser, GMMDiscretiser, SOM_VAE)}
 
 
 def kmeans_clusters(windows, k: int, seed: int = 0) -> np.ndarray:

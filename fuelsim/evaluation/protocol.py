@@ -18,14 +18,19 @@ For a suite folder (`fuelsim suite`: healthy.h5 and one file per fault) and a de
    detector and for a random one (flags at the detector's own test flag rate, seeded), run-level
    AUROC (run score: its largest sample score; a run-level detector's last), TPR at a 1 % run
    false-alarm rate, and the mean detection delay of the detected runs; mean and spread over `seeds`.
+
+The neural models (`rnn_vae`, `som_vae`; the optional extra `fuelsim[ml]`) follow the same steps;
+their reports add their hyper-parameters and training times, and `training` receives their epochs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -34,6 +39,7 @@ import numpy as np
 
 from fuelsim.errors import ParameterError
 from fuelsim.evaluation import metrics as m
+from fuelsim.evaluation.ml import LazyModel
 
 SPLIT = (0.6, 0.2, 0.2)
 RUN_FALSE_ALARM_RATE = 0.01
@@ -130,6 +136,28 @@ def _sample_scores(ds, runs, detector, settings: Settings) -> np.ndarray:
     return out
 
 
+Training = Callable[[str, int, int], None]  # (description, epochs done, epochs in all) of a neural model
+
+
+def build(entry, seed: int, training: Training | None = None):
+    """A registry entry built for `seed`: a neural model with `training` for its epochs, a seeded
+    baseline with its seed, any other with its defaults."""
+    if getattr(entry, "trains", False):
+        return entry(seed=seed, progress=training)
+    return entry(seed=seed) if getattr(entry, "seeded", False) else entry()
+
+
+def check_buildable(entry) -> None:
+    """ExtraMissing now, before any work, if `entry` needs an extra that is not installed."""
+    if isinstance(entry, LazyModel):
+        entry.load()
+
+
+def _model_settings(model) -> dict | None:
+    config = getattr(model, "config", None)
+    return None if config is None else dataclasses.asdict(config)
+
+
 def _score_fault(
     healthy_scores, faulty_scores, threshold, rng, sample_time_s, last=False, truth=None
 ) -> dict[str, float]:
@@ -177,21 +205,24 @@ def evaluate_suite(
     detector_name: str,
     settings: Settings = Settings(),
     progress: Callable[[str], None] | None = None,
+    training: Training | None = None,
 ) -> dict:
-    """The report of one detector on a suite folder (module docstring), as a JSON-ready dict."""
+    """The report of one detector on a suite folder (module docstring), as a JSON-ready dict;
+    `training` receives a neural model's epochs."""
     import fuelsim
     from fuelsim.evaluation.baselines import DETECTORS
     from fuelsim.faults.catalogue import FAULTS
 
     if detector_name not in DETECTORS:
         raise ParameterError(f"detector {detector_name!r} is not one of: {', '.join(DETECTORS)}")
+    check_buildable(DETECTORS[detector_name])
     folder = suite_folder(folder)
     faults = [f.name for f in FAULTS[1:] if (folder / f"{f.name}.h5").is_file()]
     faults += scenario_datasets(folder)
     if not faults:
         raise ParameterError(f"{folder}: no fault dataset beside healthy.h5")
     per_seed: dict[str, list[dict]] = {f: [] for f in faults}
-    splits = {}
+    splits, fit_seconds, model_settings = {}, [], None
     with fuelsim.load(folder / "healthy.h5") as healthy:
         for seed in settings.seeds:
             train, val, test = healthy_split(folder / "healthy.h5", healthy.n_runs, seed)
@@ -201,12 +232,15 @@ def evaluate_suite(
             if progress:
                 progress(f"seed {seed}: fitting {detector_name} on {len(train)} healthy runs")
             x, train_labels, phases = _windows_of(healthy, train, settings)
-            cls = DETECTORS[detector_name]
-            detector = cls(seed=seed) if detector_name == "isolation_forest" else cls()
+            detector = build(DETECTORS[detector_name], seed, training)
+            started = time.perf_counter()
             if getattr(detector, "needs_runs", False):
                 detector.fit(x, phases, train_labels["run"])
             else:
                 detector.fit(x, phases)
+            fit_seconds.append(time.perf_counter() - started)
+            model_settings = _model_settings(detector)
+            del x
             last = getattr(detector, "run_score", "max") == "last"
             val_scores = _sample_scores(healthy, val, detector, settings)
             threshold = float(np.nanquantile(val_scores[:, -1] if last else val_scores, 1 - settings.alpha))
@@ -240,6 +274,8 @@ def evaluate_suite(
         "settings": {"window": settings.window, "stride": settings.stride, "alpha": settings.alpha,
                      "seeds": list(settings.seeds), "split": list(SPLIT)},
         "healthy_splits": splits,
+        "model": model_settings,
+        "fit_seconds": fit_seconds,
         "faults": rows,
         "paper_source": paper["source"],
     }  # fmt: skip
@@ -255,6 +291,8 @@ def markdown(report: dict) -> str:
         "run AUROC | TPR @ 1 % FAR | delay s |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    if report.get("model"):
+        lines[1:1] = ["", _model_line(report["model"], report["fit_seconds"])]
 
     def cell(row: dict, key: str) -> str:
         value, spread = row[key], row[f"{key}_std"]
@@ -273,20 +311,48 @@ def markdown(report: dict) -> str:
     return "\n".join(lines)
 
 
+def _model_line(model: dict, fit_seconds: list[float]) -> str:
+    settings = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in model.items())
+    return f"Model: {settings}; training {np.mean(fit_seconds):.1f} s per fit ({len(fit_seconds)} fits)."
+
+
+def skipped_markdown(skipped: dict[str, str]) -> str:
+    """The models left out of `all`, one line each (empty when none)."""
+    return "".join(f"\n{name}: {why}.\n" for name, why in skipped.items())
+
+
 SEQUENCE_LENGTHS = (20, 50, 100)
 
 
-def discretize_suite(folder: str | os.PathLike, settings: Settings = Settings()) -> dict:
-    """Purity, NMI and ARI of k-means and Gaussian-mixture states of the healthy dataset's windows
-    against the combined phase labels (UID1 and UID2 of a window's last sample, as the paper's
-    ground truth), at the SOM-VAE's map sizes and sequence lengths: fitted on the training runs,
-    scored on the test runs, mean and spread over the seeds, the paper's purity beside them."""
+def discretize_suite(
+    folder: str | os.PathLike,
+    settings: Settings = Settings(),
+    methods: Sequence[str] | None = None,
+    training: Training | None = None,
+) -> dict:
+    """Purity, NMI and ARI of each method's states of the healthy dataset's windows against the
+    combined phase labels (UID1 and UID2 of a window's last sample, as the paper's ground truth), at
+    the SOM-VAE's map sizes and sequence lengths: fitted on the training runs, scored on the test
+    runs, mean and spread over the seeds, the paper's purity beside them, and the purity of a
+    single state (the majority phase's share). `methods`: names in `DISCRETISERS`; by default
+    all of them, less those whose extra is not installed (listed under "skipped")."""
     import fuelsim
     from fuelsim.evaluation.baselines import DISCRETISERS, SOM_SIZES
+    from fuelsim.evaluation.ml import split_available
 
+    if methods is None:
+        methods, skipped = split_available(DISCRETISERS, list(DISCRETISERS))
+    else:
+        skipped = {}
+        for name in methods:
+            if name not in DISCRETISERS:
+                raise ParameterError(f"discretiser {name!r} is not one of: {', '.join(DISCRETISERS)}")
+            check_buildable(DISCRETISERS[name])
     folder = suite_folder(folder)
     paper = {(row["map"][0] * row["map"][1], row["sequence_length"]): row["purity"] for row in paper_tables()["purity"]}
     results: dict[tuple, list[dict]] = {}
+    majority: dict[int, list[float]] = {}
+    models: dict[str, dict] = {}
     with fuelsim.load(folder / "healthy.h5") as ds:
         for seed in settings.seeds:
             train, _, test = healthy_split(folder / "healthy.h5", ds.n_runs, seed)
@@ -294,38 +360,62 @@ def discretize_suite(folder: str | os.PathLike, settings: Settings = Settings())
                 x_train, _ = ds.windows(length, length, runs=train)
                 x_test, labels = ds.windows(length, length, runs=test)
                 truth = np.char.add(np.char.add(labels["uid1"].astype(str), "/"), labels["uid2"].astype(str))
+                majority.setdefault(length, []).append(m.purity(truth, np.zeros(len(truth), dtype=int)))
                 for k in SOM_SIZES:
-                    for name, cls in DISCRETISERS.items():
-                        states = cls(k, seed).fit(x_train).predict(x_test)
+                    for name in methods:
+                        entry = DISCRETISERS[name]
+                        extra = {"progress": training} if getattr(entry, "trains", False) else {}
+                        model = entry(k, seed, **extra)
+                        started = time.perf_counter()
+                        states = model.fit(x_train).predict(x_test)
+                        seconds = time.perf_counter() - started
+                        if _model_settings(model):
+                            models.setdefault(name, {"model": _model_settings(model), "fit_seconds": []})
+                            models[name]["fit_seconds"].append(seconds)
                         results.setdefault((name, k, length), []).append(
                             {
                                 "purity": m.purity(truth, states),
                                 "nmi": m.nmi(truth, states),
                                 "ari": m.ari(truth, states),
+                                "fit_seconds": seconds,
                             }
                         )
     rows = []
     for (name, k, length), values in results.items():
         row = {"method": name, "states": k, "sequence_length": length, "paper_purity": paper.get((k, length))}
-        for key in ("purity", "nmi", "ari"):
+        for key in ("purity", "nmi", "ari", "fit_seconds"):
             row[key] = float(np.mean([v[key] for v in values]))
             row[f"{key}_std"] = float(np.std([v[key] for v in values]))
         rows.append(row)
-    return {"seeds": list(settings.seeds), "rows": rows, "paper_source": paper_tables()["source"]}
+    return {
+        "seeds": list(settings.seeds),
+        "rows": rows,
+        "majority_purity": {length: float(np.mean(values)) for length, values in majority.items()},
+        "models": models,
+        "skipped": skipped,
+        "paper_source": paper_tables()["source"],
+    }
 
 
 def discretize_markdown(report: dict) -> str:
     lines = [
         f"# discretisation (seeds {report['seeds']}): states vs the combined UID1/UID2 phases of the healthy test runs",
         "",
-        "| method | states | sequence length | paper purity (SOM-VAE) | purity | NMI | ARI |",
-        "|---|---|---|---|---|---|---|",
+        "| method | states | sequence length | paper purity (SOM-VAE) | purity | NMI | ARI | fit s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in report["rows"]:
         paper = "-" if row["paper_purity"] is None else f"{row['paper_purity']:.4f}"
         cells = " | ".join(f"{row[k]:.3f} ± {row[k + '_std']:.3f}" for k in ("purity", "nmi", "ari"))
-        lines.append(f"| {row['method']} | {row['states']} | {row['sequence_length']} | {paper} | {cells} |")
-    lines += ["", f"Paper: {report['paper_source']}.", ""]
+        lines.append(
+            f"| {row['method']} | {row['states']} | {row['sequence_length']} | {paper} | {cells} "
+            f"| {row['fit_seconds']:.1f} |"
+        )
+    single = ", ".join(f"{purity:.3f} at length {length}" for length, purity in report["majority_purity"].items())
+    lines += ["", f"One state for every window (the majority phase) has purity {single}."]
+    for name, model in report["models"].items():
+        lines += ["", f"{name}: " + _model_line(model["model"], model["fit_seconds"])]
+    lines += [skipped_markdown(report["skipped"]), f"Paper: {report['paper_source']}.", ""]
     return "\n".join(lines)
 
 

@@ -29,7 +29,10 @@ def test_window_features():
         window_features(np.zeros((3, 1, 2)))
 
 
-@pytest.mark.parametrize("name", sorted(n for n, d in DETECTORS.items() if not getattr(d, "needs_runs", False)))
+@pytest.mark.parametrize(
+    "name",
+    sorted(n for n, d in DETECTORS.items() if not getattr(d, "needs_runs", False) and not getattr(d, "trains", False)),
+)  # the neural models: tests/evaluation/test_ml_models.py
 def test_every_window_detector_scores_shifted_windows_higher(name):
     rng = np.random.default_rng(1)
     train, healthy = _synthetic(rng, 300), _synthetic(rng, 100)

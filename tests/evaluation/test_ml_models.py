@@ -5,19 +5,22 @@ Training is kept to seconds: a few epochs on a few hundred windows of the 15-run
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 import fuelsim
 from fuelsim import evaluation as ev
+from fuelsim.cli import app
 from fuelsim.errors import ParameterError
 
 pytestmark = pytest.mark.ml
 torch = pytest.importorskip("torch")
 
-from fuelsim.evaluation.ml import RNN_VAE, SOM_VAE, som_vae  # noqa: E402
+from fuelsim.evaluation.ml import RNN_VAE, SOM_VAE, rnn_vae, som_vae  # noqa: E402
 
 TINY_RNN = {"epochs": 8, "max_windows": 600, "hidden": 24}  # 1-2 s
 TINY_SOM = {"epochs": 6, "max_windows": 900, "hidden": 24}  # about 1 s per map
@@ -92,3 +95,23 @@ def test_the_som_vae_map_and_its_neighbours():
         SOM_VAE(10)
     with pytest.raises(ParameterError, match="rnn_vae has no setting 'layers'"):
         RNN_VAE(layers=2)
+
+
+def test_the_cli_trains_both_models(small_suite, tmp_path, monkeypatch):
+    # the models' defaults shrunk further: this checks the plumbing, the tests above the learning
+    monkeypatch.setattr(rnn_vae, "DEFAULTS", rnn_vae.Config(**{**TINY_RNN, "epochs": 3, "max_windows": 300}))
+    monkeypatch.setattr(som_vae, "DEFAULTS", som_vae.Config(**{**TINY_SOM, "epochs": 2, "max_windows": 300}))
+    monkeypatch.chdir(tmp_path)
+    runner = CliRunner()
+    result = runner.invoke(app, ["evaluate", "--data", str(small_suite), "--detector", "rnn_vae", "--seeds", "1",
+                                 "--stride", "200", "--json"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    [report] = json.loads(result.stdout)["reports"]
+    assert report["detector"] == "rnn_vae" and report["model"]["epochs"] == 3 and len(report["fit_seconds"]) == 1
+    assert report["faults"]["prv_leakage"]["auroc"] == 1.0  # the relief valve's leak shows in Flow_PRV
+    result = runner.invoke(app, ["evaluate", "--data", str(small_suite), "--discretize", "--detector", "som_vae",
+                                 "--seeds", "1"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert result.stdout.count("| som_vae |") == 9 and "| som_vae | 9 | 20 | 0.7988 |" in result.stdout
+    assert "som_vae: Model: hidden 24, latent 16" in result.stdout
+    assert list(tmp_path.iterdir()) == []

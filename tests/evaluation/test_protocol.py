@@ -3,23 +3,23 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from fuelsim.cli import app
+from fuelsim.evaluation.baselines import DETECTORS
 from fuelsim.evaluation.protocol import Settings, evaluate_suite, paper_tables
 
 runner = CliRunner()
 
 
-@pytest.fixture(scope="module")
-def suite(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("suite")
-    result = runner.invoke(app, ["suite", "--out", str(folder), "--runs", "15", "--jobs", "2"])
-    assert result.exit_code == 0, result.output
-    return folder
+@pytest.fixture
+def suite(small_suite):
+    return small_suite
 
 
 def test_the_papers_tables_are_transcribed_with_their_source():
@@ -65,7 +65,8 @@ def test_cli_evaluate(suite, tmp_path):
     assert np.isfinite(reports[0]["faults"]["fmu_orifice"]["auroc"])
 
 
-def test_discretisation_against_the_phases(suite):
+def test_discretisation_against_the_phases(suite, without_torch):
+    """The numpy discretisers; the SOM-VAE (torch hidden here) is left out with a note."""
     from fuelsim.evaluation.protocol import discretize_suite
 
     report = discretize_suite(suite, Settings(seeds=(0,)))
@@ -74,8 +75,35 @@ def test_discretisation_against_the_phases(suite):
     assert rows[("kmeans", 9, 20)]["paper_purity"] == 0.7988 and rows[("gmm", 36, 50)]["paper_purity"] is None
     assert all(0 < r["purity"] <= 1 and -1 <= r["ari"] <= 1 for r in rows.values())
     assert rows[("gmm", 9, 20)]["purity"] > 0.7  # the phases are plainly visible in the signals
+    assert report["majority_purity"][20] < 0.5  # ... and no one phase holds most windows
+    assert report["skipped"] == {"som_vae": "skipped: PyTorch is not installed (pip install 'fuelsim[ml]')"}
     result = runner.invoke(app, ["evaluate", "--data", str(suite), "--discretize", "--seeds", "1"])
     assert result.exit_code == 0 and "| kmeans | 9 | 20 | 0.7988 |" in result.stdout
+    assert "som_vae: skipped: PyTorch is not installed (pip install 'fuelsim[ml]')." in result.stdout
+
+
+def test_the_ml_models_are_never_imported_unless_selected():
+    code = (
+        "import sys, fuelsim.evaluation.baselines, fuelsim.evaluation.protocol, fuelsim.cli.evaluate; "
+        "assert 'torch' not in sys.modules and 'fuelsim.evaluation.ml.rnn_vae' not in sys.modules"
+    )
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_without_torch_the_ml_models_say_what_to_install(suite, without_torch, tmp_path):
+    for args, what in ((["--detector", "rnn_vae"], "the RNN-VAE detector (rnn_vae)"),
+                       (["--discretize", "--detector", "som_vae"], "the SOM-VAE discretiser (som_vae)")):  # fmt: skip
+        result = runner.invoke(app, ["evaluate", "--data", str(suite), *args])
+        assert result.exit_code == 2
+        assert result.stderr == f"error: {what} needs PyTorch, which is not installed: pip install 'fuelsim[ml]'\n"
+    out = tmp_path / "all.md"
+    result = runner.invoke(app, ["evaluate", "--data", str(suite), "--seeds", "1", "--stride", "200", "--json",
+                                 "--out", str(out)])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    printed = json.loads(result.stdout)
+    assert [r["detector"] for r in printed["reports"]] == [n for n in DETECTORS if n != "rnn_vae"]
+    assert printed["skipped"] == {"rnn_vae": "skipped: PyTorch is not installed (pip install 'fuelsim[ml]')"}
+    assert "\nrnn_vae: skipped: PyTorch is not installed (pip install 'fuelsim[ml]').\n" in out.read_text()
 
 
 def test_roc_curve():
