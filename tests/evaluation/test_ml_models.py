@@ -113,5 +113,7 @@ def test_the_cli_trains_both_models(small_suite, tmp_path, monkeypatch):
                                  "--seeds", "1"])  # fmt: skip
     assert result.exit_code == 0, result.output
     assert result.stdout.count("| som_vae |") == 9 and "| som_vae | 9 | 20 | 0.7988 |" in result.stdout
-    assert "som_vae: Model: hidden 24, latent 16" in result.stdout
+    assert "som_vae: Model: hidden 24, batch_size 64, learning_rate 0.002, max_windows 300, epochs 2, latent 16" in (
+        result.stdout
+    )
     assert list(tmp_path.iterdir()) == []

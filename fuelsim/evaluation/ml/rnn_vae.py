@@ -14,13 +14,12 @@ The paper gives no architecture or hyper-parameters; `Config` holds ours (docs/e
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
-from fuelsim.errors import ParameterError
 from fuelsim.evaluation.ml import training
 from fuelsim.evaluation.ml.networks import Decoder, Encoder
 
@@ -28,19 +27,14 @@ _LOG_2PI = math.log(2 * math.pi)
 
 
 @dataclass(frozen=True)
-class Config:
-    """Hyper-parameters: GRU width, latent size, every `step`-th sample of a window kept (200 -> 50
-    steps), training on at most `max_windows` healthy windows (a seeded subset) for `epochs`."""
+class Config(training.Config):
+    """The shared settings, the latent size, every `step`-th sample of a window kept (200 -> 50
+    steps), the KL weight `beta` and the decoder's variance floor (standardised units)."""
 
-    hidden: int = 48
     latent: int = 8
     step: int = 4
-    epochs: int = 12
-    batch_size: int = 64
-    learning_rate: float = 2e-3
-    max_windows: int = 3000
     beta: float = 1.0
-    min_log_var: float = math.log(1e-4)  # the decoder's variance floor (standardised units)
+    min_log_var: float = math.log(1e-4)
 
 
 DEFAULTS = Config()  # what a model is built with, less the settings passed to it
@@ -84,23 +78,13 @@ class RNNVAEDetector:
     name = "rnn_vae"
 
     def __init__(self, seed: int = 0, progress: training.Progress | None = None, **config):
-        unknown = set(config) - set(Config.__dataclass_fields__)
-        if unknown:
-            raise ParameterError(f"rnn_vae has no setting {sorted(unknown)[0]!r}")
-        self.seed, self.progress, self.config = seed, progress, replace(DEFAULTS, **config)
+        self.seed, self.progress, self.config = seed, progress, training.settings(DEFAULTS, config, self.name)
 
     def fit(self, windows: np.ndarray, phases=None) -> RNNVAEDetector:
-        windows = np.asarray(windows)
-        chosen = windows[training.subset(len(windows), self.config.max_windows, self.seed)]
-        self.scaler = training.SignalScaler().fit(chosen)
-        data = self.scaler.tensor(chosen, self.config.step)
-        with training.deterministic(self.seed):
-            self.model = RNNVAE(windows.shape[-1], self.config)
-            self.history = training.fit(
-                self.model, data, self.model.loss, epochs=self.config.epochs, batch_size=self.config.batch_size,
-                learning_rate=self.config.learning_rate, seed=self.seed, progress=self.progress,
-                description=f"rnn_vae seed {self.seed}",
-            )  # fmt: skip
+        self.scaler, self.model, self.history = training.train(
+            lambda n_signals: RNNVAE(n_signals, self.config), windows, self.config, step=self.config.step,
+            seed=self.seed, progress=self.progress, description=f"rnn_vae seed {self.seed}",
+        )  # fmt: skip
         return self
 
     def score(self, windows: np.ndarray, phases=None) -> np.ndarray:

@@ -20,7 +20,7 @@ The paper gives no architecture or hyper-parameters beyond the map sizes and seq
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -32,15 +32,12 @@ from fuelsim.evaluation.ml.networks import Decoder, Encoder
 
 
 @dataclass(frozen=True)
-class Config:
-    """Hyper-parameters; windows longer than `max_steps` samples keep every k-th sample to fit it."""
+class Config(training.Config):
+    """The shared settings, the latent size, the loss weights; windows longer than `max_steps`
+    samples keep every k-th sample to fit it."""
 
-    hidden: int = 48
     latent: int = 16
     epochs: int = 15
-    batch_size: int = 64
-    learning_rate: float = 2e-3
-    max_windows: int = 3000
     max_steps: int = 50
     alpha: float = 1.0  # commitment (the authors' default)
     beta: float = 0.9  # SOM neighbourhood (the authors' default)
@@ -96,25 +93,16 @@ class SOMVAEDiscretiser:
         side = math.isqrt(k)
         if k < 1 or side * side != k:
             raise ParameterError(f"som_vae needs a square number of states (a square map), got {k}")
-        unknown = set(config) - set(Config.__dataclass_fields__)
-        if unknown:
-            raise ParameterError(f"som_vae has no setting {sorted(unknown)[0]!r}")
         self.k, self.shape, self.seed, self.progress = k, (side, side), seed, progress
-        self.config = replace(DEFAULTS, **config)
+        self.config = training.settings(DEFAULTS, config, self.name)
 
     def fit(self, windows: np.ndarray) -> SOMVAEDiscretiser:
-        windows = np.asarray(windows)
-        self.step = max(1, math.ceil(windows.shape[1] / self.config.max_steps))
-        chosen = windows[training.subset(len(windows), self.config.max_windows, self.seed)]
-        self.scaler = training.SignalScaler().fit(chosen)
-        data = self.scaler.tensor(chosen, self.step)
-        with training.deterministic(self.seed):
-            self.model = SOMVAE(windows.shape[-1], self.shape, self.config)
-            self.history = training.fit(
-                self.model, data, self.model.loss, epochs=self.config.epochs, batch_size=self.config.batch_size,
-                learning_rate=self.config.learning_rate, seed=self.seed, progress=self.progress,
-                description=f"som_vae {self.shape[0]}x{self.shape[1]} length {windows.shape[1]} seed {self.seed}",
-            )  # fmt: skip
+        self.step = max(1, math.ceil(np.shape(windows)[1] / self.config.max_steps))
+        self.scaler, self.model, self.history = training.train(
+            lambda n_signals: SOMVAE(n_signals, self.shape, self.config), windows, self.config, step=self.step,
+            seed=self.seed, progress=self.progress,
+            description=f"som_vae {self.shape[0]}x{self.shape[1]} length {np.shape(windows)[1]} seed {self.seed}",
+        )  # fmt: skip
         return self
 
     def predict(self, windows: np.ndarray) -> np.ndarray:

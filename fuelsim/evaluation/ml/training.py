@@ -8,15 +8,37 @@ their own. The same seed on the same machine and torch build gives the same weig
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
 
+from fuelsim.errors import ParameterError
 from fuelsim.evaluation.baselines import Scaler
 
 THREADS = 1  # one thread: reproducible sums, and room for the other core; 2 is barely faster on 2 shared cores
 Progress = Callable[[str, int, int], None]  # (description, epochs done, epochs in all)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """What both models share: GRU width, and Adam on at most `max_windows` training windows (a
+    seeded subset) in batches of `batch_size` for `epochs`."""
+
+    hidden: int = 48
+    batch_size: int = 64
+    learning_rate: float = 2e-3
+    max_windows: int = 3000
+    epochs: int = 12
+
+
+def settings(defaults: Config, config: dict, name: str) -> Config:
+    """`defaults` with the settings in `config`; ParameterError for a name it does not have."""
+    unknown = set(config) - {f.name for f in dataclasses.fields(defaults)}
+    if unknown:
+        raise ParameterError(f"{name} has no setting {sorted(unknown)[0]!r}")
+    return dataclasses.replace(defaults, **config)
 
 
 @contextlib.contextmanager
@@ -85,6 +107,23 @@ def fit(
             progress(description, epoch + 1, epochs)
     model.eval()
     return history
+
+
+def train(build: Callable[[int], torch.nn.Module], windows: np.ndarray, config: Config, *, step: int, seed: int,
+          progress: Progress | None, description: str):  # fmt: skip
+    """(scaler, model, loss per epoch): `build(n_signals)` fitted inside `deterministic(seed)` on a
+    seeded subset of `windows`, standardised by a scaler fitted on it, every `step`-th sample kept."""
+    windows = np.asarray(windows)
+    chosen = windows[subset(len(windows), config.max_windows, seed)]
+    scaler = SignalScaler().fit(chosen)
+    data = scaler.tensor(chosen, step)
+    with deterministic(seed):
+        model = build(windows.shape[-1])
+        history = fit(
+            model, data, model.loss, epochs=config.epochs, batch_size=config.batch_size,
+            learning_rate=config.learning_rate, seed=seed, progress=progress, description=description,
+        )  # fmt: skip
+    return scaler, model, history
 
 
 def batched(function: Callable[[torch.Tensor], torch.Tensor], data: torch.Tensor, size: int = 1024) -> np.ndarray:
