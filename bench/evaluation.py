@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/evaluation.py [--runs 200] [--seeds 3] [--folder DIR]
 
-Generates the suite (unless DIR holds one already), then `fuelsim evaluate --detector all`.
+Generates the suite (unless DIR holds one already), then `fuelsim evaluate --detector all` (with
+the extra fuelsim[ml] installed, the RNN-VAE too: about 2 more minutes on 2 cores).
 """
 
 from __future__ import annotations
