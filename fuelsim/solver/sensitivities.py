@@ -115,6 +115,51 @@ def _blocked_mapaccum(step: ca.Function, n: int, n_repeated: int) -> ca.Function
     return ca.Function("chained", [state0, w_all, *consts], [ca.horzcat(*piece) for piece in pieces])
 
 
+class _SensitivityRun:
+    """What the constant and the varying sensitivity runs share: the interval with [vec(Sv); vec(Sf)]
+    appended to the run's state (and dE an input), the first sample, and the outputs."""
+
+    def __init__(self, model: Model, k: int, newton_name: str):
+        self.model, self.k = model, k
+        self.fns = fns = step_functions(model, newton_name)
+        self.first_sens, step_sens = _sensitivity_steps(model, k)
+        nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+        self.nx, self.nv, self.nu = nx, nx + nz, nu
+        self.ne = ne = fns.parametric.size1_out(0)
+        n_state = fns.interval.size1_in(0)
+        state = ca.MX.sym("state", n_state + (self.nv + nx) * k)
+        uk, em, dem = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
+        sv = ca.reshape(state[n_state : n_state + self.nv * k], self.nv, k)
+        sf = ca.reshape(state[n_state + self.nv * k :], nx, k)
+        next_state, v_next, y_next, diag = fns.interval(state[:n_state], uk, em)
+        sv1, sf1, dy1 = step_sens(v_next, uk[:nu], em, sv[:nx, :], sf, ca.reshape(dem, ne, k))
+        self.interval = ca.Function(
+            "sensitivity_interval",
+            [state, uk, em, dem],
+            [ca.vertcat(next_state, ca.vec(sv1), ca.vec(sf1)), v_next, y_next, diag, ca.vec(dy1)],
+        )
+
+    def first(self, xz0, u_first, ev, sx0, de0):
+        """The first sample (the network solved at x(0)) and the loop's start state."""
+        nx, fns = self.nx, self.fns
+        z = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
+        f, y, r = fns.sample(xz0[:nx], z, u_first, ev)
+        sz, sf, dy = self.first_sens(xz0[:nx], z, u_first, ev, sx0, de0)
+        start = ca.vertcat(
+            xz0[:nx], z, f, u_first, ca.DM.zeros(self.nv * self.nu), ca.vec(ca.vertcat(sx0, sz)), ca.vec(sf)
+        )
+        return z, y, r, dy, start
+
+    def outputs(self, xz0, first, samples, y, r, dy) -> list:
+        z0, y0, r0, dy0, _ = first
+        return [
+            ca.horzcat(ca.vertcat(xz0[: self.nx], z0), samples),
+            ca.horzcat(y0, y),
+            ca.horzcat(ca.vertcat(r0, 0), r),
+            ca.densify(ca.horzcat(ca.vec(dy0), dy)),  # (signals without a dependence are structural zeros)
+        ]
+
+
 def sensitivity_run_function(model: Model, k: int, newton_name: str = "robust", n_samples: int = N_SAMPLES):
     """run(xz0, U, P, S) -> (samples, y, diagnostics, dy): the trapezoid run and dy/dS.
 
@@ -122,50 +167,19 @@ def sensitivity_run_function(model: Model, k: int, newton_name: str = "robust", 
     d vec(y_j)/dS (the signals of sample j, then their derivatives: signal-major, n_signals x k,
     column-major over k).
     """
-    fns = step_functions(model, newton_name)
-    first_sens, step_sens = _sensitivity_steps(model, k)
-    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
-    nv = nx + nz
-    ne = fns.parametric.size1_out(0)
-
-    # The interval of the run, with [vec(Sv); vec(Sf)] appended to its state and dE repeated.
-    n_state = fns.interval.size1_in(0)
-    state = ca.MX.sym("state", n_state + (nv + nx) * k)
-    uk, em, dem = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
-    plain_state = state[:n_state]
-    sv = ca.reshape(state[n_state : n_state + nv * k], nv, k)
-    sf = ca.reshape(state[n_state + nv * k :], nx, k)
-    next_state, v_next, y_next, diag = fns.interval(plain_state, uk, em)
-    sv1, sf1, dy1 = step_sens(v_next, uk[:nu], em, sv[:nx, :], sf, ca.reshape(dem, ne, k))
-    interval = ca.Function(
-        "sensitivity_interval",
-        [state, uk, em, dem],
-        [ca.vertcat(next_state, ca.vec(sv1), ca.vec(sf1)), v_next, y_next, diag, ca.vec(dy1)],
-    )
-    chained = _blocked_mapaccum(interval, n_samples - 1, n_repeated=2)
-
-    xz0, u_all = ca.MX.sym("xz0", nv), ca.MX.sym("U", 2 * nu, n_samples)
+    run = _SensitivityRun(model, k, newton_name)
+    chained = _blocked_mapaccum(run.interval, n_samples - 1, n_repeated=2)  # dE the same every interval
+    xz0, u_all = ca.MX.sym("xz0", run.nv), ca.MX.sym("U", 2 * run.nu, n_samples)
     p, seeds = ca.MX.sym("p", model.p.numel()), ca.MX.sym("S", model.p.numel(), k)
-    ev = fns.parametric(p)
+    ev = run.fns.parametric(p)
     de = ca.mtimes(ca.jacobian(ev, p), seeds)
     sx0 = ca.mtimes(ca.jacobian(model.initial_state(p), p), seeds)
-    u_first = u_all[:nu, 0]
-    z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
-    f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
-    sz_first, sf_first, dy_first = first_sens(xz0[:nx], z_first, u_first, ev, sx0, de)
-    start = ca.vertcat(
-        xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(nv * nu), ca.vec(ca.vertcat(sx0, sz_first)), ca.vec(sf_first)
-    )
-    samples, y, r, dy = chained(start, u_all[:, 1:], ev, ca.vec(de))
+    first = run.first(xz0, u_all[: run.nu, 0], ev, sx0, de)
+    samples, y, r, dy = chained(first[-1], u_all[:, 1:], ev, ca.vec(de))
     return ca.Function(
         f"trapezoid_sensitivities{k}_{newton_name}",
         [xz0, u_all, p, seeds],
-        [
-            ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
-            ca.horzcat(y_first, y),
-            ca.horzcat(ca.vertcat(r_first, 0), r),
-            ca.densify(ca.horzcat(ca.vec(dy_first), dy)),  # (signals without a dependence are structural zeros)
-        ],
+        run.outputs(xz0, first, samples, y, r, dy),
         ["xz0", "U", "p", "S"],
         ["samples", "y", "diagnostics", "dy"],
     )
@@ -177,45 +191,17 @@ def varying_sensitivity_run_function(model: Model, k: int, newton_name: str = "r
     directions: column k of dE holds d(parametric terms of sample k)/d theta (ne x k, flattened
     column-major), Sx0 = d x(0)/d theta. A fault's magnitude or onset moves the parameters of the
     samples where it acts; this carries that through every later step."""
-    fns = step_functions(model, newton_name)
-    first_sens, step_sens = _sensitivity_steps(model, k)
-    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
-    nv = nx + nz
-    ne = fns.parametric.size1_out(0)
-    n_state = fns.interval.size1_in(0)
-    state = ca.MX.sym("state", n_state + (nv + nx) * k)
-    uk, em, dem = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
-    sv = ca.reshape(state[n_state : n_state + nv * k], nv, k)
-    sf = ca.reshape(state[n_state + nv * k :], nx, k)
-    next_state, v_next, y_next, diag = fns.interval(state[:n_state], uk, em)
-    sv1, sf1, dy1 = step_sens(v_next, uk[:nu], em, sv[:nx, :], sf, ca.reshape(dem, ne, k))
-    interval = ca.Function(
-        "varying_sensitivity_interval",
-        [state, uk, em, dem],
-        [ca.vertcat(next_state, ca.vec(sv1), ca.vec(sf1)), v_next, y_next, diag, ca.vec(dy1)],
-    )
-    chained = interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
-    xz0, u_all = ca.MX.sym("xz0", nv), ca.MX.sym("U", 2 * nu, n_samples)
-    e_all, de_all = ca.MX.sym("E", ne, n_samples), ca.MX.sym("dE", ne * k, n_samples)
-    sx0 = ca.MX.sym("Sx0", nx, k)
-    ev, de0 = e_all[:, 0], ca.reshape(de_all[:, 0], ne, k)
-    u_first = u_all[:nu, 0]
-    z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
-    f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
-    sz_first, sf_first, dy_first = first_sens(xz0[:nx], z_first, u_first, ev, sx0, de0)
-    start = ca.vertcat(
-        xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(nv * nu), ca.vec(ca.vertcat(sx0, sz_first)), ca.vec(sf_first)
-    )
-    _, samples, y, r, dy = chained(start, u_all[:, 1:], e_all[:, 1:], de_all[:, 1:])
+    run = _SensitivityRun(model, k, newton_name)
+    chained = run.interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
+    xz0, u_all = ca.MX.sym("xz0", run.nv), ca.MX.sym("U", 2 * run.nu, n_samples)
+    e_all, de_all = ca.MX.sym("E", run.ne, n_samples), ca.MX.sym("dE", run.ne * k, n_samples)
+    sx0 = ca.MX.sym("Sx0", run.nx, k)
+    first = run.first(xz0, u_all[: run.nu, 0], e_all[:, 0], sx0, ca.reshape(de_all[:, 0], run.ne, k))
+    _, samples, y, r, dy = chained(first[-1], u_all[:, 1:], e_all[:, 1:], de_all[:, 1:])
     return ca.Function(
         f"trapezoid_varying_sensitivities{k}_{newton_name}",
         [xz0, u_all, e_all, de_all, sx0],
-        [
-            ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
-            ca.horzcat(y_first, y),
-            ca.horzcat(ca.vertcat(r_first, 0), r),
-            ca.densify(ca.horzcat(ca.vec(dy_first), dy)),
-        ],
+        run.outputs(xz0, first, samples, y, r, dy),
         ["xz0", "U", "E", "dE", "Sx0"],
         ["samples", "y", "diagnostics", "dy"],
     )
