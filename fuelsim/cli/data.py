@@ -32,7 +32,12 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
         *(
             [
                 "faults      "
-                + ", ".join(f"[{k}] {name} in {n} runs" for k, (name, n) in enumerate(summary["fault_tables"].items()))
+                + (
+                    ", ".join(
+                        f"[{k}] {name} in {n} runs" for k, (name, n) in enumerate(summary["fault_tables"].items())
+                    )
+                    or "none in the scenario"
+                )
                 + f"; {summary['faulty_sample_fraction']:.1%} of all samples faulty (per-sample labels)"
             ]
             if "fault_tables" in summary

@@ -133,7 +133,8 @@ def run(
     execution = _execution(jobs, batch_size, executor, scheduler)
     started = time.perf_counter()
     path = out_path or api.default_output_path(request.name)
-    if (request.fault.id != 0 or request.labelled) and request.n_healthy == request.runs:
+    has_faults = request.fault.id != 0 or (request.labelled and request.scenario.faults)
+    if has_faults and request.n_healthy == request.runs:
         warn(f"all {runs} runs are healthy (the fault starts after run {request.n_healthy}); see --healthy-runs")
     with stop_requests() as cancelled, progress_bar(request.name) as bar:
         task = bar.add_task("runs", total=request.runs)

@@ -288,3 +288,15 @@ def test_a_mission_with_a_throttle_csv_is_stored_with_its_profile_and_own_phases
 
     table = pd.read_parquet(parquet)
     assert len(table) == 3 * 8001 and table.loc[table["run"] == 2, "fault_active"].sum() == (t >= 31.0 - 1e-9).sum()
+
+
+def test_a_mission_without_faults_is_a_valid_v2_file_with_no_fault_columns(tmp_path):
+    scenario = tmp_path / "quiet.toml"
+    scenario.write_text('runs = 2\nthrottle = "random"\nduration = 20.0\n')
+    out = tmp_path / "quiet.h5"
+    result = runner.invoke(app, ["run", "--scenario", str(scenario), "--out", str(out), "--jobs", "1"])
+    assert result.exit_code == 0 and "warning" not in result.stderr
+    assert validate_dataset(out).ok
+    with fuelsim.load(out) as ds:
+        assert ds.fault_tables == () and ds.fault_active(1).shape == (4001, 0) and not ds.faulty_samples(1).any()
+    assert "none in the scenario" in runner.invoke(app, ["info", str(out)]).output
