@@ -229,9 +229,7 @@ def load_scenario(path: str | os.PathLike):
 def scenario_fault(scenario):
     """The catalogue fault of a scenario that is one of the paper's datasets (written as schema v1,
     the same bytes as `fuelsim run --fault`), or None: a dataset with per-sample labels (schema v2)."""
-    from fuelsim.pipeline.scenario import paper_request_fault
-
-    return paper_request_fault(scenario)
+    return scenario.paper_fault()
 
 
 def fault_kind_table() -> list[dict[str, object]]:

@@ -17,6 +17,10 @@ class SolverError(FuelsimError, RuntimeError):
     """The integrator failed; the message names the run, its parameters and the time reached."""
 
 
+class NewtonError(SolverError):
+    """A fixed-grid step's Newton solve did not converge (a continuation may get through it)."""
+
+
 class SchemaError(FuelsimError, ValueError):
     """A dataset file that is not a valid fuelsim dataset of a supported version."""
 

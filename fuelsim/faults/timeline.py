@@ -59,31 +59,14 @@ class FaultTimeline:
 
     def schedule(self) -> np.ndarray | None:
         """The model parameter vector at every sample (n_samples x n_p), or None when constant."""
-        specs = self._model_specs()
-        if not self.timed_preset and not specs:
+        if not self.timed_preset and not self._model_specs():
             return None
-        healthy, faulty = self.healthy.model_vector(), self.faulty.model_vector()
-        # one C-ordered array, the faulty vector in every row; only the changed columns are rewritten
-        out = np.tile(np.asarray(faulty, dtype=float), (self.n_samples, 1))
-        if self.timed_preset:
-            a = self.profile.activation(self.t_s)
-            for i, (h, f) in enumerate(zip(healthy, faulty, strict=True)):
-                if h != f:
-                    out[:, i] = blend(h, f, a)
-        for spec in specs:
-            a = spec.activation(self.t_s)
-            for name in spec.kind.parameters:
-                i = _MODEL_INDEX[name]
-                current = out[:, i].copy()
-                out[:, i] = blend(current, spec.kind.law.apply(current, spec.magnitude), a)
-                for extreme in (np.min(out[:, i]), np.max(out[:, i])):
-                    BY_NAME[name].check(float(extreme))
-        return out
+        return self._walk(())[0]
 
-    def directions(self, wrt: Sequence[tuple[int, str]]) -> np.ndarray:
-        """d schedule / d theta, (n_samples, n_p, k), for theta = the magnitude or onset of further
-        fault j (`wrt` = [(j, "magnitude" | "onset"), ...]; parameter kinds; an onset only of an
-        incipient profile). Carried through every later fault on the same parameter."""
+    def schedule_with_directions(self, wrt: Sequence[tuple[int, str]]) -> tuple[np.ndarray, np.ndarray]:
+        """The schedule and d schedule / d theta, (n_samples, n_p, k), for theta = the magnitude or
+        onset of further fault j (`wrt` = [(j, "magnitude" | "onset"), ...]; parameter kinds; an onset
+        only of an incipient profile), carried through every later fault on the same parameter."""
         specs = self._model_specs()
         for j, what in wrt:
             spec = self.extra[j] if 0 <= j < len(self.extra) else None
@@ -94,33 +77,42 @@ class FaultTimeline:
                 raise ParameterError(f"{what!r}: a fault's derivative is along its magnitude or onset")
             if what == "magnitude" and spec.magnitude is None:
                 raise ParameterError(f"{spec.kind.key} has no magnitude")
-        schedule = self.schedule()
-        out = np.zeros((*schedule.shape, len(wrt)))
+        return self._walk(wrt)
+
+    def _walk(self, wrt: Sequence[tuple[int, str]]) -> tuple[np.ndarray, np.ndarray]:
+        """One pass over the run's parameter faults: the schedule and its directions along `wrt`."""
+        healthy, faulty = self.healthy.model_vector(), self.faulty.model_vector()
         t = self.t_s
+        # one C-ordered array, the faulty vector in every row; only the changed columns are rewritten
+        out = np.tile(np.asarray(faulty, dtype=float), (self.n_samples, 1))
         if self.timed_preset:
-            a0 = self.profile.activation(t)
-            base = [
-                blend(h, f, a0) for h, f in zip(self.healthy.model_vector(), self.faulty.model_vector(), strict=True)
-            ]
-        else:
-            base = [np.full(self.n_samples, f) for f in self.faulty.model_vector()]
-        columns = {i: np.asarray(c, dtype=float) for i, c in enumerate(base)}
-        for spec in specs:
+            a = self.profile.activation(t)
+            for i, (h, f) in enumerate(zip(healthy, faulty, strict=True)):
+                if h != f:
+                    out[:, i] = blend(h, f, a)
+        directions = np.zeros((*out.shape, len(wrt)))
+        for spec in self._model_specs():
             a = spec.activation(t)
             for name in spec.kind.parameters:
                 i = _MODEL_INDEX[name]
-                current = columns[i]
-                faulty = spec.kind.law.apply(current, spec.magnitude)
-                d_m, d_h = spec.kind.law.derivatives(current, spec.magnitude)
-                # value = current + a (faulty - current): propagate earlier directions, add this fault's own
-                out[:, i, :] *= (1.0 + a * (d_h - 1.0))[:, None]
-                for c, (j, what) in enumerate(wrt):
-                    if self.extra[j] is spec:
-                        out[:, i, c] += (
-                            a * d_m if what == "magnitude" else spec.profile.onset_derivative(t) * (faulty - current)
-                        )
-                columns[i] = blend(current, faulty, a)
-        return out
+                current = out[:, i].copy()
+                changed = spec.kind.law.apply(current, spec.magnitude)
+                if wrt:
+                    # value = current + a (changed - current): earlier directions carried on, this fault's added
+                    d_m, d_h = spec.kind.law.derivatives(current, spec.magnitude)
+                    directions[:, i, :] *= (1.0 + a * (d_h - 1.0))[:, None]
+                    for c, (j, what) in enumerate(wrt):
+                        if self.extra[j] is spec:
+                            own = (
+                                a * d_m
+                                if what == "magnitude"
+                                else spec.profile.onset_derivative(t) * (changed - current)
+                            )
+                            directions[:, i, c] += own
+                out[:, i] = blend(current, changed, a)
+                for extreme in (np.min(out[:, i]), np.max(out[:, i])):
+                    BY_NAME[name].check(float(extreme))
+        return out, directions
 
     def input_parameters(self) -> Mapping[str, object]:
         """The parameters that shape the inputs, with the noise power per sample where it changes."""

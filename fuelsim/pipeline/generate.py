@@ -52,6 +52,8 @@ class DatasetRequest:
     sensors: SensorModel | None = None  # measurement noise (fuelsim.model.sensors); None: exact signals
     scenario_text: str = ""  # the scenario file the request came from (stored as the attribute `scenario`)
     scenario: Scenario | None = None  # a scenario beyond the paper's datasets: schema version 2 (`labelled`)
+    # where the runs fly, from the scenario: None for the reference throttle and motor ramp over 30 s
+    mission: Mission | None = field(default=None, init=False)
 
     def __post_init__(self):
         check_int("runs", self.runs, 1, MAX_RUNS)
@@ -62,12 +64,7 @@ class DatasetRequest:
         backend(self.solver.backend)  # a registered back-end
         object.__setattr__(self, "fixed", check_fixed(self.fixed))
         if self.scenario is not None and not self.scenario.reference_mission:
-            object.__setattr__(self, "_mission", self.scenario.mission())  # a throttle CSV read once, here
-
-    @property
-    def mission(self) -> Mission | None:
-        """Where the runs fly: None for the reference throttle and motor ramp over 30 s."""
-        return getattr(self, "_mission", None)
+            object.__setattr__(self, "mission", self.scenario.mission())  # a throttle CSV read once, here
 
     @property
     def n_samples(self) -> int:

@@ -52,11 +52,6 @@ class LabelledRun:
         uid = self.plan.phase_codes() if per_run_phases else None
         return RunLabels(fault_active, health_t, tuple(f.row() for f in self.faults), uid)
 
-    @property
-    def health(self) -> np.ndarray:
-        """The run's /labels/health: each variable nominal at every sample of the run."""
-        return self.labels(0).health_t.all(axis=0)
-
 
 def plan_labelled_run(
     scenario: Scenario,

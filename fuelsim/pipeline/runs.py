@@ -222,8 +222,7 @@ def fault_sensitivities(plan: RunPlan, solver: Solver, wrt) -> tuple[np.ndarray,
     kinds; an onset of an incipient profile), through the compiled varying sensitivities
     (docs/model.md 6.7). The measurement noise and sensor faults are applied as in `simulate_run`."""
     timeline = plan.timeline
-    directions = timeline.directions(list(wrt))
-    schedule = timeline.schedule()
+    schedule, directions = timeline.schedule_with_directions(list(wrt))
     result = solver.varying_sensitivities(run_inputs(plan), schedule, directions)
     signals = result.trajectory.signals
     if plan.sensors is not None:

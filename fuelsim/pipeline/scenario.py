@@ -405,9 +405,3 @@ def run_fault_name(faults: tuple[DrawnFault, ...]) -> tuple[int, str]:
     if len(faults) == 1 and faults[0].preset is not None:
         return faults[0].preset.id, faults[0].preset.name
     return -1, "+".join(f.label for f in faults)
-
-
-def paper_request_fault(scenario: Scenario) -> Fault | None:
-    """The catalogue fault of a scenario that is one of the paper's datasets (schema v1, the same
-    bytes as `fuelsim run --fault`), or None: it needs the per-sample labels of schema v2."""
-    return scenario.paper_fault()

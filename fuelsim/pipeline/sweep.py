@@ -92,16 +92,22 @@ def simulate_batch(spec: SweepSpec, start: int, stop: int) -> BatchResult:
     plans = [
         plan_run(i, spec.dataset_seed, fault, spec.healthy_runs, fixed, noise, sensors) for i in range(start, stop)
     ]
-    signals = [simulate_run(plan, solver) for plan in plans]
+    labels = ([p.fault.id for p in plans], [p.fault.name for p in plans], [p.fault.health for p in plans])
+    return _batch(spec, start, plans, [simulate_run(plan, solver) for plan in plans], *labels)
+
+
+def _batch(spec: SweepSpec, start: int, plans, signals, fault_ids, fault_names, health, labels=None) -> BatchResult:
+    """The batch of simulated runs as the writer takes it: compressed chunks, checksums, labels."""
     return BatchResult(
         start=start,
         chunks=[encode_signal_chunk(y) for y in signals],
         checksums=np.array([signal_checksum(y) for y in signals], dtype=np.uint32),
-        fault_ids=[plan.fault.id for plan in plans],
-        fault_names=[plan.fault.name for plan in plans],
-        health=np.array([plan.fault.health for plan in plans]),
+        fault_ids=list(fault_ids),
+        fault_names=list(fault_names),
+        health=np.array(health),
         params=np.array([parameter_row(plan, spec.parameter_names) for plan in plans]),
         seeds=np.array([plan.seed for plan in plans], dtype=np.uint64),
+        labels=labels,
     )
 
 
@@ -116,17 +122,8 @@ def _simulate_labelled_batch(spec: SweepSpec, solver, noise, fixed, sensors, sta
     plans = [run.plan for run in runs]
     signals = [simulate_run(plan, solver) for plan in plans]
     labels = [run.labels(len(scenario.faults), mission is not None) for run in runs]
-    return BatchResult(
-        start=start,
-        chunks=[encode_signal_chunk(y) for y in signals],
-        checksums=np.array([signal_checksum(y) for y in signals], dtype=np.uint32),
-        fault_ids=[run.fault_id for run in runs],
-        fault_names=[run.fault_name for run in runs],
-        health=np.array([lab.health_t.all(axis=0) for lab in labels]),
-        labels=[lab.encode() for lab in labels],
-        params=np.array([parameter_row(plan, spec.parameter_names) for plan in plans]),
-        seeds=np.array([plan.seed for plan in plans], dtype=np.uint64),
-    )
+    return _batch(spec, start, plans, signals, [run.fault_id for run in runs], [run.fault_name for run in runs],
+                  [lab.health_t.all(axis=0) for lab in labels], [lab.encode() for lab in labels])  # fmt: skip
 
 
 def default_jobs() -> int:

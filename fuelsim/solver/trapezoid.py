@@ -21,7 +21,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from fuelsim.errors import ParameterError, SolverError
+from fuelsim.errors import NewtonError, ParameterError, SolverError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
 from fuelsim.solver import base, newton
@@ -392,7 +392,7 @@ class TrapezoidSolver(Solver):
         bad = np.flatnonzero(~converged)
         if bad.size:
             t = t0_s + bad[0] * SAMPLE_TIME_S
-            raise SolverError(
+            raise NewtonError(
                 f"trapezoid: Newton did not converge at t = {t:.3f} s (residual {residual[bad[0]]:.3g} in g/s "
                 "or bar); use --solver idas"
             )
@@ -491,9 +491,7 @@ class TrapezoidSolver(Solver):
         if schedule is None:
             try:
                 return self._run(self.run, p, u, xz0=xz0, t0_s=t0_s)[0]
-            except SolverError as exc:
-                if "Newton did not converge" not in str(exc):
-                    raise
+            except NewtonError as exc:
                 log.info("trapezoid: %s; continuing through it", exc)
                 schedule = np.repeat(p[None, :], len(u), axis=0)
         functions = self._varying_functions()
