@@ -94,9 +94,19 @@ class Profile:
         ParameterError (fit such an onset by a search over it instead)."""
         if self.kind is not ProfileKind.incipient:
             raise ParameterError(f"the onset of a {self.kind.value} fault has no derivative (its activation jumps)")
+        return self._on_ramp(t_s, lambda since: -1.0 / self.duration_s)
+
+    def duration_derivative(self, t_s: np.ndarray | None = None) -> np.ndarray:
+        """d a / d duration at the samples: -(t - onset) / duration^2 on an incipient fault's ramp, 0
+        elsewhere (a slower drift is less far along); ParameterError for the other profiles."""
+        if self.kind is not ProfileKind.incipient:
+            raise ParameterError(f"a {self.kind.value} fault has no duration")
+        return self._on_ramp(t_s, lambda since: -since / self.duration_s**2)
+
+    def _on_ramp(self, t_s, slope) -> np.ndarray:
         t = time_grid_s() if t_s is None else np.asarray(t_s, dtype=float)
         since = t - self.onset_s
-        return np.where((since > 1e-9) & (since < self.duration_s - 1e-9), -1.0 / self.duration_s, 0.0)
+        return np.where((since > 1e-9) & (since < self.duration_s - 1e-9), slope(since), 0.0)
 
 
 FROM_START = Profile()

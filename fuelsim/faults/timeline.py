@@ -63,23 +63,31 @@ class FaultTimeline:
             return None
         return self._walk(())[0]
 
-    def schedule_with_directions(self, wrt: Sequence[tuple[int, str]]) -> tuple[np.ndarray, np.ndarray]:
-        """The schedule and d schedule / d theta, (n_samples, n_p, k), for theta = the magnitude or
-        onset of further fault j (`wrt` = [(j, "magnitude" | "onset"), ...]; parameter kinds; an onset
-        only of an incipient profile), carried through every later fault on the same parameter."""
+    def schedule_with_directions(self, wrt: Sequence[tuple[int | str, str]]) -> tuple[np.ndarray, np.ndarray]:
+        """The schedule and d schedule / d theta, (n_samples, n_p, k), for theta along `wrt`:
+        (j, "magnitude" | "onset" | "duration") of further fault j (parameter kinds; onset and
+        duration only of an incipient profile), or (name, "value") of a model parameter's value
+        before the faults (one the preset does not set), each carried through every later fault on
+        the same parameter."""
         specs = self._model_specs()
-        for j, what in wrt:
-            spec = self.extra[j] if 0 <= j < len(self.extra) else None
+        for target, what in wrt:
+            if what == "value":
+                if target not in _MODEL_INDEX:
+                    raise ParameterError(f"{target!r} is not a model parameter")
+                if self.healthy[target] != self.faulty[target]:
+                    raise ParameterError(f"{target} is set by the run's preset {self.preset.name}")
+                continue
+            spec = self.extra[target] if isinstance(target, int) and 0 <= target < len(self.extra) else None
             if spec is None or spec not in specs:
-                raise ParameterError(f"fault {j} is not a parameter fault of this run (its kinds: "
+                raise ParameterError(f"fault {target} is not a parameter fault of this run (its kinds: "
                                      f"{', '.join(s.kind.key for s in self.extra)})")  # fmt: skip
-            if what not in ("magnitude", "onset"):
-                raise ParameterError(f"{what!r}: a fault's derivative is along its magnitude or onset")
+            if what not in ("magnitude", "onset", "duration"):
+                raise ParameterError(f"{what!r}: a fault's derivative is along its magnitude, onset or duration")
             if what == "magnitude" and spec.magnitude is None:
                 raise ParameterError(f"{spec.kind.key} has no magnitude")
         return self._walk(wrt)
 
-    def _walk(self, wrt: Sequence[tuple[int, str]]) -> tuple[np.ndarray, np.ndarray]:
+    def _walk(self, wrt: Sequence[tuple[int | str, str]]) -> tuple[np.ndarray, np.ndarray]:
         """One pass over the run's parameter faults: the schedule and its directions along `wrt`."""
         healthy, faulty = self.healthy.model_vector(), self.faulty.model_vector()
         t = self.t_s
@@ -91,6 +99,9 @@ class FaultTimeline:
                 if h != f:
                     out[:, i] = blend(h, f, a)
         directions = np.zeros((*out.shape, len(wrt)))
+        for c, (target, what) in enumerate(wrt):
+            if what == "value":
+                directions[:, _MODEL_INDEX[target], c] = 1.0
         for spec in self._model_specs():
             a = spec.activation(t)
             for name in spec.kind.parameters:
@@ -101,14 +112,16 @@ class FaultTimeline:
                     # value = current + a (changed - current): earlier directions carried on, this fault's added
                     d_m, d_h = spec.kind.law.derivatives(current, spec.magnitude)
                     directions[:, i, :] *= (1.0 + a * (d_h - 1.0))[:, None]
-                    for c, (j, what) in enumerate(wrt):
-                        if self.extra[j] is spec:
-                            own = (
-                                a * d_m
-                                if what == "magnitude"
-                                else spec.profile.onset_derivative(t) * (changed - current)
+                    for c, (target, what) in enumerate(wrt):
+                        if what == "value" or self.extra[target] is not spec:
+                            continue
+                        if what == "magnitude":
+                            directions[:, i, c] += a * d_m
+                        else:
+                            timing = (
+                                spec.profile.onset_derivative if what == "onset" else spec.profile.duration_derivative
                             )
-                            directions[:, i, c] += own
+                            directions[:, i, c] += timing(t) * (changed - current)
                 out[:, i] = blend(current, changed, a)
                 for extreme in (np.min(out[:, i]), np.max(out[:, i])):
                     BY_NAME[name].check(float(extreme))

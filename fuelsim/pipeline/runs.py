@@ -217,9 +217,9 @@ def simulate_run(plan: RunPlan, solver: Solver) -> np.ndarray:
 
 
 def fault_sensitivities(plan: RunPlan, solver: Solver, wrt) -> tuple[np.ndarray, np.ndarray]:
-    """The run's logged signals and their derivatives (n_samples, n_signals, k) along the magnitude
-    or onset of its further faults (`wrt` = [(index into plan.extra, "magnitude" | "onset")]: parameter
-    kinds; an onset of an incipient profile), through the compiled varying sensitivities
+    """The run's logged signals and their derivatives (n_samples, n_signals, k) along the magnitude,
+    onset or duration of its further faults or a model parameter's value (`wrt` as in
+    `FaultTimeline.schedule_with_directions`), through the compiled varying sensitivities
     (docs/model.md 6.7). The measurement noise and sensor faults are applied as in `simulate_run`."""
     timeline = plan.timeline
     schedule, directions = timeline.schedule_with_directions(list(wrt))

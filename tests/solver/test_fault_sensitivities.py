@@ -25,7 +25,15 @@ SPECS = (
     ),
     FaultSpec(get_kind("sensor", "gain"), 1.1, Profile("abrupt", 5.0), "p_FMU"),
 )
-WRT = [(0, "magnitude"), (0, "onset"), (1, "magnitude"), (2, "magnitude")]
+WRT = [
+    (0, "magnitude"),
+    (0, "onset"),
+    (1, "magnitude"),
+    (2, "magnitude"),
+    (0, "duration"),
+    ("pump_displacement", "value"),
+]
+STEPS = {"magnitude": {0: 1e-5, 1: 1e-5, 2: 10.0}, "onset": 1e-3, "duration": 1e-3, "value": 4e-10}
 
 
 @pytest.fixture(scope="module")
@@ -38,12 +46,16 @@ def plan():
     return plan_run(2, 1, HEALTHY, 0, {}, NoiseMode.independent, extra=SPECS)
 
 
-def moved(plan, j: int, what: str, h: float):
+def moved(plan, j, what: str, h: float):
+    if what == "value":  # the parameter's value before the faults (the wear acts on it after)
+        return dataclasses.replace(plan, parameters=plan.parameters.with_values(**{j: plan.parameters[j] + h}))
     spec = plan.extra[j]
     if what == "magnitude":
         spec = dataclasses.replace(spec, magnitude=spec.magnitude + h)
     else:
-        spec = dataclasses.replace(spec, profile=dataclasses.replace(spec.profile, onset_s=spec.profile.onset_s + h))
+        field = {"onset": "onset_s", "duration": "duration_s"}[what]
+        timing = dataclasses.replace(spec.profile, **{field: getattr(spec.profile, field) + h})
+        spec = dataclasses.replace(spec, profile=timing)
     extra = list(plan.extra)
     extra[j] = spec
     return dataclasses.replace(plan, extra=tuple(extra))
@@ -52,10 +64,10 @@ def moved(plan, j: int, what: str, h: float):
 def test_magnitude_and_onset_derivatives_match_central_differences(solver, plan):
     signals, jacobian = fault_sensitivities(plan, solver, WRT)
     assert np.array_equal(signals, simulate_run(plan, solver))  # the same run, bit for bit
-    assert jacobian.shape == (6001, 13, 4)
+    assert jacobian.shape == (6001, 13, len(WRT))
     scale = np.maximum(np.abs(signals).max(axis=0), 1e-300)
     for c, (j, what) in enumerate(WRT):
-        h = {0: 1e-5, 1: 1e-5, 2: 10.0}[j] if what == "magnitude" else 1e-3
+        h = STEPS[what][j] if what == "magnitude" else STEPS[what]
         fd = (simulate_run(moved(plan, j, what, h), solver) - simulate_run(moved(plan, j, what, -h), solver)) / (2 * h)
         size = (np.abs(fd) / scale).max()
         error = (np.abs(fd - jacobian[:, :, c]) / scale).max()
@@ -71,7 +83,11 @@ def test_what_has_no_derivative_is_refused(solver, plan):
         fault_sensitivities(plan, solver, [(1, "onset")])
     with pytest.raises(ParameterError, match="fault 3 is not a parameter fault"):
         fault_sensitivities(plan, solver, [(3, "magnitude")])
-    with pytest.raises(ParameterError, match="along its magnitude or onset"):
-        fault_sensitivities(plan, solver, [(0, "duration")])
+    with pytest.raises(ParameterError, match="along its magnitude, onset or duration"):
+        fault_sensitivities(plan, solver, [(0, "period")])
+    with pytest.raises(ParameterError, match="abrupt fault has no duration"):
+        fault_sensitivities(plan, solver, [(1, "duration")])
+    with pytest.raises(ParameterError, match="'noise_start' is not a model parameter"):
+        fault_sensitivities(plan, solver, [("noise_start", "value")])
     with pytest.raises(ParameterError, match="no sensitivities of a varying run"):
         fault_sensitivities(plan, get_solver(options_for("idas")), [(0, "magnitude")])
