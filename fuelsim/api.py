@@ -85,12 +85,21 @@ def _measurement(path, run: int, sensor_noise: str | None):
     return load_measurement(path, run, None if sensor_noise is None else sensor_model(sensor_noise))
 
 
-def _differentiable(solver: str):
+def _differentiable(solver: str, varying: bool = False):
+    """The options and solver of back-end `solver`, which must give sensitivities (of runs with
+    per-sample parameters too, if `varying`: diagnose --kinds); ParameterError naming it if not."""
     from fuelsim.solver.backends import get_solver
+    from fuelsim.solver.base import Solver
 
     options = options_for(solver)
-    if not BACKENDS[solver].capabilities.differentiable:
+    backend = BACKENDS[solver]
+    if not backend.capabilities.differentiable:
         raise ParameterError(f"solver {solver} gives no sensitivities; identify and diagnose need a differentiable one")
+    if varying and backend.varying_sensitivities is Solver.varying_sensitivities:
+        have = ", ".join(n for n, b in BACKENDS.items() if b.varying_sensitivities is not Solver.varying_sensitivities)
+        raise ParameterError(
+            f"--kinds needs the sensitivities of a run whose parameters vary ({have}); solver {solver} has none"
+        )
     return options, get_solver(options)
 
 
@@ -150,13 +159,17 @@ def identify_run(
     return identify(measurement, the_solver, params, start, fixed, signals, window, max_iterations=max_iterations)
 
 
-def diagnose_run(path: str | os.PathLike, run: int, sensor_noise: str | None = None, solver: str = "trapezoid"):
-    """`fuelsim diagnose --run K`: the catalogue's faults ranked by posterior probability for one run."""
+def diagnose_run(
+    path: str | os.PathLike, run: int, sensor_noise: str | None = None, solver: str = "trapezoid", kinds: bool = False
+):
+    """`fuelsim diagnose --run K`: the catalogue's faults ranked by posterior probability for one run;
+    with `kinds`, also every fault kind with its magnitude and onset fitted (`--kinds`)."""
     from fuelsim.inference.diagnose import diagnose
+    from fuelsim.inference.fault_fit import KIND_HYPOTHESES
 
     measurement = _measurement(path, run, sensor_noise)
-    _, the_solver = _differentiable(solver)
-    return diagnose(measurement, the_solver)
+    _, the_solver = _differentiable(solver, varying=kinds)
+    return diagnose(measurement, the_solver, kinds=KIND_HYPOTHESES if kinds else ())
 
 
 def diagnose_runs(
@@ -167,9 +180,11 @@ def diagnose_runs(
     solver: str = "trapezoid",
     progress: Callable[[int], None] | None = None,
     cancelled: Callable[[], bool] | None = None,
+    kinds: bool = False,
 ):
     """`fuelsim diagnose --runs a:b`: every selected run diagnosed on `jobs` processes, as a
-    `fuelsim.inference.survey.Survey` (its `confusion()` is the confusion table)."""
+    `fuelsim.inference.survey.Survey` (its `confusion()` is the confusion table); `kinds` as in
+    `diagnose_run`."""
     from fuelsim.checks import check_int
     from fuelsim.inference.survey import survey
 
@@ -177,9 +192,9 @@ def diagnose_runs(
     if problem := missing_input(path):
         raise ParameterError(problem)
     selected = run_selection(path, runs)
-    options, _ = _differentiable(solver)
+    options, _ = _differentiable(solver, varying=kinds)
     sensors = None if sensor_noise is None else sensor_model(sensor_noise)
-    return survey(path, selected, options, sensors, jobs, progress, cancelled)
+    return survey(path, selected, options, sensors, jobs, progress, cancelled, kinds)
 
 
 def run_selection(path: str | os.PathLike, runs: str) -> list[int]:

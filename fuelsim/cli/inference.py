@@ -111,7 +111,7 @@ def _ranking_rows(diagnosis) -> list[list[str]]:
     return [
         [
             str(i + 1),
-            r.fault,
+            r.label,
             f"{r.probability:.3f}",
             f"{r.log_evidence:.1f}",
             f"{r.residual_rms:.3f}",
@@ -133,26 +133,37 @@ def diagnose(
     jobs: Annotated[int | None, typer.Option(help="Worker processes for --runs (default: all cores).")] = None,
     sensor_noise: Annotated[str | None, _SENSORS] = None,
     solver: Annotated[str, _SOLVER] = "trapezoid",
+    kinds: Annotated[
+        bool,
+        typer.Option(
+            "--kinds",
+            help="Also rank every circuit fault kind, abrupt or incipient, with its magnitude and onset fitted "
+            "(slower: about 10 s a run).",
+        ),
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Rank the catalogue's faults by posterior probability for logged runs (docs/model.md section 11).
 
     Each hypothesis is fitted with its per-run draws as priors; a complexity penalty (the Laplace
-    evidence) weighs them."""
+    evidence) weighs them. With --kinds, the fault kinds too, each with its magnitude, onset and
+    (incipient) duration fitted (section 11.5)."""
     from fuelsim import api
     from fuelsim.pipeline.sweep import default_jobs
 
     if (run is None) == (runs is None):
         raise ParameterError("give either --run K or --runs A:B")
     if run is not None:
-        diagnosis = api.diagnose_run(data, run, sensor_noise=sensor_noise, solver=solver)
+        diagnosis = api.diagnose_run(data, run, sensor_noise=sensor_noise, solver=solver, kinds=kinds)
         if as_json:
             typer.echo(json.dumps(diagnosis.to_json(), indent=2))
             return
         best = diagnosis.ranking[0]
-        typer.echo(f"run {run} of {data}: most probable fault {best.fault} (p = {best.probability:.3f})")
+        typer.echo(f"run {run} of {data}: most probable fault {best.label} (p = {best.probability:.3f})")
         if diagnosis.dropped_signals:
             typer.echo(f"logged as exactly 0 throughout: {', '.join(diagnosis.dropped_signals)}")
+        if diagnosis.screened_out:
+            typer.echo(f"kinds not fitted (far worse in the linearised screen): {', '.join(diagnosis.screened_out)}")
         print_table(
             ["rank", "fault", "probability", "log evidence", "residual rms", "fitted"], _ranking_rows(diagnosis)
         )
@@ -162,15 +173,16 @@ def diagnose(
     with progress_bar("diagnose") as bar:
         task = bar.add_task("runs", total=len(api.run_selection(data, runs)))
         result = api.diagnose_runs(
-            data, runs, jobs=jobs, sensor_noise=sensor_noise, solver=solver, progress=lambda n: bar.advance(task, n)
-        )
+            data, runs, jobs=jobs, sensor_noise=sensor_noise, solver=solver, progress=lambda n: bar.advance(task, n),
+            kinds=kinds,
+        )  # fmt: skip
     if as_json:
         typer.echo(json.dumps(result.to_json(), indent=2))
         return
     for diagnosis, truth in zip(result.diagnoses, result.truth, strict=True):
         best = diagnosis.ranking[0]
         mark = "" if truth is None else ("  ok" if truth == best.fault else f"  (true: {truth})")
-        typer.echo(f"run {diagnosis.run}: {best.fault} (p = {best.probability:.3f}){mark}")
+        typer.echo(f"run {diagnosis.run}: {best.label} (p = {best.probability:.3f}){mark}")
     confusion = result.confusion()
     columns = list(next(iter(confusion.values())).keys()) if confusion else []
     typer.echo("confusion (rows: true fault, columns: diagnosed)")

@@ -26,6 +26,8 @@ observations are not fitted, since the circuit never sees them:
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -34,6 +36,7 @@ import numpy as np
 
 from fuelsim.errors import SolverError
 from fuelsim.faults.catalogue import FAULTS, Fault
+from fuelsim.inference.fault_fit import KindHypothesis, at_noise, fit_kind, screen_kinds, worth_fitting
 from fuelsim.inference.identify import Identification, identify
 from fuelsim.inference.least_squares import Coordinate, Prior
 from fuelsim.inference.measurements import Measurement
@@ -43,6 +46,8 @@ from fuelsim.model.parameters import BY_NAME, ParameterSet
 from fuelsim.model.randomisation import REFERENCE_DRAWS, Draw
 from fuelsim.solver.base import Solver
 
+# the kinds' nuisances are refitted before screened onsets at least this late, this far apart, this many
+PRE_ONSET_MIN_S, PRE_ONSET_SEPARATION_S, MAX_PRE_ONSETS = 2.0, 0.25, 6
 DROP_MISMATCH = 1e4  # nats against a hypothesis per all-zero signal it does not explain (and back)
 
 
@@ -92,6 +97,7 @@ def hypothesis(fault: Fault, magnitude_log_std: float = 0.0) -> Hypothesis:
 
 
 HYPOTHESES = tuple(hypothesis(f) for f in FAULTS)
+HEALTHY_HYPOTHESIS = HYPOTHESES[0]  # the catalogue's healthy run: the kinds' nuisances and start
 
 
 def theta_priors(hyp: Hypothesis) -> list[Prior]:
@@ -136,12 +142,18 @@ def motor_noise_log_likelihood(measurement: Measurement, noise_power: float) -> 
 class Ranked:
     """One hypothesis of a diagnosis: its posterior probability, log evidence and fit."""
 
-    fault: str
+    fault: str  # a catalogue fault, or a kind's component.kind (diagnose --kinds)
     probability: float
     log_evidence: float
-    fitted: dict[str, float]
+    fitted: dict[str, float]  # a kind's with its magnitude (its unit), onset_s and duration_s
     residual_rms: float  # RMS of the weighted residuals (1 = at the sensors' noise level)
     converged: bool
+    profile: str | None = None  # a kind's time profile (abrupt, incipient); None for the catalogue's
+
+    @property
+    def label(self) -> str:
+        """The hypothesis as printed: a catalogue fault's name, or a kind with its profile."""
+        return self.fault if self.profile is None else f"{self.fault} ({self.profile})"
 
 
 @dataclass(frozen=True)
@@ -149,6 +161,7 @@ class Diagnosis:
     run: int
     ranking: tuple[Ranked, ...]  # best first
     dropped_signals: tuple[str, ...]
+    screened_out: tuple[str, ...] = ()  # kinds not fitted: far worse in the linearised scan (fault_fit)
 
     @property
     def best(self) -> str:
@@ -165,10 +178,12 @@ class Diagnosis:
                     "fitted": r.fitted,
                     "residual_rms": r.residual_rms,
                     "converged": r.converged,
+                    "profile": r.profile,
                 }
                 for r in self.ranking
             ],
             "dropped_signals": list(self.dropped_signals),
+            "screened_out": list(self.screened_out),
         }
 
 
@@ -193,46 +208,121 @@ def _fit(measurement, solver, hyp: Hypothesis, start=None, std=None, balance=Tru
     return fit, _log_evidence(fit, priors)
 
 
-def diagnose(measurement: Measurement, solver: Solver, hypotheses: Sequence[Hypothesis] = HYPOTHESES) -> Diagnosis:
-    """Rank `hypotheses` for `measurement` by posterior probability (module docstring)."""
+def diagnose(
+    measurement: Measurement,
+    solver: Solver,
+    hypotheses: Sequence[Hypothesis] = HYPOTHESES,
+    kinds: Sequence[KindHypothesis] = (),
+) -> Diagnosis:
+    """Rank `hypotheses` for `measurement` by posterior probability (module docstring), and with
+    `kinds` the fault kinds too, each with its magnitude and onset fitted (fuelsim.inference.fault_fit)."""
     dropped = measurement.dropped_signals()
-    noise_terms = {p: motor_noise_log_likelihood(measurement, p) for p in {h.noise_power for h in hypotheses}}
+    powers = {h.noise_power for h in hypotheses} | ({BY_NAME["noise_power"].default} if kinds else set())
+    noise_terms = {p: motor_noise_log_likelihood(measurement, p) for p in powers}
 
-    def unfitted_terms(hyp: Hypothesis) -> float:
-        unexplained = len([s for s in dropped if s != hyp.dropped_signal])
-        claimed_live = hyp.dropped_signal is not None and hyp.dropped_signal not in dropped
-        return noise_terms[hyp.noise_power] - DROP_MISMATCH * (unexplained + claimed_live)
+    def unfitted_terms(noise_power: float, dropped_signal: str | None) -> float:
+        unexplained = len([s for s in dropped if s != dropped_signal])
+        claimed_live = dropped_signal is not None and dropped_signal not in dropped
+        return noise_terms[noise_power] - DROP_MISMATCH * (unexplained + claimed_live)
 
     # Pass 1: every fit with the weights of its own point; pass 2: every other fit again (from its
     # optimum) with the weights of the best one's point, so that all evidences share one likelihood.
     keys = list(dict.fromkeys(h.fit_key for h in hypotheses))
     first = {h.fit_key: h for h in reversed(hypotheses)}
     fits = {key: _fit(measurement, solver, first[key]) for key in keys}
-    best = max(hypotheses, key=lambda h: fits[h.fit_key][1] + unfitted_terms(h)).fit_key
+    best = max(hypotheses, key=lambda h: fits[h.fit_key][1] + unfitted_terms(h.noise_power, h.dropped_signal)).fit_key
     common = fits[best][0]
     if common is not None:
         for key in keys:
             if key != best and fits[key][0] is not None:
                 fits[key] = _fit(measurement, solver, first[key], fits[key][0].estimates, common.std, balance=False)
-    scored = [(h, fits[h.fit_key][0], fits[h.fit_key][1] + unfitted_terms(h)) for h in hypotheses]
-    log_zs = np.array([s[2] for s in scored])
+    scored = [
+        (h.fault.name, None, fits[h.fit_key][0], fits[h.fit_key][1] + unfitted_terms(h.noise_power, h.dropped_signal))
+        for h in hypotheses
+    ]
+    screened_out: tuple[str, ...] = ()
+    if kinds:
+        kind_scores, screened_out = _kind_scores(
+            measurement, solver, kinds, fits.get(HEALTHY_HYPOTHESIS.fit_key, (None,))[0]
+        )
+        scored += kind_scores
+        kind_terms = unfitted_terms(BY_NAME["noise_power"].default, None)
+        scored = [(n, p, f, z + kind_terms) if p is not None else (n, p, f, z) for n, p, f, z in scored]
+    log_zs = np.array([s[3] for s in scored])
     finite = np.isfinite(log_zs)
     weights = np.zeros_like(log_zs)
     if finite.any():
         weights[finite] = np.exp(log_zs[finite] - log_zs[finite].max())
         weights /= weights.sum()
     ranking = []
-    for (hyp, fit, log_z), probability in zip(scored, weights, strict=True):
+    for (name, profile, fit, log_z), probability in zip(scored, weights, strict=True):
         rms = math.inf if fit is None else math.sqrt(fit.fit.chi_squared / max(fit.fit.residuals.size, 1))
         ranking.append(
             Ranked(
-                fault=hyp.fault.name,
+                fault=name,
                 probability=float(probability),
                 log_evidence=float(log_z),
                 fitted={} if fit is None else dict(fit.estimates),
                 residual_rms=rms,
                 converged=fit is not None and fit.converged,
+                profile=profile,
             )
         )
     ranking.sort(key=lambda r: (-r.probability, -r.log_evidence))
-    return Diagnosis(measurement.run, tuple(ranking), dropped)
+    return Diagnosis(measurement.run, tuple(ranking), dropped, screened_out)
+
+
+def _proposed_onsets(screens) -> list[float]:
+    """The kinds' screened onsets (abrupt and incipient), at least `PRE_ONSET_MIN_S` and each more
+    than `PRE_ONSET_SEPARATION_S` from an earlier one, the best-screened kinds' first."""
+    out: list[float] = []
+    for screen in sorted(screens.values(), key=lambda screen: screen.best_chi2):
+        abrupt_s = float(np.argmin(screen.abrupt_chi2)) * inp.SAMPLE_TIME_S
+        for onset_s in (abrupt_s, screen.incipient[0]):
+            if onset_s >= PRE_ONSET_MIN_S and all(abs(onset_s - o) > PRE_ONSET_SEPARATION_S for o in out):
+                out.append(onset_s)
+    return out[:MAX_PRE_ONSETS]
+
+
+def _kind_scores(measurement, solver, kinds: Sequence[KindHypothesis], healthy: Identification | None):
+    """(name, profile, fit, log evidence) of every kind hypothesis that the linearised screen lets
+    through, and the names of the kinds it screened out (docs/model.md section 11.5)."""
+    if healthy is None:  # the healthy run cannot be fitted: nothing to start the kinds from
+        return [(k.name, k.profile.value, None, -math.inf) for k in kinds], ()
+    distinct = list({k.kind.key: k.kind for k in kinds}.values())
+    priors = theta_priors(HEALTHY_HYPOTHESIS)
+    nuisances = dict(healthy.estimates)
+    screens = screen_kinds(measurement, solver, distinct, nuisances, healthy.std)
+    # The healthy fit of the whole run absorbs the fault into the nuisances (a leaking pump into a low
+    # efficiency, a stuck check valve into the chamber pressure) and can move the circuit into another
+    # regime, where no kind's first-order step explains the data. So the nuisances are fitted again
+    # on the samples before each onset the screen proposes, and the kinds screened from each: the
+    # start whose screen explains the data best is kept.
+    best_chi2 = min(screen.best_chi2 for screen in screens.values())
+    n = healthy.std.size
+    for onset_s in _proposed_onsets(screens):
+        if at_noise(best_chi2, n) or at_noise(healthy.fit.chi_squared, n):
+            break  # a kind, or the healthy run itself, explains the data already
+        window = (0.0, onset_s - inp.SAMPLE_TIME_S)
+        rows = measurement.samples(*window)
+        with contextlib.suppress(SolverError):
+            early = identify(
+                measurement, solver, healthy.names, dict(healthy.estimates), priors=priors, balance=False,
+                window_s=window, std=healthy.std[rows],
+            )  # fmt: skip
+            rescreened = screen_kinds(measurement, solver, distinct, early.estimates, healthy.std)
+            chi2 = min(screen.best_chi2 for screen in rescreened.values())
+            if chi2 < best_chi2:
+                best_chi2, nuisances, screens = chi2, dict(early.estimates), rescreened
+    fitted_kinds = worth_fitting(screens, healthy.fit.chi_squared)
+    out = []
+    for kind in kinds:
+        if kind.kind.key not in fitted_kinds:
+            continue
+        screen = screens[kind.kind.key]
+        result = fit_kind(measurement, solver, kind, nuisances, healthy.std, priors, screen, _log_evidence)
+        fitted = result.fit
+        if fitted is not None and kind.profile.value == "abrupt":
+            fitted = dataclasses.replace(fitted, estimates={**fitted.estimates, "onset_s": result.onset_s})
+        out.append((kind.name, kind.profile.value, fitted, result.log_evidence))
+    return out, tuple(key for key in screens if key not in fitted_kinds)

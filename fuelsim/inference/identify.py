@@ -208,9 +208,17 @@ def identify(
     else:
         problem.std = std
     fit = levenberg_marquardt(problem, problem.coordinates, begin, priors, max_iterations)
+    exact = measurement.sensors is None and priors is None
+    return identification(problem, fit, first_iterations, scale_by_residuals=exact)
+
+
+def identification(problem: WeightedRun, fit: FitResult, first_iterations: int = 0, scale_by_residuals: bool = False):
+    """The `Identification` of `fit` of `problem`: estimates, standard errors from (J^T J)^-1 (scaled
+    by chi^2 / (n - k) with `scale_by_residuals`, for exact data without priors) and correlations."""
+    names = problem.names
     covariance = fit.covariance_theta()
     dof = fit.residuals.size - len(names)
-    if measurement.sensors is None and dof > 0 and priors is None:
+    if scale_by_residuals and dof > 0:
         covariance = covariance * fit.chi_squared / dof
     sd_theta = np.sqrt(np.diag(covariance))
     with np.errstate(invalid="ignore", divide="ignore"):

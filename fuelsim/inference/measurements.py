@@ -145,7 +145,10 @@ def from_signals(
     """A measurement of logged `signals` (n_samples, 13), measured by `sensors` (None: exact)."""
     signals = np.asarray(signals, dtype=float)
     if signals.shape != (inp.N_SAMPLES, len(REFERENCE.signal_names)):
-        raise SchemaError(f"{source}: run {run} has shape {signals.shape}, expected ({inp.N_SAMPLES}, 13)")
+        raise SchemaError(
+            f"{source}: run {run} has shape {signals.shape}; identify and diagnose fit runs of "
+            f"{inp.DURATION_S:g} s on the reference inputs, shape ({inp.N_SAMPLES}, 13)"
+        )
     speed_std = 0.0
     if sensors is not None:
         j = REFERENCE.index("output", "RPM_Motor")

@@ -18,7 +18,9 @@ from dataclasses import dataclass
 from fuelsim.errors import WorkerError
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.inference.diagnose import Diagnosis, diagnose
+from fuelsim.inference.fault_fit import FITTED_KINDS, KIND_HYPOTHESES
 from fuelsim.inference.measurements import load_measurement
+from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.model.sensors import SensorModel
 from fuelsim.solver.base import Options
 
@@ -35,7 +37,11 @@ class Survey:
     def confusion(self) -> dict[str, dict[str, int]]:
         """{true fault: {diagnosed fault: runs}}, rows and columns in catalogue order where present."""
         counts = Counter((t, d.best) for t, d in zip(self.truth, self.diagnoses, strict=True))
-        order = [f.name for f in FAULTS]
+        # the catalogue's faults in its order, then the kinds (diagnose --kinds) and others by name
+        names = [f.name for f in FAULTS]
+        order = names + sorted(
+            {t for t in self.truth if t and t not in names} | {d.best for d in self.diagnoses} - set(names)
+        )
         rows = sorted({t or "unknown" for t in self.truth}, key=lambda n: order.index(n) if n in order else len(order))
         columns = [n for n in order if any(d.best == n for d in self.diagnoses)]
         return {r: {c: counts[(None if r == "unknown" else r, c)] for c in columns} for r in rows}
@@ -71,9 +77,10 @@ def _solver(options: Options):
     return get_solver(options)
 
 
-def diagnose_one(path: str, run: int, options: Options, sensors: SensorModel | None) -> Diagnosis:
-    """One run's diagnosis (in a worker: the solver built once per process, from the cache)."""
-    return diagnose(load_measurement(path, run, sensors), _solver(options))
+def diagnose_one(path: str, run: int, options: Options, sensors: SensorModel | None, kinds: bool = False) -> Diagnosis:
+    """One run's diagnosis (in a worker: the solver built once per process, from the cache); with
+    `kinds`, the fault kinds' hypotheses too."""
+    return diagnose(load_measurement(path, run, sensors), _solver(options), kinds=KIND_HYPOTHESES if kinds else ())
 
 
 def survey(
@@ -84,8 +91,10 @@ def survey(
     jobs: int = 1,
     progress: Callable[[int], None] | None = None,
     cancelled: Callable[[], bool] | None = None,
+    kinds: bool = False,
 ) -> Survey:
-    """Diagnose `runs` of `path` on `jobs` processes; results in run order."""
+    """Diagnose `runs` of `path` on `jobs` processes (with `kinds`, the fault kinds too); results in
+    run order."""
     import time
 
     from fuelsim.pipeline.sweep import start_worker
@@ -96,12 +105,15 @@ def survey(
     truth = true_faults(path, runs)
     solver = _solver(options)
     solver.prepare_sensitivities(3)  # compiled here once; the workers load it from the cache
+    if kinds:
+        solver.prepare_sensitivities(len(FITTED_KINDS) + len(REFERENCE_DRAWS))  # the screen's tangents, nuisances
+        solver.prepare_sensitivities(6, varying=True)  # the kinds' fits
     results: list[Diagnosis] = []
     if jobs == 1 or len(runs) == 1:
         for run in runs:
             if cancelled is not None and cancelled():
                 raise KeyboardInterrupt
-            results.append(diagnose_one(str(path), run, options, sensors))
+            results.append(diagnose_one(str(path), run, options, sensors, kinds))
             if progress is not None:
                 progress(1)
     else:
@@ -109,7 +121,7 @@ def survey(
             min(jobs, len(runs)), mp_context=child_context(), initializer=start_worker, initargs=(level,)
         )
         try:
-            futures = [pool.submit(diagnose_one, str(path), run, options, sensors) for run in runs]
+            futures = [pool.submit(diagnose_one, str(path), run, options, sensors, kinds) for run in runs]
             for future in futures:
                 while True:
                     try:

@@ -101,9 +101,10 @@ class Solver(abc.ABC):
         directions (n_samples x n_p x k), for back-ends that have them (the compiled trapezoid)."""
         raise ParameterError(f"solver {self.name} gives no sensitivities of a varying run; use trapezoid")
 
-    def prepare_sensitivities(self, k: int) -> None:
-        """Build (or load from the cache) what `sensitivities` needs for k columns, ahead of use (so
-        that worker processes find it in the compile cache); nothing to do for most back-ends."""
+    def prepare_sensitivities(self, k: int, varying: bool = False) -> None:
+        """Build (or load from the cache) what `sensitivities` (`varying_sensitivities` if `varying`)
+        needs for k columns, ahead of use (so that worker processes find it in the compile cache);
+        nothing to do for most back-ends."""
         return None
 
     def libraries(self) -> dict[str, str]:

@@ -564,7 +564,7 @@ class TrapezoidSolver(Solver):
         """A varying run (parameters per sample, `schedule` n_samples x n_p) and its signals'
         derivatives along per-sample parameter directions (`directions` n_samples x n_p x k:
         d schedule / d theta, e.g. a fault's magnitude or onset; docs/model.md 6.7). 30 s runs."""
-        from fuelsim.solver.sensitivities import column_width, varying_sensitivity_functions
+        from fuelsim.solver.sensitivities import column_width
 
         u = inputs.at_samples()
         schedule = check_schedule(self.model, schedule, N_SAMPLES)
@@ -577,9 +577,7 @@ class TrapezoidSolver(Solver):
             )
         k = directions.shape[2]
         width = column_width(k)
-        if width not in self._varying_sensitivity_runs:
-            self._varying_sensitivity_runs[width] = varying_sensitivity_functions(self.model, width, self._compile)
-        functions = self._varying_sensitivity_runs[width]
+        functions = self._varying_sensitivity_functions(width)
         padded = np.zeros((N_SAMPLES, n_p, width))
         padded[:, :, :k] = directions
         rows = padded.transpose(0, 2, 1).reshape(N_SAMPLES, n_p * width)  # each sample's matrix, column-major
@@ -607,10 +605,20 @@ class TrapezoidSolver(Solver):
             self._x0_jacobian = ca.Function("x0_p", [pp], [ca.jacobian(self.model.initial_state(pp), pp)])
         return np.asarray(self._x0_jacobian(p)).reshape(self.model.x.numel(), -1)
 
-    def prepare_sensitivities(self, k: int) -> None:
+    def prepare_sensitivities(self, k: int, varying: bool = False) -> None:
         from fuelsim.solver.sensitivities import column_width
 
-        self._sensitivity_run(column_width(k))
+        if varying:
+            self._varying_sensitivity_functions(column_width(k))
+        else:
+            self._sensitivity_run(column_width(k))
+
+    def _varying_sensitivity_functions(self, width: int) -> dict[str, ca.Function]:
+        if width not in self._varying_sensitivity_runs:
+            from fuelsim.solver.sensitivities import varying_sensitivity_functions
+
+            self._varying_sensitivity_runs[width] = varying_sensitivity_functions(self.model, width, self._compile)
+        return self._varying_sensitivity_runs[width]
 
     def _sensitivity_run(self, width: int) -> ca.Function:
         if width not in self._sensitivity_runs:

@@ -128,6 +128,7 @@ def test_cli_diagnose_many_runs_in_parallel_with_a_confusion_table(mixed):
         (["--runs", "0:9"], "out of range"),
         (["--runs", "0:2", "--jobs", "0"], r"--jobs=0 is out of range"),
         (["--run", "3"], r"run 3 is out of range"),
+        (["--run", "0", "--kinds", "--solver", "idas"], r"--kinds needs .* \(trapezoid\); solver idas has none"),
     ],
 )
 def test_cli_diagnose_bad_input(mixed, args, message):
