@@ -7,7 +7,9 @@ Each run is a faulty run of `scenarios/missions.toml` (a random throttle and pum
 10 minutes, an intermittent bypass set-point drift in half of them) with 1 to 3 further random
 circuit faults (`bench/fault_robustness.py`'s: any circuit kind, a magnitude over its range, an
 abrupt, incipient or intermittent profile, the onset anywhere in the mission). Prints the runs the
-solver failed, the runs the registry refused (a fault driving its parameter out of range), and the
+solver failed, the fault draws the registry refused (faults driving a parameter out of its range
+together, e.g. two leaks below the pump's least efficiency: drawn again, so that every run is
+simulated), and the
 worst mass-balance residual as `fuelsim validate` measures it, relative to the run's largest pump
 mass flow, with each run's scheduled parameters (a boost-pressure fault included).
 """
@@ -34,6 +36,7 @@ from fuelsim.solver.backends import get_solver
 from fuelsim.solver.base import options_for
 from fuelsim.validation import _Conservation, scenario_run_truth
 
+MAX_DRAWS = 20  # draws of a run's random faults until the registry accepts them together
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "missions.toml"
 
 
@@ -46,16 +49,20 @@ def simulate_range(start: int, stop: int, seed: int, duration_s: float) -> dict:
     for r in range(start, stop):
         rng = np.random.default_rng([seed, r, 0xBE9C])
         run = plan_labelled_run(scenario, r, seed, 0, {}, NoiseMode.independent, mission=mission)
-        extra = tuple(random_spec(rng, duration_s - 5.0) for _ in range(int(rng.integers(1, 4))))
-        plan = dataclasses.replace(run.plan, extra=run.plan.extra + extra)
-        try:
-            y = simulate_run(plan, solver)
-        except ParameterError:
-            refusals += 1
-            continue
-        except SolverError as exc:
-            failures.append(f"run {r}: {exc}")
-            failed_kinds.update(s.kind.key for s in plan.extra)
+        y = None
+        for _ in range(MAX_DRAWS):  # faults the registry refuses together are drawn again
+            extra = tuple(random_spec(rng, duration_s - 5.0) for _ in range(int(rng.integers(1, 4))))
+            plan = dataclasses.replace(run.plan, extra=run.plan.extra + extra)
+            try:
+                y = simulate_run(plan, solver)
+                break
+            except ParameterError:
+                refusals += 1
+            except SolverError as exc:
+                failures.append(f"run {r}: {exc}")
+                failed_kinds.update(s.kind.key for s in plan.extra)
+                break
+        if y is None:
             continue
         prm, faulted = scenario_run_truth(plan, {**DEFAULTS, **plan.parameters})
         conservation.add(r, y, prm, faulted, "faulted")
@@ -90,12 +97,11 @@ def main() -> None:
             totals["worst"] = max(totals["worst"], part["worst"] or 0.0)
             if done % 5 == 0:  # the totals so far, so that a run stopped early still says something
                 print(f"  {totals['runs']} runs: {len(totals['failures'])} solver failures, {totals['refusals']} "
-                      f"refused, worst residual {totals['worst']:.2g}, {time.perf_counter() - started:.0f} s",
+                      f"draws refused, worst residual {totals['worst']:.2g}, {time.perf_counter() - started:.0f} s",
                       flush=True)  # fmt: skip
     wall = time.perf_counter() - started
-    simulated = totals["runs"] - totals["refusals"]
     print(f"{totals['runs']} missions of {args.duration:g} s with 1-3 random circuit faults (+ the scenario's): "
-          f"{len(totals['failures'])} solver failures of {simulated} simulated, {totals['refusals']} refused; "
+          f"{len(totals['failures'])} solver failures, {totals['refusals']} fault draws refused and drawn again; "
           f"worst mass-balance residual {totals['worst']:.2g} of the run's max pump mass flow "
           f"({len(totals['balance_failures'])} balance failures); {wall:.0f} s wall, {args.jobs} workers")  # fmt: skip
     for line in (totals["failures"] + totals["balance_failures"])[:10]:
