@@ -5,10 +5,11 @@ A kind hypothesis is one parameter kind of fuelsim.faults.kinds acting on the ci
 `abrupt` or `incipient` profile. Its run is the one DAE with the fault as a parameter schedule, and
 its Jacobian comes from the compiled varying sensitivities along the nuisances' values, the
 magnitude and (incipient) the onset and duration (`FaultTimeline.schedule_with_directions`), so a
-fit is a Levenberg-Marquardt fit like `identify`'s. An abrupt fault's activation jumps at its onset,
-which has no derivative: its onset is searched instead (a 50 ms scan around the change point of the
-healthy fit's residuals, then a 5 ms one around the best), the magnitude and nuisances fitted at
-the best onset, and the onset marginalised over the scanned grid under its uniform prior.
+fit is a Levenberg-Marquardt fit like `identify`'s. A linearised screen (`screen_kinds`) proposes
+each kind's onset and start and says which kinds are worth a fit. An abrupt fault's activation
+jumps at its onset, which has no derivative: its onset is searched instead (whole runs over +-50 ms
+around the screened one), the magnitude and nuisances fitted at the best, and the onset
+marginalised under its uniform prior.
 
 The magnitude, onset and duration have uniform priors over their ranges (the kind's magnitude
 range, [0, 30] s, [0.1, 120] s), taken as Gaussians in the fit's coordinate with the same density
@@ -177,19 +178,19 @@ def _best_steps(r, jn, jm, activations_u, activations_w, activations_v):
     """chi^2 after the best linear step, and its magnitude part, per candidate activation."""
     g_nn = np.einsum("tsk,tsl->kl", jn, jn)
     g_n = np.einsum("tsk,ts->k", jn, r)
-    c = activations_v.shape[0]
-    gram = np.zeros((c, 4, 4))
-    gram[:, :3, :3] = g_nn
-    gram[:, :3, 3] = gram[:, 3, :3] = activations_u
-    gram[:, 3, 3] = activations_w
-    rhs = np.zeros((c, 4))
-    rhs[:, :3], rhs[:, 3] = g_n, activations_v
+    c, k = activations_v.shape[0], jn.shape[2]  # candidates, nuisances (the magnitude is column k)
+    gram = np.zeros((c, k + 1, k + 1))
+    gram[:, :k, :k] = g_nn
+    gram[:, :k, k] = gram[:, k, :k] = activations_u
+    gram[:, k, k] = activations_w
+    rhs = np.zeros((c, k + 1))
+    rhs[:, :k], rhs[:, k] = g_n, activations_v
     # a relative ridge per column (their scales differ by many decades): an onset after which the
     # kind changes nothing leaves its column zero, and the step there is the nuisances' alone
     diagonal = np.diagonal(gram, axis1=1, axis2=2)
-    gram = gram + np.einsum("ck,kl->ckl", 1e-10 * diagonal + 1e-300, np.eye(4))
+    gram = gram + np.einsum("ck,kl->ckl", 1e-10 * diagonal + 1e-300, np.eye(k + 1))
     step = np.linalg.solve(gram, -rhs[..., None])[..., 0]
-    return float(r.ravel() @ r.ravel()) + np.einsum("ck,ck->c", rhs, step), step[:, 3]
+    return float(r.ravel() @ r.ravel()) + np.einsum("ck,ck->c", rhs, step), step[:, k]
 
 
 def worth_fitting(screens: Mapping[str, Screen], healthy_chi2: float) -> set[str]:

@@ -147,17 +147,21 @@ def scenario_dataset(tmp_path_factory):
 
 
 def test_cli_diagnose_kinds_on_a_schema_v2_run(scenario_dataset):
-    result = runner.invoke(app, ["diagnose", str(scenario_dataset), "--run", "0", "--kinds", "--json"])
+    """--runs with --kinds: the dataset's /faults name the truth, and the confusion table has the kind."""
+    result = runner.invoke(app, ["diagnose", str(scenario_dataset), "--runs", "0:1", "--kinds", "--json"])
     assert result.exit_code == 0, result.output
     document = json.loads(result.output)
-    best = document["ranking"][0]
+    (run,) = document["runs"]
+    best = run["ranking"][0]
     assert (best["fault"], best["profile"]) == ("sov.partial_closure", "abrupt")
     assert best["fitted"]["magnitude"] == pytest.approx(0.6, abs=0.004)
     assert best["fitted"]["onset_s"] == pytest.approx(17.5, abs=0.0051)
-    fitted = {r["fault"] for r in document["ranking"] if r["profile"] is not None}
-    assert fitted.isdisjoint(document["screened_out"])
-    assert len(fitted) + len(document["screened_out"]) == len(FITTED_KINDS)
-    catalogue = [r for r in document["ranking"] if r["profile"] is None]
+    assert run["true_fault"] == "sov.partial_closure" and document["accuracy"] == 1.0
+    assert document["confusion"] == {"sov.partial_closure": {"sov.partial_closure": 1}}
+    fitted = {r["fault"] for r in run["ranking"] if r["profile"] is not None}
+    assert fitted.isdisjoint(run["screened_out"])
+    assert len(fitted) + len(run["screened_out"]) == len(FITTED_KINDS)
+    catalogue = [r for r in run["ranking"] if r["profile"] is None]
     assert len(catalogue) == 10  # the catalogue's hypotheses are ranked with the kinds
 
 
