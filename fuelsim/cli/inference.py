@@ -154,7 +154,9 @@ def diagnose(
     if (run is None) == (runs is None):
         raise ParameterError("give either --run K or --runs A:B")
     if run is not None:
-        diagnosis = api.diagnose_run(data, run, sensor_noise=sensor_noise, solver=solver, kinds=kinds)
+        with progress_bar(f"diagnose run {run}") as bar:  # one run takes seconds: a pulsing bar says it is busy
+            bar.add_task("fits", total=None)
+            diagnosis = api.diagnose_run(data, run, sensor_noise=sensor_noise, solver=solver, kinds=kinds)
         if as_json:
             typer.echo(json.dumps(diagnosis.to_json(), indent=2))
             return
