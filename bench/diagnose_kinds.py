@@ -22,8 +22,7 @@ from fuelsim.faults.catalogue import HEALTHY
 from fuelsim.faults.kinds import FaultSpec
 from fuelsim.faults.profiles import Profile
 from fuelsim.inference.diagnose import diagnose
-from fuelsim.inference.fault_fit import KIND_HYPOTHESES, KindHypothesis
-from fuelsim.inference.least_squares import Coordinate
+from fuelsim.inference.fault_fit import FITTED_KINDS, KIND_HYPOTHESES, toward_far_end
 from fuelsim.inference.measurements import from_signals
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.inputs import NoiseMode
@@ -31,15 +30,12 @@ from fuelsim.model.sensors import default_sensor_model
 from fuelsim.pipeline.runs import plan_run, simulate_run
 from fuelsim.solver.backends import DEFAULT_OPTIONS, get_solver
 
-KINDS = list({h.kind.key: h.kind for h in KIND_HYPOTHESES}.values())
+KINDS = FITTED_KINDS
 
 
 def draw_fault(rng: np.random.Generator) -> FaultSpec | None:
     kind = KINDS[rng.integers(len(KINDS))]
-    coordinate = Coordinate(KindHypothesis(kind, "abrupt").magnitude)
-    neutral = coordinate.to_theta(kind.neutral)
-    far = max(coordinate.bounds, key=lambda end: abs(end - neutral))
-    magnitude = coordinate.to_value(neutral + rng.uniform(0.15, 0.6) * (far - neutral))
+    magnitude = toward_far_end(kind, rng.uniform(0.15, 0.6))
     onset = round(rng.uniform(3.0, 25.0) / 0.005) * 0.005
     if rng.random() < 0.5:
         return FaultSpec(kind, magnitude, Profile("abrupt", onset))

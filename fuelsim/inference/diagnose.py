@@ -27,7 +27,6 @@ observations are not fitted, since the circuit never sees them:
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,7 +36,7 @@ import numpy as np
 from fuelsim.errors import SolverError
 from fuelsim.faults.catalogue import FAULTS, Fault
 from fuelsim.inference.fault_fit import KindHypothesis, at_noise, fit_kind, screen_kinds, worth_fitting
-from fuelsim.inference.identify import Identification, identify
+from fuelsim.inference.identify import Identification, identify, log_evidence
 from fuelsim.inference.least_squares import Coordinate, Prior
 from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
@@ -187,12 +186,6 @@ class Diagnosis:
         }
 
 
-def _log_evidence(fit: Identification, priors: Sequence[Prior]) -> float:
-    result = fit.fit
-    log_det = result.log_det_hessian()
-    return fit.log_normaliser - 0.5 * result.objective - sum(math.log(p.std) for p in priors) - 0.5 * log_det
-
-
 def _fit(measurement, solver, hyp: Hypothesis, start=None, std=None, balance=True):
     """(fit, log evidence without the unfitted terms) of one hypothesis; (None, -inf) where it cannot run."""
     priors = theta_priors(hyp)
@@ -205,7 +198,7 @@ def _fit(measurement, solver, hyp: Hypothesis, start=None, std=None, balance=Tru
         fit = identify(measurement, solver, hyp.free, start, dict(hyp.fixed), priors=priors, balance=balance, std=std)
     except SolverError:
         return None, -math.inf
-    return fit, _log_evidence(fit, priors)
+    return fit, log_evidence(fit, priors)
 
 
 def diagnose(
@@ -320,9 +313,6 @@ def _kind_scores(measurement, solver, kinds: Sequence[KindHypothesis], healthy: 
         if kind.kind.key not in fitted_kinds:
             continue
         screen = screens[kind.kind.key]
-        result = fit_kind(measurement, solver, kind, nuisances, healthy.std, priors, screen, _log_evidence)
-        fitted = result.fit
-        if fitted is not None and kind.profile.value == "abrupt":
-            fitted = dataclasses.replace(fitted, estimates={**fitted.estimates, "onset_s": result.onset_s})
-        out.append((kind.name, kind.profile.value, fitted, result.log_evidence))
+        result = fit_kind(measurement, solver, kind, nuisances, healthy.std, priors, screen)
+        out.append((kind.name, kind.profile.value, result.fit, result.log_evidence))
     return out, tuple(key for key in screens if key not in fitted_kinds)

@@ -19,6 +19,7 @@ at the centre, so the Laplace evidence carries the same complexity penalty as th
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ from fuelsim.faults.catalogue import HEALTHY
 from fuelsim.faults.kinds import KINDS, FaultKind, FaultSpec
 from fuelsim.faults.profiles import FROM_START, Profile, ProfileKind
 from fuelsim.faults.timeline import FaultTimeline
-from fuelsim.inference.identify import Identification, WeightedRun, identification
+from fuelsim.inference.identify import Identification, WeightedRun, identification, log_evidence
 from fuelsim.inference.least_squares import Coordinate, Prior, levenberg_marquardt
 from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
@@ -95,10 +96,9 @@ class FaultRun(WeightedRun):
         solver: Solver,
         hypothesis: KindHypothesis,
         nuisances: Sequence[str],
-        fixed: Mapping[str, float],
         std: np.ndarray,
     ):
-        super().__init__(measurement, solver, nuisances, fixed)
+        super().__init__(measurement, solver, nuisances, {})
         self.hypothesis, self.n_nuisances = hypothesis, len(nuisances)
         extra = (hypothesis.magnitude, *hypothesis.timing)
         self.names = (*self.names, *(p.name for p in extra))
@@ -162,13 +162,6 @@ class Screen:
     def best_chi2(self) -> float:
         return min(float(self.abrupt_chi2.min()), self.incipient_chi2)
 
-    @property
-    def onset_s(self) -> float:
-        """The onset of the better of the screen's abrupt and incipient steps."""
-        if self.incipient_chi2 < self.abrupt_chi2.min():
-            return self.incipient[0]
-        return float(np.argmin(self.abrupt_chi2)) * inp.SAMPLE_TIME_S
-
 
 INCIPIENT_ONSETS_S = np.arange(0.0, inp.DURATION_S, 0.25)
 INCIPIENT_DURATIONS_S = (0.5, 2.0, 5.0, 10.0, 20.0)
@@ -212,13 +205,13 @@ def at_noise(chi2: float, n: int) -> bool:
     return chi2 <= n + 5.0 * math.sqrt(2.0 * n)
 
 
-def secant_magnitude(kind: FaultKind) -> float:
-    """The magnitude of the screen's secant: `SECANT_FRACTION` of the way (in the fit's coordinate)
-    from no fault to the far end of the kind's range."""
+def toward_far_end(kind: FaultKind, fraction: float) -> float:
+    """The magnitude `fraction` of the way (in the fit's coordinate) from no fault to the far end of
+    the kind's range: the screen's secant at `SECANT_FRACTION`."""
     coordinate = Coordinate(KindHypothesis(kind, ProfileKind.abrupt).magnitude)
     neutral = coordinate.to_theta(kind.neutral)
     far = max(coordinate.bounds, key=lambda end: abs(end - neutral))
-    return coordinate.to_value(neutral + SECANT_FRACTION * (far - neutral))
+    return coordinate.to_value(neutral + fraction * (far - neutral))
 
 
 def screen_kinds(
@@ -231,7 +224,7 @@ def screen_kinds(
     """{kind key: Screen} at the healthy run with `nuisances` (weights `std`). A fault acting from t0
     is, to first order, a column of the signals' response to its magnitude from t0 on; two columns
     per kind are tried and the better kept: the tangent at no fault (one sensitivity run gives all
-    kinds' and the nuisances') and the secant to `secant_magnitude` (one run each), which also sees
+    kinds' and the nuisances') and the secant to `toward_far_end(kind, SECANT_FRACTION)` (one run each), which also sees
     a kind whose first-order effect is nil (a check valve held open: raising its cracking pressure
     changes nothing until it closes)."""
     problem = WeightedRun(measurement, solver, tuple(nuisances), {})
@@ -257,7 +250,7 @@ def screen_kinds(
     out = {}
     for c, kind in enumerate(kinds):
         columns = [result.jacobian[cells][:, :, len(values) + c]]
-        m_ref = secant_magnitude(kind)
+        m_ref = toward_far_end(kind, SECANT_FRACTION)
         moved = p.copy()
         for name in kind.parameters:
             i = names.index(name)
@@ -280,14 +273,12 @@ def screen_kinds(
 
 @dataclass(frozen=True)
 class KindFit:
-    """A kind hypothesis's fit, its log evidence (before the terms the circuit never sees) and, for
-    an abrupt fault, the log of its onset marginal (included in the evidence)."""
+    """A kind hypothesis's fit (an abrupt fault's searched onset among its estimates) and its log
+    evidence before the terms the circuit never sees (an abrupt onset's marginal included)."""
 
     hypothesis: KindHypothesis
     fit: Identification | None
     log_evidence: float
-    onset_s: float | None
-    log_onset_marginal: float = 0.0
 
 
 def _start_magnitude(coordinate: Coordinate, value: float) -> float:
@@ -315,12 +306,10 @@ def fit_kind(
     std: np.ndarray,
     nuisance_priors: Sequence[Prior],
     screen: Screen,
-    log_evidence,
     max_iterations: int = 20,
 ) -> KindFit:
-    """Fit `hypothesis` from `nuisances` and the screen's start, with the weights `std` (module
-    docstring); `log_evidence` is diagnose's Laplace evidence of an Identification under its priors."""
-    problem = FaultRun(measurement, solver, hypothesis, tuple(nuisances), {}, std)
+    """Fit `hypothesis` from `nuisances` and the screen's start, with the weights `std` (module docstring)."""
+    problem = FaultRun(measurement, solver, hypothesis, tuple(nuisances), std)
     magnitude = problem.coordinates[len(nuisances)]
     priors = [*nuisance_priors, *(uniform_prior(c) for c in problem.coordinates[len(nuisances) :])]
     start = list(nuisances.values())
@@ -333,7 +322,7 @@ def fit_kind(
         if hypothesis.profile is ProfileKind.incipient:
             onset, duration, m = screen.incipient
             result = run_fit([*start, _start_magnitude(magnitude, m), onset, duration])
-            return KindFit(hypothesis, result, log_evidence(result, priors), result.estimates["onset_s"])
+            return KindFit(hypothesis, result, log_evidence(result, priors))
         best = int(np.argmin(screen.abrupt_chi2))
         problem.onset_s = best * inp.SAMPLE_TIME_S
         first = run_fit([*start, _start_magnitude(magnitude, float(screen.abrupt_magnitude[best]))])
@@ -343,11 +332,12 @@ def fit_kind(
         problem.onset_s = float(window[np.argmin(chi2)]) * inp.SAMPLE_TIME_S
         result = run_fit(list(first.fit.values)) if problem.onset_s != best * inp.SAMPLE_TIME_S else first
     except SolverError:
-        return KindFit(hypothesis, None, -math.inf, None)
+        return KindFit(hypothesis, None, -math.inf)
     # The onset's marginal under its uniform prior on [0, 30] s: the scanned profile near the best
     # onset, the linearised one (shifted to agree at the best onset) elsewhere.
     profile = screen.abrupt_chi2 + (chi2.min() - screen.abrupt_chi2[window[np.argmin(chi2)]])
     profile[window] = chi2
     terms = -0.5 * (profile - profile.min())
     log_marginal = float(np.log(np.sum(np.exp(terms)) * inp.SAMPLE_TIME_S) - math.log(inp.DURATION_S))
-    return KindFit(hypothesis, result, log_evidence(result, priors) + log_marginal, problem.onset_s, log_marginal)
+    result = dataclasses.replace(result, estimates={**result.estimates, "onset_s": problem.onset_s})
+    return KindFit(hypothesis, result, log_evidence(result, priors) + log_marginal)

@@ -242,3 +242,11 @@ def identification(problem: WeightedRun, fit: FitResult, first_iterations: int =
         log_normaliser=problem.log_normaliser(),
         std=problem.std,
     )
+
+
+def log_evidence(fit: Identification, priors: Sequence[Prior]) -> float:
+    """The Laplace evidence of a MAP fit under Gaussian priors on its coordinates (docs/model.md
+    11.4): log N - (chi^2 + prior rows^2) / 2 - sum log(prior std) - log det(J^T J) / 2."""
+    result = fit.fit
+    log_det = result.log_det_hessian()
+    return fit.log_normaliser - 0.5 * result.objective - sum(math.log(p.std) for p in priors) - 0.5 * log_det

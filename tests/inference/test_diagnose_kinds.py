@@ -115,8 +115,7 @@ def test_a_healthy_run_stays_healthy_with_the_kinds(solver):
     priors = diagnosis_module.theta_priors(diagnosis_module.HEALTHY_HYPOTHESIS)
     noise = diagnosis_module.motor_noise_log_likelihood(measurement, 0.05)
     for hypothesis in KIND_HYPOTHESES[:2]:
-        kind = fit_kind(measurement, solver, hypothesis, nuisances, fit.std, priors, screens[hypothesis.name],
-                        diagnosis_module._log_evidence)  # fmt: skip
+        kind = fit_kind(measurement, solver, hypothesis, nuisances, fit.std, priors, screens[hypothesis.name])
         assert kind.fit.fit.chi_squared <= fit.fit.chi_squared + 1e-6 * fit.std.size  # fits at least as well
         assert kind.log_evidence + noise < healthy.log_evidence - 3.0  # and loses by 3 nats at least
 
