@@ -17,7 +17,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +26,9 @@ import casadi as ca
 from fuelsim.errors import CompileError
 
 FLAGS = ("-O3", "-fPIC", "-shared")
+# The derivative kernels (fuelsim.solver.tangents, adjoint): straight-line code that runs as fast at -O1
+# as at -O3 and compiles in half the time (docs/model.md section 6.8).
+KERNEL_FLAGS = ("-O1", "-fPIC", "-shared")
 log = logging.getLogger(__name__)
 
 
@@ -130,17 +133,54 @@ def compile_cached(
     return CompiledFunction(ca.external(name, str(library)), library, hit, seconds)
 
 
+def compile_cached_functions(
+    name: str,
+    material: Iterable[str | bytes],
+    names: Sequence[str],
+    build: Callable[[], Sequence[ca.Function]],
+    flags: tuple[str, ...] = KERNEL_FLAGS,
+    options: Mapping[str, dict] | None = None,
+) -> dict[str, ca.Function]:
+    """The functions `build()` returns (named `names`, in order), compiled into one cached library
+    `name` (each function its own C file, the files compiled in parallel) and loaded by name, each
+    with its `options[name]` (e.g. `is_diff_in`). One library lets `casadi.external` find a
+    function's `fwd1_NAME` and `adj1_NAME` beside it. Without a compiler: the built functions (VM)."""
+    compiler = find_compiler()
+    options = options or {}
+
+    def functions() -> Sequence[ca.Function]:
+        built = build()
+        if [f.name() for f in built] != list(names):
+            raise ValueError(f"built functions {[f.name() for f in built]}, expected {list(names)}")
+        return built
+
+    if compiler is None:
+        _warn_no_compiler()
+        return {f.name(): f for f in functions()}
+
+    def write_sources(folder: Path) -> list[Path]:
+        return [write_c_source(f, folder) for f in functions()]
+
+    library, hit, seconds = cached_library(name, material, write_sources, compiler, flags)
+    if hit:
+        log.debug("loaded %s from the cache %s", name, library)
+    else:
+        log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
+    return {n: ca.external(n, str(library), options.get(n, {})) for n in names}
+
+
 def cached_library(
     name: str,
     material: Iterable[str | bytes],
-    write_source: Callable[[Path], Path],
+    write_source: Callable[[Path], Path | Sequence[Path]],
     compiler: str,
     flags: tuple[str, ...] = FLAGS,
     libraries: tuple[str, ...] = ("-lm",),
 ) -> tuple[Path, bool, float]:
     """(library, cache hit, compile seconds): the shared library built by `compiler` with `flags` from
-    the C file that `write_source(folder)` writes into a build folder, kept in the cache under a key
-    of `material` (which must determine that C), the compiler and the flags. The build goes to a
+    the C file (or files) that `write_source(folder)` writes into a build folder, kept in the cache
+    under a key of `material` (which must determine that C), the compiler and the flags. Several
+    files are compiled in parallel, one process per core, and linked together. The build goes to a
     temporary file renamed into place, so concurrent builds of one library cannot corrupt it."""
     folder = cache_dir()
     library = folder / f"{name}-{cache_key(material, compiler, flags)}.so"
@@ -149,15 +189,44 @@ def cached_library(
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
-        source = write_source(Path(tmp))
+        sources = write_source(Path(tmp))
+        sources = [sources] if isinstance(sources, Path) else list(sources)
         partial = Path(tmp) / library.name
-        result = subprocess.run(
-            [compiler, *flags, str(source), "-o", str(partial), *libraries], capture_output=True, text=True
-        )
-        if result.returncode != 0:
-            raise CompileError(f"compiling {name} with {compiler} failed: {result.stderr.strip()[-500:]}")
+        if len(sources) == 1:
+            _run_compiler(name, compiler, [*flags, str(sources[0]), "-o", str(partial), *libraries])
+        else:
+            objects = _compile_objects(name, compiler, [f for f in flags if f != "-shared"], sources)
+            _run_compiler(name, compiler, [*flags, *map(str, objects), "-o", str(partial), *libraries])
         os.replace(partial, library)
     return library, False, time.perf_counter() - start
+
+
+def _run_compiler(name: str, compiler: str, arguments: list[str]) -> None:
+    result = subprocess.run([compiler, *arguments], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise CompileError(f"compiling {name} with {compiler} failed: {result.stderr.strip()[-500:]}")
+
+
+def _compile_objects(name: str, compiler: str, flags: list[str], sources: list[Path]) -> list[Path]:
+    """Each source compiled to an object beside it, at most one compiler process per core at a time."""
+    objects = [source.with_suffix(".o") for source in sources]
+    pending = list(zip(sources, objects, strict=True))
+    running: list[tuple[subprocess.Popen, Path]] = []
+    try:
+        while pending or running:
+            while pending and len(running) < (os.cpu_count() or 1):
+                source, target = pending.pop(0)
+                command = [compiler, *flags, "-c", str(source), "-o", str(target)]
+                running.append((subprocess.Popen(command, stderr=subprocess.PIPE, text=True), source))
+            process, source = running.pop(0)
+            _, stderr = process.communicate()
+            if process.returncode != 0:
+                raise CompileError(f"compiling {name} ({source.name}) with {compiler} failed: {stderr.strip()[-500:]}")
+    finally:
+        for process, _ in running:
+            process.kill()
+            process.wait()
+    return objects
 
 
 def library_path(name: str, material: Iterable[str | bytes], flags: tuple[str, ...] = FLAGS) -> Path | None:
