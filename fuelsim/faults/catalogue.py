@@ -39,15 +39,6 @@ class Fault:
         """The health vector of a run with this fault (all True for healthy)."""
         return np.array([c != self.component for c in COMPONENTS], dtype=bool)
 
-    def apply_to_signals(self, signals: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
-        """Logged signals (n_samples, 13) after the sensor fault, if any, at the samples where it is
-        `active` (default: all); a new array."""
-        out = np.array(signals, copy=True)
-        if self.dropped_signal is not None:
-            rows = slice(None) if active is None else np.asarray(active, dtype=bool)
-            out[rows, REFERENCE.index("output", self.dropped_signal)] = 0.0
-        return out
-
 
 def _fixed(**values: float) -> Mapping[str, float]:
     return MappingProxyType(dict(values))

@@ -150,55 +150,72 @@ class FaultTimeline:
                 factor = step if factor is None else factor * step
         return factor
 
+    def signal_transforms(self, run_seed: int) -> tuple[SignalTransform, ...]:
+        """The preset's sensor transform and every sensor fault as affine maps of one logged signal
+        each, in the order they apply (one place that knows what each sensor kind does)."""
+        t, out = self.t_s, []
+        if self.preset.dropped_signal is not None:
+            touched = self.profile.activation(t) > 0 if self.timed_preset else np.ones(len(t), dtype=bool)
+            out.append(
+                SignalTransform(REFERENCE.index("output", self.preset.dropped_signal), touched, factor=0.0, offset=0.0)
+            )
+        rng = None
+        for spec in self.extra:
+            if spec.kind.target != "signal":
+                continue
+            j, a = REFERENCE.index("output", spec.signal), spec.activation(t)
+            on, everywhere, kind = a > 0, np.ones(len(t), dtype=bool), spec.kind.kind
+            if kind == "bias":
+                out.append(SignalTransform(j, everywhere, offset=a * spec.magnitude))
+            elif kind == "drift":
+                out.append(SignalTransform(j, on, offset=spec.magnitude * (t - spec.profile.onset_s)))
+            elif kind == "gain":
+                out.append(SignalTransform(j, everywhere, factor=1.0 + a * (spec.magnitude - 1.0)))
+            elif kind == "dropout":
+                out.append(SignalTransform(j, on, factor=0.0, offset=0.0))
+            elif kind == "stuck" and on.any():
+                out.append(SignalTransform(j, on, rows=np.where(on, int(np.argmax(on)), np.arange(len(t)))))
+            elif kind == "noise":
+                rng = rng or np.random.default_rng([int(run_seed), SENSOR_FAULT_STREAM])
+                out.append(SignalTransform(j, everywhere, offset=a * spec.magnitude * rng.standard_normal(len(t))))
+        return tuple(out)
+
     def transform_jacobian(self, jacobian: np.ndarray) -> np.ndarray:
         """d logged / d theta from d exact / d theta (n_samples, n_signals, k): the sensor faults'
         transforms differentiated (offsets pass it on, a gain scales it, a dropped or stuck
         reading holds 0 or the derivative at its first sample)."""
         out = np.array(jacobian, copy=True)
-        t = self.t_s
-        if self.preset.dropped_signal is not None:
-            rows = self.profile.activation(t) > 0 if self.timed_preset else slice(None)
-            out[rows, REFERENCE.index("output", self.preset.dropped_signal)] = 0.0
-        for spec in self.extra:
-            if spec.kind.target != "signal":
-                continue
-            j, a = REFERENCE.index("output", spec.signal), spec.activation(t)
-            on = a > 0
-            if spec.kind.kind == "gain":
-                out[:, j] *= (1.0 + a * (spec.magnitude - 1.0))[:, None]
-            elif spec.kind.kind == "dropout":
-                out[on, j] = 0.0
-            elif spec.kind.kind == "stuck" and on.any():
-                out[on, j] = out[int(np.argmax(on)), j]
+        for transform in self.signal_transforms(0):  # the offsets (and so the seed) do not matter here
+            transform.apply(out, derivative=True)
         return out
 
     def apply_to_signals(self, signals: np.ndarray, run_seed: int) -> np.ndarray:
         """The logged signals after the preset's sensor transform and every sensor fault, in order."""
-        out = self.preset.apply_to_signals(
-            signals, self.profile.activation(self.t_s) > 0 if self.timed_preset else None
-        )
-        rng = None
-        t = self.t_s
-        for spec in self.extra:
-            if spec.kind.target != "signal":
-                continue
-            j = REFERENCE.index("output", spec.signal)
-            a = spec.activation(self.t_s)
-            on = a > 0
-            kind = spec.kind.kind
-            if kind == "bias":
-                out[:, j] = out[:, j] + a * spec.magnitude
-            elif kind == "drift":
-                out[:, j] = np.where(on, out[:, j] + spec.magnitude * (t - spec.profile.onset_s), out[:, j])
-            elif kind == "gain":
-                out[:, j] = out[:, j] * (1.0 + a * (spec.magnitude - 1.0))
-            elif kind == "dropout":
-                out[on, j] = 0.0
-            elif kind == "stuck":
-                first = int(np.argmax(on)) if on.any() else None
-                if first is not None:
-                    out[on, j] = out[first, j]
-            elif kind == "noise":
-                rng = rng or np.random.default_rng([int(run_seed), SENSOR_FAULT_STREAM])
-                out[:, j] = out[:, j] + a * spec.magnitude * rng.standard_normal(len(t))
+        out = np.array(signals, copy=True)
+        for transform in self.signal_transforms(run_seed):
+            transform.apply(out)
         return out
+
+
+@dataclass(frozen=True)
+class SignalTransform:
+    """One sensor fault on logged signal `column`: at the `touched` samples the value becomes
+    factor x (the value at sample `rows`) + offset; elsewhere it stays. factor, offset and rows are
+    per sample (or scalars; None: no factor, no offset, each sample its own)."""
+
+    column: int
+    touched: np.ndarray
+    factor: np.ndarray | float | None = None
+    offset: np.ndarray | float | None = None
+    rows: np.ndarray | None = None
+
+    def apply(self, signals: np.ndarray, derivative: bool = False) -> None:
+        """Transform `signals` (n_samples, n_signals[, k]) in place; `derivative`: its derivative (no offset)."""
+        column = signals[:, self.column]
+        value = column if self.rows is None else column[self.rows]
+        shape = (-1,) + (1,) * (column.ndim - 1)
+        if self.factor is not None:
+            value = value * np.reshape(self.factor, shape) if np.ndim(self.factor) else value * self.factor
+        if self.offset is not None and not derivative:
+            value = value + np.reshape(self.offset, shape) if np.ndim(self.offset) else value + self.offset
+        signals[:, self.column] = np.where(np.reshape(self.touched, shape), value, column)

@@ -52,7 +52,7 @@ def test_sensor_drop_zeroes_exactly_its_signal(fault, signal):
     healthy_plan = plan_run(0, 5, HEALTHY, 0, {}, NoiseMode.independent)
     assert plan.parameters == healthy_plan.parameters  # physics unchanged
     signals = np.random.default_rng(0).standard_normal((6001, 13))
-    dropped = plan.fault.apply_to_signals(signals)
+    dropped = plan.timeline.apply_to_signals(signals, int(plan.seed))
     k = SIGNAL_NAMES.index(signal)
     assert np.all(dropped[:, k] == 0)
     others = [i for i in range(13) if i != k]

@@ -26,7 +26,7 @@ from fuelsim.solver.trapezoid import (
 def test_agrees_with_idas_at_rtol_1e8_on_every_signal(fault):
     plan, inputs, p, reference = simulate_case(fault, noise="independent", seed=21, rtol=1e-8, atol=1e-10)
     fast = get_solver(TrapezoidOptions()).simulate(p, inputs)
-    y, y_ref = plan.fault.apply_to_signals(fast.signals), plan.fault.apply_to_signals(reference.signals)
+    y, y_ref = (plan.timeline.apply_to_signals(r.signals, int(plan.seed)) for r in (fast, reference))
     # Relative to each sample, with a floor of 1e-6 of the signal's range for values crossing zero.
     floor = 1e-6 * np.maximum(np.abs(y_ref).max(axis=0), 1e-300)
     relative = np.abs(y - y_ref) / np.maximum(np.abs(y_ref), floor)
