@@ -4,7 +4,7 @@ section 12).
 The C is three files, compiled as one translation unit: the wrapper (`c/fuelsim_fmu.c`, shipped with
 fuelsim), the configuration written from the model declaration (sizes, value references, every
 parameter's start value, range and whether it is tunable, the GUID) and the CasADi-generated model
-functions of `fuelsim.solver.trapezoid.step_functions` with the step length as an input, the very
+functions of `fuelsim.solver.step.step_functions` with the step length as an input, the very
 step the back-end runs on its 5 ms grid. The GUID is a hash of the three files and of the XML (both
 with the GUID left out), so any change of the model, the wrapper or the variables gives a new one;
 the library is built once per GUID and compiler and then taken from the compile cache.
@@ -34,7 +34,7 @@ from fuelsim.model.circuit import build_circuit
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import SAMPLE_TIME_S
 from fuelsim.solver.compiler import cached_library, find_compiler
-from fuelsim.solver.trapezoid import NEWTON_LEVELS, RESIDUAL_LIMIT, step_functions
+from fuelsim.solver.step import NEWTON_LEVELS, RESIDUAL_LIMIT, step_functions
 
 C_FOLDER = Path(__file__).parent / "c"
 WRAPPER_NAME = f"{MODEL_IDENTIFIER}.c"

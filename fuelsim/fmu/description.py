@@ -27,7 +27,7 @@ from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import DURATION_S, REFERENCE_THROTTLE, SAMPLE_TIME_S
 from fuelsim.model.parameters import BY_NAME, DEFAULTS
 from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS
-from fuelsim.solver.trapezoid import RESIDUAL_LIMIT
+from fuelsim.solver.step import RESIDUAL_LIMIT
 
 MODEL_IDENTIFIER = "fuelsim_circuit"
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"

@@ -11,7 +11,7 @@ from fuelsim.model.circuit import build_circuit
 from fuelsim.model.declaration import Model
 from fuelsim.model.parameters import BY_NAME
 from fuelsim.solver.compiler import FLAGS, write_c_source
-from fuelsim.solver.trapezoid import trapezoid_run_function
+from fuelsim.solver.step import trapezoid_run_function
 
 _README = """# fuelsim model as C
 

@@ -1,23 +1,28 @@
-"""Forward sensitivities of the trapezoid run: the signals' Jacobian wrt parameters (docs/model.md 6.7).
+"""Forward sensitivities of the trapezoid run: tangent sweeps over a run's stored samples (docs/model.md 6.7).
 
-The sensitivities are carried through the run as extra loop state, alongside the solution, instead
-of differentiating the whole run (which recomputes the run inside the derivative: 7x its cost).
-For a seed matrix S (parameters x k, the columns the caller wants), each step differentiates its
-own equations at the converged point v = [x1; z1]:
+A run's samples v_k = [x_k; z_k] are computed once (the plain compiled run, with its checks); the
+derivatives along the columns of a seed matrix then follow from one sweep over them, each step
+differentiating its own converged equations at the stored point (the implicit function theorem on
+the trapezoid residual and g = 0):
 
     trap_v dv = -(trap_x0 dx0 + trap_f0 df0 + trap_e dE)    dE = e_p S: the hoisted parameter terms
     df = f_v dv + f_e dE,   dy = y_v dv + y_e dE,
 
-and the first sample g(x0, z0, u0, e) = 0 likewise with dx0 = x0_p S. `trap_v` is the step's own
-Jacobian, so the linear solves are generated for its sparsity as in the run. The input's jump
-correction c (section 6.4) is held at its value: its parameter derivative is of second order in the
-5 ms step and below 1e-9 of every column (tests/solver/test_sensitivities.py). S is an input, so one
-compiled library per column count serves any parameter subset.
+and the first sample g(x0, z0, u0, e) = 0 likewise with dx0 = Sx0, the initial state's direction.
+`trap_v` is the step's own Jacobian, so the linear solves are generated for its sparsity as in the
+run. The input's jump correction c (section 6.4) is held at its value: its parameter derivative is
+of second order in the 5 ms step and below 1e-9 of every column (tests/solver/test_sensitivities.py).
+
+A sweep costs about what the run costs for 3 columns (no Newton: the samples are given), so the run
+and its sensitivities cost what the old single pass did, and the same sweep serves
+`Solver.sensitivities`, the compiled Jacobians of `fuelsim.casadi` and any column count: k columns
+run in chunks of the compiled widths (`chunks`), each width compiled once and cached.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
@@ -25,34 +30,36 @@ import numpy as np
 from fuelsim.errors import ParameterError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
-from fuelsim.solver import trapezoid
-from fuelsim.solver.compiler import compile_cached, source_of
-from fuelsim.solver.trapezoid import step_functions, trapezoid_residual
+from fuelsim.solver.compiler import compile_cached_functions
+from fuelsim.solver.step import evaluate, parametric_map, run_key_material, trapezoid_residual
 
-# Column counts compiled (each once, 10-30 s of gcc): a request for k columns runs the next one up,
-# its extra columns zero, so that a handful of libraries serve every parameter subset.
-COLUMN_WIDTHS = (1, 3, 8, 16)
-
-
-def column_width(k: int) -> int:
-    """The compiled column count that serves `k` columns."""
-    for width in COLUMN_WIDTHS:
-        if k <= width:
-            return width
-    raise ParameterError(f"sensitivities of {k} parameters at once; at most {COLUMN_WIDTHS[-1]}")
+# The compiled sweep widths: k columns run as whole chunks of 16 and one chunk of the smallest
+# width that holds the rest, so a request pays for at most a few padded columns.
+TANGENT_WIDTHS = (1, 2, 3, 4, 6, 8, 12, 16)
 
 
-def sensitivity_function(model: Model, width: int, compile: bool = True) -> ca.Function:
-    """The run with `width` sensitivity columns, compiled and cached (CasADi's VM without `compile`)."""
-    name = f"trapezoid_sensitivities{width}_robust"
-    if not compile:
-        return sensitivity_run_function(model, width)
-    material = [*trapezoid._run_key_material(model), source_of(sys.modules[__name__]), f"width={width}"]
-    return compile_cached(name, material, lambda: sensitivity_run_function(model, width)).function
+def chunks(k: int) -> list[tuple[int, int]]:
+    """(first column, width) of the sweeps that give `k` columns (the last padded with zeros)."""
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+        raise ParameterError(f"sensitivities of {k!r} columns; give at least one")
+    widest = TANGENT_WIDTHS[-1]
+    out = [(start, widest) for start in range(0, k - k % widest, widest)]
+    if k % widest:
+        out.append((k - k % widest, next(w for w in TANGENT_WIDTHS if w >= k % widest)))
+    return out
 
 
-def _sensitivity_steps(model: Model, k: int) -> tuple[ca.Function, ca.Function]:
-    """(first, step) as SX functions of the solution and the incoming sensitivities.
+def sweep_cost(k: int) -> float:
+    """The cost of `k` tangent columns in runs (a run = 1), as measured (bench/gradients.py): each
+    chunk about 0.45 plus 0.25 per column of its width; an adjoint sweep costs about 0.7."""
+    return sum(0.45 + 0.25 * width for _, width in chunks(k))
+
+
+ADJOINT_COST = 0.7  # one adjoint sweep, in runs (bench/gradients.py)
+
+
+def tangent_steps(model: Model, k: int) -> tuple[ca.Function, ca.Function]:
+    """(first, step) as SX functions of a stored solution and the incoming sensitivities.
 
     first(x0, z0, u0, e, Sx0, dE) -> (Sz0, Sf0, dY0)
     step(v1, u1, e, Sx0, Sf0, dE) -> (Sv1, Sf1, dY1)
@@ -73,22 +80,22 @@ def _sensitivity_steps(model: Model, k: int) -> tuple[ca.Function, ca.Function]:
     sv1 = -ca.solve(trap_v, incoming)
     fy = ca.vertcat(r.f1, r.y1)
     dfy = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sv1, de))
-    step = ca.Function("sensitivity_step", [v, r.u1, r.e, sx0, sf0, de], ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]]))
+    step = ca.Function("tangent_step", [v, r.u1, r.e, sx0, sf0, de], ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]]))
 
     g_z = ca.jacobian(r.g, r.z1)
     sz0 = -ca.solve(g_z, ca.jtimes(r.g, ca.vertcat(r.x1, r.e), ca.vertcat(sx0, de)))
     dfy0 = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sx0, sz0, de))
     outputs = ca.cse([sz0, dfy0[:nx, :], dfy0[nx:, :]])
-    first = ca.Function("sensitivity_first", [r.x1, r.z1, r.u1, r.e, sx0, de], outputs)
+    first = ca.Function("tangent_first", [r.x1, r.z1, r.u1, r.e, sx0, de], outputs)
     return first, step
 
 
 BLOCK_INTERVALS = 80
 
 
-def _blocked_mapaccum(step: ca.Function, n: int, n_repeated: int) -> ca.Function:
-    """step(state, w, c1, ..) chained over n intervals: (state0, W, c1, ..) -> (outputs...), the
-    outputs after the state, one column per interval (the states themselves are not kept).
+def blocked_mapaccum(step: ca.Function, n: int, n_repeated: int) -> ca.Function:
+    """step(state, w, c1, ..) chained over n intervals: (state0, W, c1, ..) -> (final state, outputs...),
+    the outputs after the state one column per interval (the intermediate states are not kept).
 
     The last `n_repeated` inputs are the same for every interval. They are repeated inside blocks of
     `BLOCK_INTERVALS` intervals rather than for the whole run: a whole-run copy of the ~500 seed
@@ -97,114 +104,70 @@ def _blocked_mapaccum(step: ca.Function, n: int, n_repeated: int) -> ca.Function
     block = min(BLOCK_INTERVALS, n)
     inner = step.mapaccum("block_intervals", block, [0], [0])
     state, w = ca.MX.sym("state", step.size1_in(0)), ca.MX.sym("W", step.size1_in(1), block)
-    constants = [ca.MX.sym(f"c{i}", step.size1_in(2 + i)) for i in range(n_repeated)]
-    outs = inner(state, w, *(ca.repmat(c, 1, block) for c in constants))
+    constants = [ca.MX.sym(f"c{i}", step.sparsity_in(2 + i)) for i in range(n_repeated)]
+    outs = inner.call([state, w, *(ca.repmat(c, 1, block) for c in constants)])
     last = ca.Function("block", [state, w, *constants], [outs[0][:, -1], *outs[1:]])
     n_blocks, rest = divmod(n, block)
     outer = last.mapaccum("blocks", n_blocks, [0], [0])
     state0, w_all = ca.MX.sym("state0", step.size1_in(0)), ca.MX.sym("W", step.size1_in(1), n)
-    consts = [ca.MX.sym(f"k{i}", step.size1_in(2 + i)) for i in range(n_repeated)]
+    consts = [ca.MX.sym(f"k{i}", step.sparsity_in(2 + i)) for i in range(n_repeated)]
     reps = [ca.repmat(c, 1, n_blocks) for c in consts]
-    ends, *outs = outer(state0, w_all[:, : n_blocks * block], *reps)
-    pieces = [[o] for o in outs]
+    ends, *outs = outer.call([state0, w_all[:, : n_blocks * block], *reps])
+    final, pieces = ends[:, -1], [[o] for o in outs]
     if rest:
         tail = step.mapaccum("tail_intervals", rest, [0], [0])
-        tail_outs = tail(ends[:, -1], w_all[:, n_blocks * block :], *(ca.repmat(c, 1, rest) for c in consts))
-        for piece, extra in zip(pieces, tail_outs[1:], strict=True):
+        tail_ends, *tail_outs = tail.call(
+            [final, w_all[:, n_blocks * block :], *(ca.repmat(c, 1, rest) for c in consts)]
+        )
+        final = tail_ends[:, -1]
+        for piece, extra in zip(pieces, tail_outs, strict=True):
             piece.append(extra)
-    return ca.Function("chained", [state0, w_all, *consts], [ca.horzcat(*piece) for piece in pieces])
+    return ca.Function("chained", [state0, w_all, *consts], [final, *(ca.horzcat(*piece) for piece in pieces)])
 
 
-class _SensitivityRun:
-    """What the constant and the varying sensitivity runs share: the interval with [vec(Sv); vec(Sf)]
-    appended to the run's state (and dE an input), the first sample, and the outputs."""
+def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: bool = False) -> ca.Function:
+    """The tangent sweep of `k` columns over a run of `n_samples` samples, as one CasADi function.
 
-    def __init__(self, model: Model, k: int, newton_name: str):
-        self.model, self.k = model, k
-        self.fns = fns = step_functions(model, newton_name)
-        self.first_sens, step_sens = _sensitivity_steps(model, k)
-        nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
-        self.nx, self.nv, self.nu = nx, nx + nz, nu
-        self.ne = ne = fns.parametric.size1_out(0)
-        n_state = fns.interval.size1_in(0)
-        state = ca.MX.sym("state", n_state + (self.nv + nx) * k)
-        uk, em, dem = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
-        sv = ca.reshape(state[n_state : n_state + self.nv * k], self.nv, k)
-        sf = ca.reshape(state[n_state + self.nv * k :], nx, k)
-        next_state, v_next, y_next, diag = fns.interval(state[:n_state], uk, em)
-        sv1, sf1, dy1 = step_sens(v_next, uk[:nu], em, sv[:nx, :], sf, ca.reshape(dem, ne, k))
-        self.interval = ca.Function(
-            "sensitivity_interval",
-            [state, uk, em, dem],
-            [ca.vertcat(next_state, ca.vec(sv1), ca.vec(sf1)), v_next, y_next, diag, ca.vec(dy1)],
-        )
+    constant:  (V, U, p, S, Sx0)  -> (dY, dV)      S: parameters x k seeds, p: the parameters
+    varying:   (V, U, E, dE, Sx0) -> (dY, dV)      E: the parametric terms per sample (ne x n),
+                                                   dE: their derivative along the k directions per
+                                                   sample (ne k x n, each column ne x k column-major)
 
-    def first(self, xz0, u_first, ev, sx0, de0):
-        """The first sample (the network solved at x(0)) and the loop's start state."""
-        nx, fns = self.nx, self.fns
-        z = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
-        f, y, r = fns.sample(xz0[:nx], z, u_first, ev)
-        sz, sf, dy = self.first_sens(xz0[:nx], z, u_first, ev, sx0, de0)
-        start = ca.vertcat(
-            xz0[:nx], z, f, u_first, ca.DM.zeros(self.nv * self.nu), ca.vec(ca.vertcat(sx0, sz)), ca.vec(sf)
-        )
-        return z, y, r, dy, start
-
-    def outputs(self, xz0, first, samples, y, r, dy) -> list:
-        z0, y0, r0, dy0, _ = first
-        return [
-            ca.horzcat(ca.vertcat(xz0[: self.nx], z0), samples),
-            ca.horzcat(y0, y),
-            ca.horzcat(ca.vertcat(r0, 0), r),
-            ca.densify(ca.horzcat(ca.vec(dy0), dy)),  # (signals without a dependence are structural zeros)
-        ]
-
-
-def sensitivity_run_function(model: Model, k: int, newton_name: str = "robust", n_samples: int = N_SAMPLES):
-    """run(xz0, U, P, S) -> (samples, y, diagnostics, dy): the trapezoid run and dy/dS.
-
-    As `trapezoid_run_function`, plus S (parameters x k seed matrix) and dy, whose column j holds
-    d vec(y_j)/dS (the signals of sample j, then their derivatives: signal-major, n_signals x k,
-    column-major over k).
+    V (nv x n) are the run's samples [x; z], U (2 nu x n) its inputs (`InputTrajectory.at_samples`,
+    of which the values just after each sample are used), Sx0 (nx x k) d x(0) / d theta. Column j of
+    dY holds d y_j / d theta as vec(ny x k) (signal-major), of dV d v_j / d theta as vec(nv x k).
     """
-    run = _SensitivityRun(model, k, newton_name)
-    chained = _blocked_mapaccum(run.interval, n_samples - 1, n_repeated=2)  # dE the same every interval
-    xz0, u_all = ca.MX.sym("xz0", run.nv), ca.MX.sym("U", 2 * run.nu, n_samples)
-    p, seeds = ca.MX.sym("p", model.p.numel()), ca.MX.sym("S", model.p.numel(), k)
-    ev = run.fns.parametric(p)
-    de = ca.mtimes(ca.jacobian(ev, p), seeds)
-    sx0 = ca.mtimes(ca.jacobian(model.initial_state(p), p), seeds)
-    first = run.first(xz0, u_all[: run.nu, 0], ev, sx0, de)
-    samples, y, r, dy = chained(first[-1], u_all[:, 1:], ev, ca.vec(de))
-    return ca.Function(
-        f"trapezoid_sensitivities{k}_{newton_name}",
-        [xz0, u_all, p, seeds],
-        run.outputs(xz0, first, samples, y, r, dy),
-        ["xz0", "U", "p", "S"],
-        ["samples", "y", "diagnostics", "dy"],
-    )
-
-
-def varying_sensitivity_run_function(model: Model, k: int, newton_name: str = "robust", n_samples: int = N_SAMPLES):
-    """run(xz0, U, E, dE, Sx0) -> (samples, y, diagnostics, dy): the varying run (parameters per
-    sample, `trapezoid_run_function(varying=True)`) and its signals' derivatives, for per-sample
-    directions: column k of dE holds d(parametric terms of sample k)/d theta (ne x k, flattened
-    column-major), Sx0 = d x(0)/d theta. A fault's magnitude or onset moves the parameters of the
-    samples where it acts; this carries that through every later step."""
-    run = _SensitivityRun(model, k, newton_name)
-    chained = run.interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
-    xz0, u_all = ca.MX.sym("xz0", run.nv), ca.MX.sym("U", 2 * run.nu, n_samples)
-    e_all, de_all = ca.MX.sym("E", run.ne, n_samples), ca.MX.sym("dE", run.ne * k, n_samples)
-    sx0 = ca.MX.sym("Sx0", run.nx, k)
-    first = run.first(xz0, u_all[: run.nu, 0], e_all[:, 0], sx0, ca.reshape(de_all[:, 0], run.ne, k))
-    _, samples, y, r, dy = chained(first[-1], u_all[:, 1:], e_all[:, 1:], de_all[:, 1:])
-    return ca.Function(
-        f"trapezoid_varying_sensitivities{k}_{newton_name}",
-        [xz0, u_all, e_all, de_all, sx0],
-        run.outputs(xz0, first, samples, y, r, dy),
-        ["xz0", "U", "E", "dE", "Sx0"],
-        ["samples", "y", "diagnostics", "dy"],
-    )
+    first, step = tangent_steps(model, k)
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    nv, ne = nx + nz, trapezoid_residual(model).e.numel()
+    state, column = ca.MX.sym("state", 2 * nx * k), ca.MX.sym("column", nv + nu)
+    e, de = ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
+    sx, sf = ca.reshape(state[: nx * k], nx, k), ca.reshape(state[nx * k :], nx, k)
+    sv1, sf1, dy1 = step(column[:nv], column[nv:], e, sx, sf, ca.reshape(de, ne, k))
+    carried = ca.vertcat(ca.vec(sv1[:nx, :]), ca.vec(sf1))
+    interval = ca.Function("tangent_interval", [state, column, e, de], [carried, ca.vec(dy1), ca.vec(sv1)])
+    V, U = ca.MX.sym("V", nv, n_samples), ca.MX.sym("U", 2 * nu, n_samples)
+    sx0 = ca.MX.sym("Sx0", nx, k)
+    columns = ca.vertcat(V[:, 1:], U[:nu, 1:])
+    if varying:
+        E, dE = ca.MX.sym("E", ne, n_samples), ca.MX.sym("dE", ne * k, n_samples)
+        inputs, names = [V, U, E, dE, sx0], ["V", "U", "E", "dE", "Sx0"]
+        e0, de0 = E[:, 0], ca.reshape(dE[:, 0], ne, k)
+        chained = interval.mapaccum("tangent_intervals", n_samples - 1, [0], [0], {"base": BLOCK_INTERVALS})
+        rest = (E[:, 1:], dE[:, 1:])
+    else:
+        p, seeds = ca.MX.sym("p", model.p.numel()), ca.MX.sym("S", model.p.numel(), k)
+        inputs, names = [V, U, p, seeds, sx0], ["V", "U", "p", "S", "Sx0"]
+        e0 = trapezoid_residual(model).parametric(p)
+        de0 = ca.mtimes(ca.jacobian(e0, p), seeds)
+        chained = blocked_mapaccum(interval, n_samples - 1, n_repeated=2)  # e and dE the same every interval
+        rest = (e0, ca.vec(de0))
+    sz0, sf0, dy0 = first(V[:nx, 0], V[nx:, 0], U[:nu, 0], e0, sx0, de0)
+    start = ca.vertcat(ca.vec(sx0), ca.vec(sf0))
+    _, dy, dv = chained(start, columns, *rest)
+    outputs = [ca.densify(ca.horzcat(ca.vec(dy0), dy)), ca.horzcat(ca.vec(ca.vertcat(sx0, sz0)), dv)]
+    name = f"fuelsim_tangent{'_varying' if varying else ''}{k}_{n_samples}"
+    return ca.Function(name, inputs, outputs, names, ["dY", "dV"])
 
 
 def parametric_directions_map(model: Model, k: int, n_samples: int = N_SAMPLES) -> ca.Function:
@@ -218,19 +181,96 @@ def parametric_directions_map(model: Model, k: int, n_samples: int = N_SAMPLES) 
     return one.map(f"parametric_directions{k}_map", "serial", n_samples, [], [])
 
 
-def varying_sensitivity_functions(model: Model, width: int, compile: bool = True) -> dict[str, ca.Function]:
-    """The varying run with `width` columns and its directions map, compiled and cached."""
-    builders = {
-        "run": (
-            f"trapezoid_varying_sensitivities{width}_robust",
-            lambda: varying_sensitivity_run_function(model, width),
-        ),
-        "directions": (f"parametric_directions{width}_map", lambda: parametric_directions_map(model, width)),
+def tangent_kernels(
+    model: Model, width: int, n_samples: int = N_SAMPLES, varying: bool = False, compile: bool = True
+) -> dict[str, ca.Function]:
+    """The sweep of `width` columns ("tangent") and, for a varying run, the map of its parametric
+    terms ("parametric") and their directions ("directions"): compiled into one cached library
+    (CasADi's VM without `compile`)."""
+    builders: dict[str, Callable[[], ca.Function]] = {
+        "tangent": lambda: tangent_function(model, width, n_samples, varying)
     }
+    if varying:
+        builders["directions"] = lambda: parametric_directions_map(model, width, n_samples)
+        builders["parametric"] = lambda: parametric_map(model, n_samples)
     if not compile:
-        return {key: build() for key, (_, build) in builders.items()}
-    material = [*trapezoid._run_key_material(model), source_of(sys.modules[__name__]), f"width={width}"]
-    return {key: compile_cached(name, [*material, name], build).function for key, (name, build) in builders.items()}
+        return {key: build() for key, build in builders.items()}
+    tangent = f"fuelsim_tangent{'_varying' if varying else ''}{width}_{n_samples}"
+    names = {"tangent": tangent, "directions": f"parametric_directions{width}_map", "parametric": "parametric_map"}
+    material = [*run_key_material(model, sys.modules[__name__]), f"width={width}", f"n={n_samples}", f"{varying=}"]
+    functions = compile_cached_functions(
+        tangent, material, [names[k] for k in builders], lambda: [build() for build in builders.values()]
+    )
+    return {key: functions[names[key]] for key in builders}
+
+
+class Tangents:
+    """The tangent sweeps of one model and run length, built (or loaded) per width at first use."""
+
+    def __init__(self, model: Model, n_samples: int = N_SAMPLES, compile: bool = True):
+        self.model, self.n_samples, self.compile = model, n_samples, compile
+        self._kernels: dict[tuple[int, bool], dict[str, ca.Function]] = {}
+        self._x0_jacobian: ca.Function | None = None
+
+    def kernels(self, width: int, varying: bool = False) -> dict[str, ca.Function]:
+        key = (width, varying)
+        if key not in self._kernels:
+            self._kernels[key] = tangent_kernels(self.model, width, self.n_samples, varying, self.compile)
+        return self._kernels[key]
+
+    def prepare(self, k: int, varying: bool = False) -> None:
+        """Build (or load) every width that `k` columns run in."""
+        for _, width in chunks(k):
+            self.kernels(width, varying)
+
+    def initial_state_jacobian(self, p: np.ndarray) -> np.ndarray:
+        """d x(0) / d p (nx x n_p) at `p`."""
+        if self._x0_jacobian is None:
+            pp = ca.SX.sym("p", self.model.p.numel())
+            self._x0_jacobian = ca.Function("x0_p", [pp], [ca.jacobian(self.model.initial_state(pp), pp)])
+        return np.asarray(self._x0_jacobian(p)).reshape(self.model.x.numel(), -1)
+
+    def constant(self, samples: np.ndarray, u: np.ndarray, p: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+        """d signals / d theta (n_samples, n_signals, k) of a run with parameters `p` (its samples and
+        inputs rows `at_samples`), p = p0 + seeds theta."""
+        sx0 = self.initial_state_jacobian(p) @ seeds
+        return self._swept(
+            seeds.shape[1], lambda w, cols: (samples, u, p, _pad(seeds[:, cols], w).T, _pad(sx0[:, cols], w).T)
+        )
+
+    def varying(
+        self, samples: np.ndarray, u: np.ndarray, schedule: np.ndarray, terms: np.ndarray, directions: np.ndarray
+    ) -> np.ndarray:
+        """d signals / d theta (n_samples, n_signals, k) of a varying run (parameters per sample,
+        `schedule` n x n_p, and their parametric terms `terms`, `fuelsim.solver.step.parametric_map`)
+        along per-sample parameter directions (n x n_p x k)."""
+        sx0 = self.initial_state_jacobian(schedule[0]) @ directions[0]
+        n, n_p = schedule.shape
+
+        def arguments(width, cols):
+            padded = np.zeros((n, n_p, width))
+            padded[:, :, : len(cols)] = directions[:, :, cols]
+            rows = padded.transpose(0, 2, 1).reshape(n, n_p * width)  # each sample's matrix, column-major
+            (d_terms,) = evaluate(self.kernels(width, varying=True)["directions"], schedule, rows)
+            return samples, u, terms, d_terms, _pad(sx0[:, cols], width).T
+
+        return self._swept(directions.shape[2], arguments, varying=True)
+
+    def _swept(self, k: int, arguments, varying: bool = False) -> np.ndarray:
+        parts = []
+        for start, width in chunks(k):
+            cols = list(range(start, min(start + width, k)))
+            dy, _ = evaluate(self.kernels(width, varying)["tangent"], *arguments(width, cols))
+            n_signals = dy.shape[1] // width
+            parts.append(dy.reshape(dy.shape[0], width, n_signals).transpose(0, 2, 1)[:, :, : len(cols)])
+        return np.ascontiguousarray(np.concatenate(parts, axis=2))
+
+
+def _pad(matrix: np.ndarray, width: int) -> np.ndarray:
+    """`matrix` (rows x k) with zero columns up to `width`."""
+    out = np.zeros((matrix.shape[0], width))
+    out[:, : matrix.shape[1]] = matrix
+    return out
 
 
 def column_errors(jacobian: np.ndarray, reference: np.ndarray, signals: np.ndarray) -> np.ndarray:

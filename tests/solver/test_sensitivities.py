@@ -97,6 +97,18 @@ def test_sensitivities_match_idas_sensitivities(case):
     assert (errors < 1e-6).all(), dict(zip(EIGHT, errors, strict=True))
 
 
+def test_more_columns_than_the_widest_sweep_run_in_chunks(case):
+    solver, plan, p, seeds, result = case
+    every = np.zeros((p.size, 19))  # 16 + 3: two sweeps
+    for c in range(19):
+        every[c, c] = p[c]
+    wide = solver.sensitivities(p, run_inputs(plan), every)
+    assert wide.jacobian.shape == (6001, 13, 19)
+    eta = solver.model.parameter_names.index("pump_eta_vol")
+    assert eta < 19
+    np.testing.assert_array_equal(wide.jacobian[:, :, eta], result.jacobian[:, :, EIGHT.index("pump_eta_vol")])
+
+
 def test_any_column_count_and_subset_gives_the_same_columns(case):
     solver, plan, p, seeds, result = case
     inputs = run_inputs(plan)
@@ -120,7 +132,6 @@ def test_compiled_and_interpreted_sensitivities_agree(case):
         (np.zeros((5, 2)), r"seeds must be a finite \(47 x k\) matrix with k >= 1, got shape \(5, 2\)"),
         (np.zeros((47, 0)), r"got shape \(47, 0\)"),
         (np.full((47, 1), np.nan), "finite"),
-        (np.zeros((47, 17)), "sensitivities of 17 parameters at once; at most 16"),
     ],
 )
 def test_bad_seeds_are_refused(case, seeds, message):

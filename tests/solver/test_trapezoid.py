@@ -13,13 +13,8 @@ from fuelsim.model.inputs import InputTrajectory
 from fuelsim.solver.backends import get_solver
 from fuelsim.solver.base import initial_guess
 from fuelsim.solver.idas import IdasOptions
-from fuelsim.solver.trapezoid import (
-    RESIDUAL_LIMIT,
-    TrapezoidOptions,
-    TrapezoidSolver,
-    evaluate,
-    trapezoid_run_function,
-)
+from fuelsim.solver.step import RESIDUAL_LIMIT, evaluate, trapezoid_run_function
+from fuelsim.solver.trapezoid import TrapezoidOptions, TrapezoidSolver
 
 
 @pytest.mark.parametrize("fault", [f.name for f in FAULTS])

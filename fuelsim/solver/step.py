@@ -1,0 +1,257 @@
+"""The trapezoid's step on the 5 ms output grid and the whole run built from it (docs/model.md section 6.4).
+
+At each interval start Newton gives the pressures consistent with the post-jump input (the sample),
+then one implicit trapezoidal step on (x, z) advances the tank volume to the interval end. The
+network is quasi-static and the only state, the tank volume, moves with a time constant of days
+(|lambda| dt ~ 1e-8), so a 5 ms step is far inside its accuracy and stability range. This module
+builds the CasADi functions (the step, the run over a grid, the parameter-only terms, the stiffness
+check); the back-end that runs and checks them is `fuelsim.solver.trapezoid`, its sensitivities
+`fuelsim.solver.sensitivities` and `fuelsim.solver.adjoint`.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fuelsim.errors import SolverError
+from fuelsim.model.declaration import Model
+from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
+from fuelsim.solver import base, newton
+from fuelsim.solver.base import CONSISTENCY_MAX_ITER, NEWTON_ABSTOL, NEWTON_SOLVES
+from fuelsim.solver.compiler import source_of
+from fuelsim.solver.newton import newton_chain
+
+# Accept a sample only if its Newton solve met its tolerance (with margin).
+RESIDUAL_LIMIT = 1e3 * NEWTON_ABSTOL
+NEWTON_LEVELS = 6  # Newton steps tried before the general solve takes over (one suffices in almost every interval)
+
+
+def _hoisted(model: Model, expressions: list[ca.SX]) -> tuple[list[ca.SX], ca.SX, ca.Function]:
+    """`expressions` with every subexpression that depends on p alone replaced by a symbol of e, and
+    pre(p) -> e that computes them once per run instead of at every Newton iteration."""
+    rewritten, symbols, parametric = ca.extract_parametric(ca.cse(expressions), model.p, {"extract_trivial": True})
+    e = ca.vertcat(*symbols)
+    return rewritten, e, ca.Function("parametric", [model.p], [ca.vertcat(*parametric)], ["p"], ["e"])
+
+
+@dataclass(frozen=True)
+class StepFunctions:
+    """The pieces every use of the trapezoid shares: one run walks the grid with them, and the FMU
+    (fuelsim.fmu) drives the same step from its own loop (docs/model.md sections 6.4 and 12).
+
+    parametric(p) -> e                    the parameter-only subexpressions, once per run
+    first(z_guess, [x; u; e]) -> z        the sample at t = 0 (the network at x(0))
+    sample(x, z, u, e) -> (f, y, max|g|)  the derivative, signals and residual at a solution
+    interval(state, [u; jump], e[, dt]) -> (state', v, y, [max|g|; Newton steps])
+                                          one step, 5 ms (or dt with `variable_step`);
+                                          state = [v; f; u; P], v = [x; z]
+    """
+
+    parametric: ca.Function
+    first: ca.Function
+    sample: ca.Function
+    interval: ca.Function
+
+
+@dataclass(frozen=True)
+class Residual:
+    """The trapezoid's equations for one 5 ms step, in symbols (SX), parameters hoisted into e.
+
+    trap(v; q, c, e) = [x1 - x0 - dt/2 (f0 + f1 + c); g(x1, z1, u1)] with v = [x1; z1] the unknowns
+    and q = [x0; f0; u1] (and dt, when it is a symbol) what changes between intervals; f1, y1 and
+    gnorm are the derivative, the signals and max|g| at v; jump is the input's jump at the step's end
+    (see `step_functions`). dt is the 5 ms grid step, or a symbol (`variable_step`) for a driver
+    whose steps are of any length: the same expressions with the constant left unfolded.
+    """
+
+    x0: ca.SX
+    f0: ca.SX
+    c: ca.SX
+    x1: ca.SX
+    z1: ca.SX
+    u1: ca.SX
+    jump: ca.SX
+    e: ca.SX
+    dt: ca.SX | float
+    parametric: ca.Function
+    trap: ca.SX
+    g: ca.SX
+    f1: ca.SX
+    y1: ca.SX
+    gnorm: ca.SX
+
+    @property
+    def v(self) -> ca.SX:
+        return ca.vertcat(self.x1, self.z1)
+
+    @property
+    def q(self) -> ca.SX:
+        step = [self.dt] if isinstance(self.dt, ca.SX) else []
+        return ca.vertcat(self.x0, self.f0, self.u1, *step)
+
+
+def trapezoid_residual(model: Model, variable_step: bool = False) -> Residual:
+    """The step's equations for `model` (docs/model.md section 6.4); dt a symbol with `variable_step`."""
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    dt = ca.SX.sym("dt") if variable_step else SAMPLE_TIME_S
+    x0, f0, c = ca.SX.sym("x0", nx), ca.SX.sym("f0", nx), ca.SX.sym("c", nx)
+    x1, z1, u1, jump = ca.SX.sym("x1", nx), ca.SX.sym("z1", nz), ca.SX.sym("u1", nu), ca.SX.sym("jump", nu)
+    f1, g1 = model.dae(x1, z1, u1, model.p)
+    # c: f just before the jump minus f just after it, to first order (set by `step`, frozen in the residual).
+    trap = ca.vertcat(x1 - x0 - dt / 2 * (f0 + f1 + c), g1)
+    y1 = model.signals(x1, z1, u1, model.p)
+    (trap, g, f1e, y1e, gnorm), e, parametric = _hoisted(model, [trap, g1, f1, y1, ca.norm_inf(g1)])
+    return Residual(x0, f0, c, x1, z1, u1, jump, e, dt, parametric, trap, g, f1e, y1e, gnorm)
+
+
+def step_functions(model: Model, newton_name: str = "robust", variable_step: bool = False) -> StepFunctions:
+    """Build the trapezoid's step for `model`, with `newton_name` ("robust" or "plain") as the fallback.
+
+    With `variable_step` the interval takes the step length dt as a fourth input (the FMU's sub-steps);
+    otherwise it is the 5 ms grid step, folded into the expressions (the back-end's runs)."""
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    r = trapezoid_residual(model, variable_step)
+    x1, z1, u1, jump, c, e, dt = r.x1, r.z1, r.u1, r.jump, r.c, r.e, r.dt
+    trap, g, f1e, y1e, gnorm, parametric = r.trap, r.g, r.f1, r.y1, r.gnorm, r.parametric
+    v, q = r.v, r.q  # the unknowns, and what changes between intervals
+    jac_v, jac_u = ca.jacobian(trap, v), ca.jacobian(trap, u1)
+    predictor = ca.solve(jac_v, jac_u)  # P: v moves by -P du when the input does
+    # The x-row of the Jacobians holds f's derivatives: d(x-row)/dv = [1 0 ...] - dt/2 f_v, d/du1 = -dt/2 f_u.
+    f_v, f_u = -2 / dt * (jac_v[:nx, :] - ca.DM.eye(nx + nz)[:nx, :]), -2 / dt * jac_u[:nx, :]
+    jump_term = ca.mtimes(f_u - ca.mtimes(f_v, predictor), jump)  # total df/du along the network
+    trap_c = ca.substitute(trap, c, jump_term)
+    step = ca.Function("trapezoid_step", [v, q, jump, e], ca.cse([v - ca.solve(jac_v, trap_c), predictor, jump_term]))
+    # At an iterate: converged?, and the derivative, signals and residual max|g| of the sample.
+    check = ca.Function("trapezoid_check", [v, q, c, e], ca.cse([ca.norm_inf(trap) <= NEWTON_ABSTOL, f1e, y1e, gnorm]))
+    equations = ca.Function("trapezoid", [v, ca.vertcat(q, c, e)], [trap])
+    fallback = NEWTON_SOLVES[newton_name](equations, NEWTON_ABSTOL, CONSISTENCY_MAX_ITER)
+    solve = newton_chain(step, check, fallback, NEWTON_LEVELS)
+    first = NEWTON_SOLVES[newton_name](
+        ca.Function("consistent", [z1, ca.vertcat(x1, u1, e)], [g]), NEWTON_ABSTOL, CONSISTENCY_MAX_ITER
+    )
+
+    # One interval: predict v from the last sample's P and the input change, solve, return the sample
+    # and the new state [v; f; u; P] (x moves by dt f, which the first Newton step takes exactly).
+    nv = nx + nz
+    state = ca.MX.sym("state", nv + nx + nu + nv * nu)
+    uk, em = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", e.numel())
+    dt_in = [ca.MX.sym("dt")] if variable_step else []
+    v_k, f_k = state[:nv], state[nv : nv + nx]
+    u_k, p_k = state[nv + nx : nv + nx + nu], ca.reshape(state[nv + nx + nu :], nv, nu)
+    v_guess = v_k - ca.mtimes(p_k, uk[:nu] - u_k)
+    v_next, p_next, f_next, y_next, r_next, steps = solve(
+        v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu], *dt_in), uk[nu:], ca.DM.zeros(nx), em
+    )
+    interval = ca.Function(
+        "interval",
+        [state, uk, em, *dt_in],
+        [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next)), v_next, y_next, ca.vertcat(r_next, steps)],
+    )
+    sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
+    return StepFunctions(parametric, first, sample, interval)
+
+
+def trapezoid_run_function(
+    model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES, varying: bool = False
+) -> ca.Function:
+    """run(xz0, U, P) -> (samples, y, diagnostics) over `n_samples` grid points, as one CasADi function.
+
+    With `varying`, the third input is E (n_e x n_samples): the parameter-only terms of the
+    parameters just after each sample (`parametric_map`), so that parameters can change from one
+    interval to the next (a fault with an onset) with the same step as the constant run.
+
+    xz0 = [x(0); z guess]; U = per grid point the inputs just after it and their jump there (one
+    column per sample, `InputTrajectory.at_samples`); P = p. Sample 0 is the network solved for z at
+    x(0); each later sample k+1 is one Newton solve, in v = (x_k+1, z_k+1), of the network with the
+    input just after t_k+1 together with the trapezoidal rule for x, whose end derivative is taken
+    just before the input's jump (docs/model.md section 6.4). diagnostics has two rows per sample:
+    max|g| of the sample, and the Newton steps it took (`NEWTON_LEVELS` + 1: the fallback solve).
+    """
+    fns = step_functions(model, newton_name)
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    chained = fns.interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
+    xz0, u_all = ca.MX.sym("xz0", nx + nz), ca.MX.sym("U", 2 * nu, n_samples)
+    if varying:
+        p = ca.MX.sym("E", fns.parametric.size1_out(0), n_samples)
+        ev, e_rest = p[:, 0], p[:, 1:]
+    else:
+        p = ca.MX.sym("p", model.p.numel())
+        ev = fns.parametric(p)
+        e_rest = ca.repmat(ev, 1, n_samples - 1)
+    u_first = u_all[:nu, 0]
+    z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
+    f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
+    start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros((nx + nz) * nu))
+    _, samples, y, r = chained(start, u_all[:, 1:], e_rest)
+    return ca.Function(
+        f"trapezoid_run_{'varying_' if varying else ''}{newton_name}",
+        [xz0, u_all, p],
+        [
+            ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
+            ca.horzcat(y_first, y),
+            ca.horzcat(ca.vertcat(r_first, 0), r),
+        ],
+        ["xz0", "U", "E" if varying else "p"],
+        ["samples", "y", "diagnostics"],
+    )
+
+
+def parametric_map(model: Model, n_samples: int = N_SAMPLES) -> ca.Function:
+    """P (n_p x n_samples) -> E: the parameter-only terms of each sample's parameters (a varying run's input)."""
+    parametric = trapezoid_residual(model).parametric
+    return parametric.map("parametric_map", "serial", n_samples, [], [])
+
+
+RUN_NAME = "trapezoid_run_robust"
+VARYING_RUN_NAME = "trapezoid_run_varying_robust"
+
+
+def run_key_material(model: Model, *modules) -> list[str]:
+    """What determines a compiled function built from the step: the model's functions, the code that
+    builds the step (this module, newton, base) and `modules`, which build the rest."""
+    return [model.dae.serialize(), model.signals.serialize(), source_of(sys.modules[__name__], newton, base, *modules)]
+
+
+def stiffness_function(model: Model, n_points: int, varying: bool = False) -> ca.Function:
+    """|lambda| dt of the reduced ODE x' = f(x, z(x)) at n_points samples: (X, Z, U, p) -> 1 x n_points
+    (with `varying`, P has a column per point too).
+
+    lambda = f_x - f_z g_z^-1 g_x; for several states the row-sum norm, which bounds every eigenvalue.
+    """
+    xs, zs, us, p = model.x, model.z, model.u, model.p
+    ode, alg = model.ode, model.alg
+    lam = ca.jacobian(ode, xs) - ca.mtimes(ca.jacobian(ode, zs), ca.solve(ca.jacobian(alg, zs), ca.jacobian(alg, xs)))
+    one = ca.Function("stiffness", [xs, zs, us, p], [ca.mmax(ca.sum2(ca.fabs(lam))) * SAMPLE_TIME_S])
+    if varying:
+        return one.map("stiffness_varying_map", "serial", n_points, [], [])
+    return one.map("stiffness_map", "serial", n_points, [3], [])
+
+
+def evaluate(function: ca.Function, *args: np.ndarray) -> list[np.ndarray]:
+    """Call `function` on float64 arrays through CasADi's buffer interface (no DM conversions).
+
+    Each argument and result is dense; a (rows x columns) CasADi matrix is a C-ordered numpy array of
+    shape (columns, rows), i.e. one row per sample, and a row or column vector a flat array. A new
+    buffer per call keeps this thread-safe.
+    """
+    buffer, call = function.buffer()
+    inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in args]
+    for i, a in enumerate(inputs):
+        if a.size != function.nnz_in(i):
+            expected = function.nnz_in(i)
+            raise ValueError(f"{function.name()} input {function.name_in(i)}: {a.size} values, expected {expected}")
+        buffer.set_arg(i, memoryview(a))
+    outputs = []
+    for i in range(function.n_out()):
+        rows, columns = function.size_out(i)
+        out = np.empty((columns, rows) if min(rows, columns) > 1 else rows * columns)
+        buffer.set_res(i, memoryview(out))
+        outputs.append(out)
+    call()
+    if buffer.ret() != 0:
+        raise SolverError(f"{function.name()} failed (CasADi returned {buffer.ret()})")
+    return outputs
