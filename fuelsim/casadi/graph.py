@@ -1,0 +1,185 @@
+"""A run as an MX graph of the compiled run library, with its Jacobian as the compiled tangent sweeps
+(docs/model.md section 6.8): what `fuelsim.casadi`'s functions are built from."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fuelsim.faults.timeline import SignalTransform
+from fuelsim.model.circuit import REFERENCE
+from fuelsim.model.inputs import N_SAMPLES
+from fuelsim.solver.differentiable import DifferentiableRun
+from fuelsim.solver.sensitivities import ADJOINT_COST, sweep_cost
+
+
+@functools.lru_cache(maxsize=8)
+def compiled_run(n_samples: int, varying: bool) -> DifferentiableRun:
+    """The compiled run of `n_samples` samples (built, or loaded from the cache, once per process)."""
+    return DifferentiableRun(REFERENCE, n_samples, varying)
+
+
+def transformed(y: ca.MX, transforms: Sequence[SignalTransform], derivative: bool = False) -> ca.MX:
+    """`y` (n_samples x n_signals) after the sensor transforms, with the arithmetic of
+    `SignalTransform.apply`; `derivative`: its derivative along one direction (no offsets)."""
+    if not transforms:
+        return y
+    columns = [y[:, j] for j in range(y.size2())]
+    for t in transforms:
+        column = columns[t.column]
+        value = column if t.rows is None else column[[int(r) for r in t.rows]]
+        if t.factor is not None:
+            value = value * ca.DM(np.broadcast_to(t.factor, t.touched.size))
+        if t.offset is not None and not derivative:
+            value = value + ca.DM(np.broadcast_to(t.offset, t.touched.size))
+        columns[t.column] = ca.if_else(ca.DM(t.touched.astype(float)), value, column)
+    return ca.horzcat(*columns)
+
+
+@dataclass(frozen=True)
+class RunData:
+    """What a differentiable run is built from: the fitted names, the run's parameter vector (or
+    schedule), its inputs, its sensor transforms and the stretch of samples it covers."""
+
+    names: tuple[str, ...]
+    p: np.ndarray  # n_p: the run's parameters (the fitted ones' values are theta0)
+    u: np.ndarray  # (n, 4): the inputs at_samples
+    transforms: tuple[SignalTransform, ...] = ()
+    schedule: np.ndarray | None = None  # (n, n_p) for a varying run
+
+    @property
+    def index(self) -> list[int]:
+        return [REFERENCE.parameter_names.index(n) for n in self.names]
+
+    @property
+    def theta0(self) -> np.ndarray:
+        return self.p[self.index]
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.u)
+
+
+def embedded(theta: ca.MX, index: Sequence[int], base: np.ndarray) -> ca.MX:
+    """The parameter vector `base` with the entries `index` replaced by theta (exactly: no arithmetic)."""
+    entries = [theta[index.index(i)] if i in index else ca.MX(float(b)) for i, b in enumerate(base)]
+    return ca.vertcat(*entries)
+
+
+def blocks_of(n: int) -> list[tuple[int, int]]:
+    """(first sample, samples) of the compiled blocks of `N_SAMPLES` that a run of n samples is
+    chained from (each starting at the last sample of the one before), as the solver chains them."""
+    if n <= N_SAMPLES:
+        return [(0, n)]
+    out, start = [], 0
+    while True:
+        stop = min(start + N_SAMPLES, n)
+        out.append((start, stop - start))
+        if stop == n:
+            return out
+        start = stop - 1
+
+
+def block_inputs(u: np.ndarray, start: int, count: int) -> np.ndarray:
+    """Rows start .. start+count of `u`, padded with held inputs (no jumps) to N_SAMPLES rows."""
+    rows = u[start : start + count]
+    pad = np.repeat(rows[-1:], N_SAMPLES - count, axis=0)
+    pad[:, u.shape[1] // 2 :] = 0.0
+    return np.vstack([rows, pad])
+
+
+class Graph:
+    """The MX graph of a run from (x0, p) or (x0, P): blocks of the compiled run of `N_SAMPLES`
+    samples, chained as the solver chains them (or one block of the run's own length)."""
+
+    def __init__(self, data: RunData, own_length: bool = False, z_guess: np.ndarray | None = None):
+        self.data = data
+        self.z_guess = ca.DM.zeros(REFERENCE.z.numel()) if z_guess is None else ca.DM(z_guess)
+        n = data.n_samples
+        self.blocks = [(0, n)] if own_length else blocks_of(n)
+        self.compiled = n if own_length else N_SAMPLES
+        self.varying = data.schedule is not None
+        self.run = compiled_run(self.compiled, self.varying)
+
+    def _inputs(self, start: int, count: int) -> ca.DM:
+        u = self.data.u[start : start + count] if count == self.compiled else block_inputs(self.data.u, start, count)
+        return ca.DM(u.T)
+
+    def _padded(self, matrix: ca.MX, start: int, count: int) -> ca.MX:
+        """Columns start .. start+count of `matrix`, the last repeated up to the compiled length."""
+        block = matrix[:, start : start + count]
+        return block if count == self.compiled else ca.horzcat(block, ca.repmat(block[:, -1], 1, self.compiled - count))
+
+    def evaluate(self, x0: ca.MX, p: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """(y as n_samples x n_signals, v = [x; z] as nv x n_samples) of the run from state x0 at
+        p (n_p, or n_p x n for a varying run)."""
+        nx = REFERENCE.x.numel()
+        ys, vs, z_guess = [], [], self.z_guess
+        for b, (start, count) in enumerate(self.blocks):
+            pb = self._padded(p, start, count) if self.varying else p
+            y, v = self.run.external(pb, x0, z_guess, self._inputs(start, count))
+            keep = slice(0 if b == 0 else 1, count)
+            ys.append(y[:, keep])
+            vs.append(v[:, keep])
+            x0, z_guess = v[:nx, count - 1], v[nx:, count - 1]
+        return transformed(ca.horzcat(*ys).T, self.data.transforms), ca.horzcat(*vs)
+
+    def jacobian(self, p: ca.MX, v: ca.MX, dp: ca.MX, dx0: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """(d vec(y), d vec(v)) along k directions dp (n_p x k, the same at every sample), dx0 (nx x k)
+        from the run's nominal samples v: each block's tangent sweep, the state's direction carried on."""
+        nx, k = REFERENCE.x.numel(), dp.size2()
+        dys, dvs = [[] for _ in range(k)], [[] for _ in range(k)]
+        for b, (start, count) in enumerate(self.blocks):
+            pb = self._padded(p, start, count) if self.varying else p
+            vb, ub = self._padded(v, start, count), self._inputs(start, count)
+            block_y, block_v = self.run.jacobian_columns(pb, vb, ub, dp, dx0)
+            keep = slice(0 if b == 0 else 1, count)
+            for c in range(k):
+                dys[c].append(block_y[c][:, keep])
+                dvs[c].append(block_v[c][:, keep])
+            dx0 = ca.horzcat(*(dv[:nx, count - 1] for dv in block_v))
+        columns_y = [ca.vec(transformed(ca.horzcat(*d).T, self.data.transforms, derivative=True)) for d in dys]
+        return ca.horzcat(*columns_y), ca.horzcat(*(ca.vec(ca.horzcat(*d)) for d in dvs))
+
+
+def with_custom_jacobian(name: str, graph: Graph, symbols: list[ca.MX], p: ca.MX, x0: ca.MX) -> ca.Function:
+    """symbols -> (y, v) through `graph`, with its Jacobian as one chunked tangent sweep per block
+    (`Graph.jacobian`) and CasADi told to take it for every forward derivative (and, for a varying
+    run or many reverse directions, reverse ones too). A varying run's schedule P (the second
+    symbol) is data: not differentiated."""
+    input_names = [s.name() for s in symbols]
+    differentiable = [not (graph.varying and i == 1) for i in range(len(symbols))]
+    y, v = graph.evaluate(x0, p)
+    stacked = ca.vertcat(*(ca.vec(s) for s, d in zip(symbols, differentiable, strict=True) if d))
+    out_y, out_v = ca.MX.sym("out_y", y.sparsity()), ca.MX.sym("out_v", v.sparsity())
+    p_first = p[:, 0]  # a varying run's theta is the same at every sample
+    d_y, d_v = graph.jacobian(p, out_v, ca.jacobian(p_first, stacked), ca.jacobian(x0, stacked))
+    sizes = [s.numel() if d else 0 for s, d in zip(symbols, differentiable, strict=True)]
+    at, blocks = np.cumsum([0, *sizes]), []
+    for d in (d_y, d_v):
+        for i, symbol in enumerate(symbols):
+            blocks.append(d[:, at[i] : at[i + 1]] if differentiable[i] else ca.MX(d.size1(), symbol.numel()))
+    block_names = [f"jac_{o}_{n}" for o in ("y", "v") for n in input_names]
+    jacobian = ca.Function(
+        f"jac_{name}", [*symbols, out_y, out_v], blocks, [*input_names, "out_y", "out_v"], block_names
+    )
+    # CasADi takes the Jacobian for a forward derivative when jac_penalty * nnz_in < directions (so:
+    # always), and for reverse ones when jac_penalty * ad_weight * nnz_in < (1 - ad_weight) * directions,
+    # i.e. above `cheaper` directions: where the sweep of all columns costs less than the reverse
+    # route (the run again inside this function's reverse, then one adjoint sweep per direction),
+    # and always for a varying run, which has no adjoint of its own.
+    columns = stacked.numel()
+    cheaper = 0.0 if graph.varying else max(0.0, (sweep_cost(columns) - 1.0) / ADJOINT_COST)
+    options = {
+        "custom_jacobian": jacobian,
+        "jac_penalty": 0.5 / sum(s.numel() for s in symbols),
+        "ad_weight": cheaper / (0.5 + cheaper),
+        **({"ad_weight_sp": -1} if graph.varying else {}),  # dense in theta: no sparsity through the run
+        "never_inline": True,
+        "is_diff_in": differentiable,
+    }
+    return ca.Function(name, symbols, [y, v], input_names, ["y", "v"], options)

@@ -1,0 +1,150 @@
+"""The trapezoid run as a compiled CasADi function whose derivatives are compiled too (docs/model.md 6.8).
+
+One cached library per run length and kind (constant or per-sample parameters) holds three functions
+under CasADi's names, so that `casadi.external` finds the derivatives beside the run:
+
+    fuelsim_run_N(p, x0, z_guess, U) -> (y, v)          the run: the plain compiled run of
+                                                        fuelsim.solver.step, failing (CasADi's
+                                                        "Evaluation failed") where a sample's
+                                                        Newton solve did not converge
+    fwd1_fuelsim_run_N(..., out_y, out_v, fwd_...)      one tangent sweep over the stored samples
+    adj1_fuelsim_run_N(..., out_y, out_v, adj_y, adj_v) the adjoint sweep (fuelsim.solver.adjoint)
+
+y is ny x N, v = [x; z] per sample nv x N; z_guess (the unknowns' start at sample 0) and U (the
+inputs, `InputTrajectory.at_samples`) are data: CasADi is told they are not differentiable.
+`fuelsim_run_varying_N` takes P, the parameters per sample (n_p x N), in place of p, and is given
+no derivatives of its own: CasADi would build the sparsity of y wrt P, 78013 x 282047, dense.
+
+CasADi asks an external for `fwd<k>` only for powers of two and maps `fwd1` otherwise, so the
+Jacobian of a run along k parameter directions is given separately (`jacobian_columns`, for both
+kinds): the chunked tangent sweeps of fuelsim.solver.sensitivities, k columns in one pass.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import casadi as ca
+
+from fuelsim.model.declaration import Model
+from fuelsim.model.inputs import N_SAMPLES
+from fuelsim.solver import adjoint, sensitivities
+from fuelsim.solver.compiler import compile_cached_functions
+from fuelsim.solver.sensitivities import Tangents, chunks, tangent_function
+from fuelsim.solver.step import RESIDUAL_LIMIT, parametric_map, run_key_material, trapezoid_run_function
+
+NOT_CONVERGED = "fuelsim run: a sample's Newton solve did not converge"
+
+
+def run_name(n_samples: int, varying: bool) -> str:
+    return f"fuelsim_run{'_varying' if varying else ''}_{n_samples}"
+
+
+def _finite(*matrices: ca.MX) -> ca.MX:
+    """1 where every entry is finite: a sum is NaN or infinite otherwise, and then s - s is not 0."""
+    total = sum(ca.sum1(ca.sum2(m)) for m in matrices)
+    return (total - total) == 0
+
+
+class DifferentiableRun:
+    """The compiled run of `n_samples` samples and its compiled derivatives, for `model`."""
+
+    def __init__(self, model: Model, n_samples: int = N_SAMPLES, varying: bool = False, compile: bool = True):
+        self.model, self.n_samples, self.varying = model, n_samples, varying
+        self.nx, self.nz, self.nu = model.x.numel(), model.z.numel(), model.u.numel()
+        self.nv, self.ny, self.n_p = self.nx + self.nz, model.signals.size1_out(0), model.p.numel()
+        name = run_name(n_samples, varying)
+        names = [name] if varying else [name, f"fwd1_{name}", f"adj1_{name}"]
+        builders = (self._run,) if varying else (self._run, self._forward, self._reverse)
+        differentiable = {"is_diff_in": [not varying, not varying, False, False]}
+        if compile:
+            material = [
+                *run_key_material(model, sys.modules[__name__], sensitivities, adjoint),
+                f"n={n_samples}",
+                f"{varying=}",
+            ]
+            functions = compile_cached_functions(
+                name, material, names, lambda: [b() for b in builders], options={name: differentiable}
+            )
+            self.external = functions[name]
+        else:  # CasADi's VM: the run with CasADi's own derivatives of its graph (correct, much slower)
+            run = self._run()
+            self.external = ca.Function(name, run.mx_in(), run.call(run.mx_in()), differentiable)
+        self.tangents = Tangents(model, n_samples, compile)
+
+    def _symbols(self) -> list[ca.MX]:
+        p = ca.MX.sym("P", self.n_p, self.n_samples) if self.varying else ca.MX.sym("p", self.n_p)
+        return [
+            p,
+            ca.MX.sym("x0", self.nx),
+            ca.MX.sym("z_guess", self.nz),
+            ca.MX.sym("U", 2 * self.nu, self.n_samples),
+        ]
+
+    def _names(self) -> list[str]:
+        return ["P" if self.varying else "p", "x0", "z_guess", "U"]
+
+    def _run(self) -> ca.Function:
+        p, x0, z_guess, u = self._symbols()
+        run = trapezoid_run_function(self.model, n_samples=self.n_samples, varying=self.varying)
+        parameters = parametric_map(self.model, self.n_samples)(p) if self.varying else p
+        samples, y, diagnostics = run(ca.vertcat(x0, z_guess), u, parameters)
+        converged = (ca.mmax(diagnostics[0, :]) <= RESIDUAL_LIMIT) * _finite(samples, y)
+        y = y.attachAssert(converged, NOT_CONVERGED)
+        return ca.Function(
+            run_name(self.n_samples, self.varying), [p, x0, z_guess, u], [y, samples], self._names(), ["y", "v"]
+        )
+
+    def _forward(self) -> ca.Function:
+        """fwd1: one tangent sweep over the nominal samples out_v (z_guess and U are data)."""
+        p, x0, z_guess, u = self._symbols()
+        out_y, out_v = (
+            ca.MX.sym("out_y", ca.Sparsity(self.ny, self.n_samples)),
+            ca.MX.sym("out_v", self.nv, self.n_samples),
+        )
+        seeds = [ca.MX.sym(f"fwd_{n}", s.sparsity()) for n, s in zip(self._names(), (p, x0, z_guess, u), strict=True)]
+        dy, dv = tangent_function(self.model, 1, self.n_samples)(out_v, u, p, seeds[0], seeds[1])
+        name = run_name(self.n_samples, self.varying)
+        inputs = [p, x0, z_guess, u, out_y, out_v, *seeds]
+        input_names = [*self._names(), "out_y", "out_v", *(f"fwd_{n}" for n in self._names())]
+        return ca.Function(f"fwd1_{name}", inputs, [dy, dv], input_names, ["fwd_y", "fwd_v"])
+
+    def _reverse(self) -> ca.Function:
+        """adj1: the adjoint sweep over the nominal samples out_v (nothing flows to z_guess and U)."""
+        p, x0, z_guess, u = self._symbols()
+        out_y, out_v = (
+            ca.MX.sym("out_y", ca.Sparsity(self.ny, self.n_samples)),
+            ca.MX.sym("out_v", self.nv, self.n_samples),
+        )
+        adj_y, adj_v = ca.MX.sym("adj_y", self.ny, self.n_samples), ca.MX.sym("adj_v", self.nv, self.n_samples)
+        sweep = adjoint.adjoint_function(self.model, self.n_samples, self.varying)
+        p_bar, x0_bar = sweep(out_v, u, p, adj_y, adj_v)
+        name = run_name(self.n_samples, self.varying)
+        inputs = [p, x0, z_guess, u, out_y, out_v, adj_y, adj_v]
+        input_names = [*self._names(), "out_y", "out_v", "adj_y", "adj_v"]
+        outputs = [p_bar, x0_bar, ca.MX(self.nz, 1), ca.MX(2 * self.nu, self.n_samples)]
+        return ca.Function(f"adj1_{name}", inputs, outputs, input_names, [f"adj_{n}" for n in self._names()])
+
+    def jacobian_columns(self, p: ca.MX, v: ca.MX, u: ca.DM, dp: ca.MX, dx0: ca.MX) -> tuple[list[ca.MX], list[ca.MX]]:
+        """d y (ny x N) and d v (nv x N) along each of k directions, from the nominal samples `v` of
+        the run at `p` (n_p, or per sample n_p x N) with inputs `u`: dp (n_p x k, the same at every
+        sample) and dx0 (nx x k) are the directions of the parameters and of the initial state. One
+        pass per chunk of compiled width."""
+        k, n = dp.size2(), self.n_samples
+        dys, dvs = [], []
+        for start, width in chunks(k):
+            cols = list(range(start, min(start + width, k)))
+            pad = width - len(cols)
+            seeds = ca.horzcat(dp[:, cols], ca.MX(self.n_p, pad)), ca.horzcat(dx0[:, cols], ca.MX(self.nx, pad))
+            kernels = self.tangents.kernels(width, self.varying)
+            if self.varying:
+                terms = kernels["parametric"](p)
+                d_terms = kernels["directions"](p, ca.repmat(ca.vec(seeds[0]), 1, n))
+                dy, dv = kernels["tangent"](v, u, terms, d_terms, seeds[1])
+            else:
+                dy, dv = kernels["tangent"](v, u, p, *seeds)
+            dy, dv = ca.reshape(dy, self.ny, width * n), ca.reshape(dv, self.nv, width * n)
+            for c in range(len(cols)):  # column c of the chunk: every width-th column of the reshaped sweep
+                dys.append(dy[:, c::width])
+                dvs.append(dv[:, c::width])
+        return dys, dvs
