@@ -39,3 +39,38 @@ def test_fmu_fault_injection(tmp_path):
     assert abs(float(plateau["p_Pump"])) < 1  # the bypass holds the pump pressure
     assert (tmp_path / "fault.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fault.png"]
+
+
+def test_casadi_integrator(tmp_path):
+    out = _run("casadi_integrator.py", cwd=tmp_path)
+    worst = float(re.search(r"worst relative difference from fuelsim run --solver idas: (\S+)", out).group(1))
+    assert worst < 1e-6
+
+
+def _fits(out: str) -> dict[str, float]:
+    """The differences in identify's standard errors, per parameter, from an example's table."""
+    return {name: float(z) for name, z in re.findall(r"^(\w+)\s.*\s([+-][0-9.]+) se$", out, re.MULTILINE)}
+
+
+def test_casadi_opti_fit(tmp_path):
+    out = _run("casadi_opti_fit.py", cwd=tmp_path)
+    differences = _fits(out)
+    assert len(differences) == 8 and all(abs(z) < 1 for z in differences.values()), differences
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_casadi_multiple_shooting(tmp_path):
+    out = _run("casadi_multiple_shooting.py", cwd=tmp_path)
+    differences = _fits(out)
+    assert len(differences) == 3 and all(abs(z) < 1 for z in differences.values()), differences
+    assert float(re.search(r"largest continuity defect: (\S+) m\^3", out).group(1)) < 1e-9
+    assert "30 blocks of 1 s" in out
+
+
+def test_adjoint_sensitivity(tmp_path):
+    out = _run("adjoint_sensitivity.py", "--out", "pull.png", cwd=tmp_path)
+    ranked = re.findall(r"^(\w+)\s+(\S+)\s+\[", out, re.MULTILINE)
+    assert ranked[0][0] == "pump_eta_vol"  # a leaky pump pulls on its efficiency first
+    assert len(ranked) == 20 and all(float(a) >= float(b) for (_, a), (_, b) in zip(ranked, ranked[1:], strict=False))
+    assert "gradient wrt 47 parameters" in out
+    assert (tmp_path / "pull.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
