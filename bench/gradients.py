@@ -1,11 +1,16 @@
-"""Cost of the signals' Jacobian: run by hand, prints figures (never part of the test suite).
+"""Cost of a run's derivatives: run by hand, prints figures (never part of the test suite).
 
-    .venv/bin/python bench/gradients.py [--repeats R]
+    .venv/bin/python bench/gradients.py [--repeats R] [--no-idas] [--no-interpreted]
 
-For one noisy pump-leakage run: the compiled trapezoid simulation (the baseline, measured in the same
-invocation), its forward sensitivities for 1, 3 and 8 parameters (issue 12 bounds 3 by 2.5x and 8
-by 4x the simulation), and, for scale, IDAS (interpreted) with and without sensitivities. Medians of
-R repeats; the first call of each width also reports whether its library came from the cache.
+For one noisy pump-leakage run, every figure a ratio to the compiled simulation measured in the same
+invocation (the baseline):
+- `Solver.sensitivities` for 1, 3 and 8 parameters (the run, then one tangent sweep);
+- `fuelsim.casadi.run_function` (issue 18's bounds): the run, its forward(3) and forward(8) (2.5x
+  and 4x), the signals with their Jacobian wrt 3 and 8 parameters in one function, and the
+  gradient of a scalar cost wrt all 47 model parameters (reverse mode, 5x; aim 3x);
+- for comparison, the interpreted MX route (reverse mode through `trapezoid_run_function`'s graph in
+  CasADi's VM) and IDAS with and without sensitivities.
+Medians of R repeats; the first call of each reports whether its library came from the cache.
 """
 
 from __future__ import annotations
@@ -14,14 +19,17 @@ import argparse
 import statistics
 import time
 
+import casadi as ca
 import numpy as np
 
+import fuelsim.casadi as fc
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.pipeline.runs import plan_run, run_inputs
 from fuelsim.solver.backends import get_solver
-from fuelsim.solver.base import options_for
+from fuelsim.solver.base import initial_guess, options_for
 from fuelsim.solver.idas import IdasOptions, IdasSolver
+from fuelsim.solver.step import trapezoid_run_function
 
 EIGHT = ["pump_eta_vol", "injector_area", "chamber_pressure", "pump_displacement", "prv_leak_area",
          "fmu_area_max", "bypass_area_max", "boost_pressure"]  # fmt: skip
@@ -44,28 +52,75 @@ def median_time(call, repeats: int) -> float:
     return statistics.median(times)
 
 
+def row(label: str, seconds: float, base: float, note: str = "") -> None:
+    print(f"{label:<44} {seconds * 1e3:9.2f} ms  {seconds / base:6.2f}x  {note}")
+
+
+def first_call(call) -> str:
+    start = time.perf_counter()
+    call()
+    return f"(first call {time.perf_counter() - start:.1f} s: compile or cache)"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--no-idas", action="store_true", help="skip IDAS (seconds per call)")
+    parser.add_argument("--no-interpreted", action="store_true", help="skip the interpreted MX gradient (seconds)")
     args = parser.parse_args()
     plan = plan_run(3, 7, get_fault("pump_leakage"), 0, {}, NoiseMode("independent"))
     solver = get_solver(options_for("trapezoid"))
     model, inputs, p = solver.model, run_inputs(plan), np.array(plan.parameters.model_vector())
-    base = median_time(lambda: solver.simulate(p, inputs), args.repeats)
-    print(f"trapezoid simulate                 {base * 1e3:8.2f} ms   1.00x (baseline)")
+
+    def simulate():
+        solver.simulate(p, inputs)
+
+    base = median_time(simulate, args.repeats)
+    row("trapezoid simulate (the baseline)", base, base, "1.00x")
     for names in (EIGHT[:1], EIGHT[:3], EIGHT):
         seeds = seeds_for(model, p, names)
-        start = time.perf_counter()
-        solver.sensitivities(p, inputs, seeds)
-        first = time.perf_counter() - start
+        note = first_call(lambda s=seeds: solver.sensitivities(p, inputs, s))
         t = median_time(lambda s=seeds: solver.sensitivities(p, inputs, s), args.repeats)
-        print(f"trapezoid + {len(names)} sensitivities        {t * 1e3:8.2f} ms   {t / base:5.2f}x   "
-              f"(first call {first:.1f} s: compile or cache)")  # fmt: skip
-    idas = IdasSolver(model, IdasOptions())
-    t_idas = median_time(lambda: idas.simulate(p, inputs), 3)
-    print(f"idas simulate (rtol 1e-4)          {t_idas * 1e3:8.1f} ms   {t_idas / base:5.1f}x")
-    t_sens = median_time(lambda: idas.sensitivities(p, inputs, seeds_for(model, p, EIGHT[:3])), 1)
-    print(f"idas + 3 sensitivities             {t_sens * 1e3:8.1f} ms   {t_sens / base:5.1f}x")
+        row(f"Solver.sensitivities, {len(names)} parameters", t, base, note)
+
+    print("fuelsim.casadi.run_function:")
+    every = list(model.parameter_names)
+    for names in (EIGHT[:3], EIGHT):
+        run = fc.run_function(names, fault="pump_leakage", seed=7, run=3)
+        theta = ca.MX.sym("theta", len(names))
+        y = run(theta)
+        both = ca.Function("both", [theta], [y, ca.jacobian(y, theta)])
+        forward = run.forward(len(names))
+        nominal = run(run.theta0)
+        identity = np.eye(len(names))
+        note = first_call(lambda b=both, r=run: b(r.theta0))
+        row(f"  run, {len(names)} parameters", median_time(lambda r=run: r(r.theta0), args.repeats), base)
+        t = median_time(lambda f=forward, r=run, y0=nominal, s=identity: f(r.theta0, y0, s), args.repeats)
+        row(f"  forward({len(names)}) (the run again inside)", t, base)
+        t = median_time(lambda b=both, r=run: b(r.theta0), args.repeats)
+        row(f"  signals and Jacobian, {len(names)} parameters", t, base, note)
+    run = fc.run_function(every, fault="pump_leakage", seed=7, run=3)
+    theta = ca.MX.sym("theta", len(every))
+    y = run(theta)
+    cost = ca.sumsqr(y[:, 0] / 1e6) + ca.sumsqr(y[:, 6] * 1e3)
+    gradient = ca.Function("gradient", [theta], [cost, ca.gradient(cost, theta)])
+    note = first_call(lambda: gradient(run.theta0))
+    t = median_time(lambda: gradient(run.theta0), args.repeats)
+    row(f"  cost and its gradient wrt all {len(every)} parameters", t, base, note)
+
+    if not args.no_interpreted:
+        mx_run = trapezoid_run_function(model)
+        pp = ca.MX.sym("p", model.p.numel())
+        _, y_mx, _ = mx_run(initial_guess(model, p), inputs.at_samples().T, pp)
+        mx_cost = ca.sumsqr(y_mx[0, :] / 1e6) + ca.sumsqr(y_mx[6, :] * 1e3)
+        interpreted = ca.Function("interpreted", [pp], [mx_cost, ca.gradient(mx_cost, pp)])
+        row("  the same gradient, interpreted MX route", median_time(lambda: interpreted(p), 1), base)
+
+    if not args.no_idas:
+        idas = IdasSolver(model, IdasOptions())
+        row("idas simulate (rtol 1e-4)", median_time(lambda: idas.simulate(p, inputs), 3), base)
+        t = median_time(lambda: idas.sensitivities(p, inputs, seeds_for(model, p, EIGHT[:3])), 1)
+        row("idas + 3 sensitivities", t, base)
 
 
 if __name__ == "__main__":
