@@ -3,9 +3,10 @@ section 12).
 
 The C is three files, compiled as one translation unit: the wrapper (`c/fuelsim_fmu.c`, shipped with
 fuelsim), the configuration written from the model declaration (sizes, value references, every
-parameter's start value, range and whether it is tunable, the GUID) and the CasADi-generated model
-functions of `fuelsim.solver.trapezoid.step_functions` with the step length as an input, the very
-step the back-end runs on its 5 ms grid. The GUID is a hash of the three files and of the XML (both
+parameter's start value, range and whether it is tunable, the reference at rest, the GUID) and the
+CasADi-generated model functions of `fuelsim.solver.trapezoid.step_functions` with the step length
+as an input, the very step the back-end runs on its 5 ms grid, with the two functions of the
+back-end's continuation (`continuation_functions`). The GUID is a hash of the three files and of the XML (both
 with the GUID left out), so any change of the model, the wrapper or the variables gives a new one;
 the library is built once per GUID and compiler and then taken from the compile cache.
 `c/third_party/fmi2` holds the FMI 2.0.1 headers (2-Clause BSD, Modelica Association Project "FMI"), as FMPy
@@ -25,16 +26,34 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from fuelsim.errors import CompileError, ParameterError
 from fuelsim.faults.catalogue import Fault, get_fault
 from fuelsim.files import atomic_output, check_output_file
-from fuelsim.fmu.description import GUID_PLACEHOLDER, MODEL_IDENTIFIER, Variable, model_description, variables
+from fuelsim.fmu.description import (
+    GUID_PLACEHOLDER,
+    MODEL_IDENTIFIER,
+    RESIDUAL_NAME,
+    VALID_NAME,
+    Variable,
+    model_description,
+    reference_rest,
+    variables,
+)
 from fuelsim.model.circuit import build_circuit
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import SAMPLE_TIME_S
+from fuelsim.solver.base import NEWTON_ABSTOL
 from fuelsim.solver.compiler import cached_library, find_compiler
-from fuelsim.solver.trapezoid import NEWTON_LEVELS, RESIDUAL_LIMIT, step_functions
+from fuelsim.solver.trapezoid import (
+    CONTINUATION_FIRST_STEP,
+    CONTINUATION_MIN_STEP,
+    NEWTON_LEVELS,
+    RESIDUAL_LIMIT,
+    continuation_functions,
+    step_functions,
+)
 
 C_FOLDER = Path(__file__).parent / "c"
 WRAPPER_NAME = f"{MODEL_IDENTIFIER}.c"
@@ -64,6 +83,7 @@ class BuiltFmu:
 def model_functions(model: Model) -> list[ca.Function]:
     """The functions the wrapper calls, under the names it calls them by (its header comment)."""
     fns = step_functions(model, "robust", variable_step=True)
+    consistent, gnorm = continuation_functions(model)
     named = []
     for name, function in (
         ("fs_parametric", fns.parametric),
@@ -71,6 +91,8 @@ def model_functions(model: Model) -> list[ca.Function]:
         ("fs_first", fns.first),
         ("fs_sample", fns.sample),
         ("fs_interval", fns.interval),
+        ("fs_consistent", consistent),
+        ("fs_gnorm", gnorm),
     ):
         symbols = function.mx_in()
         named.append(ca.Function(name, symbols, function.call(symbols)))
@@ -102,13 +124,19 @@ def _c_array(kind: str, name: str, values: list[str]) -> str:
 def config_header(model: Model, listed: tuple[Variable, ...], guid: str) -> str:
     """The wrapper's configuration: sizes, value-reference layout, variable names and parameter tables."""
     fns = step_functions(model, "robust", variable_step=True)
-    first = {}
+    first, by_name = {}, {v.name: vr for vr, v in enumerate(listed)}
     for vr, v in enumerate(listed):
-        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", v.name):
-            raise ValueError(f"variable name {v.name!r} is not a C identifier")
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_()]*", v.name):
+            raise ValueError(f"variable name {v.name!r} is not a C identifier (or der() of one)")
         first.setdefault(v.causality, vr)
     inputs = [v for v in listed if v.causality == "input"]
     parameters = [v for v in listed if v.causality == "parameter"]
+    states = model.names("state")
+    # the locals in the wrapper's order: the states, their derivatives, the unknowns, the residual
+    layout = [*states, *(f"der({n})" for n in states), *model.names("algebraic"), RESIDUAL_NAME]
+    if [v.name for v in listed if v.causality == "local"] != layout or by_name[VALID_NAME] != first["local"] - 1:
+        raise ValueError("the FMU's locals must be the states, their derivatives, the unknowns and the residual")
+    u_rest, p_rest = reference_rest(model)
     sizes = {
         "NX": model.x.numel(),
         "NZ": model.z.numel(),
@@ -121,7 +149,11 @@ def config_header(model: Model, listed: tuple[Variable, ...], guid: str) -> str:
         "VR_TIME": first["independent"],
         "VR_INPUT": first["input"],
         "VR_OUTPUT": first["output"],
-        "VR_LOCAL": first["local"],
+        "VR_VALID": by_name[VALID_NAME],
+        "VR_STATE": by_name[states[0]],
+        "VR_DERIVATIVE": by_name[f"der({states[0]})"],
+        "VR_ALGEBRAIC": by_name[model.names("algebraic")[0]],
+        "VR_RESIDUAL": by_name[RESIDUAL_NAME],
         "VR_PARAMETER": first["parameter"],
         "NEWTON_LEVELS": NEWTON_LEVELS,
     }
@@ -134,6 +166,9 @@ def config_header(model: Model, listed: tuple[Variable, ...], guid: str) -> str:
         *(f"#define FS_{key} {value}\n" for key, value in sizes.items()),
         f"#define FS_SUB_STEP {SAMPLE_TIME_S!r}\n",
         f"#define FS_RESIDUAL_LIMIT {RESIDUAL_LIMIT!r}\n",
+        f"#define FS_NEWTON_ABSTOL {NEWTON_ABSTOL!r}\n",
+        f"#define FS_CONTINUATION_FIRST_STEP {CONTINUATION_FIRST_STEP!r}\n",
+        f"#define FS_CONTINUATION_MIN_STEP {CONTINUATION_MIN_STEP!r}\n",
         _c_array("char* const", "fs_names", [f'"{v.name}"' for v in listed]),
         _c_array("double", "fs_input_start", [_c_number(v.start) for v in inputs]),
         _c_array("double", "fs_input_min", [_c_number(-float("inf") if v.lower is None else v.lower) for v in inputs]),
@@ -142,8 +177,16 @@ def config_header(model: Model, listed: tuple[Variable, ...], guid: str) -> str:
         _c_array("double", "fs_parameter_min", [_c_number(v.lower) for v in parameters]),
         _c_array("double", "fs_parameter_max", [_c_number(v.upper) for v in parameters]),
         _c_array("int", "fs_parameter_tunable", ["1" if v.variability == "tunable" else "0" for v in parameters]),
+        _c_array("double", "fs_reference_u", [_c_number(v) for v in u_rest]),
+        _c_array("double", "fs_reference_p", [_c_number(v) for v in p_rest]),
+        _c_array("double", "fs_state_nominal", [_c_number(v) for v in state_nominals(model, p_rest)]),
     ]
     return "".join(lines)
+
+
+def state_nominals(model: Model, p: list[float]) -> list[float]:
+    """The states' nominal magnitudes for a Model Exchange integrator: the reference's initial state."""
+    return [abs(float(v)) or 1.0 for v in np.asarray(model.initial_state(p)).ravel()]
 
 
 def guid_of(*texts: str) -> str:

@@ -3,10 +3,12 @@ section 12).
 
 Every name, unit, description and order comes from the frozen `Model` and the parameter registry;
 nothing here restates them. Value references are the variables' positions in `variables()`: time,
-the inputs, the logged signals (outputs), the state, the algebraic unknowns and the Newton residual
-(locals), then every model parameter in the order of p. The parameters drawn per run and those any
-fault changes (the catalogue's presets and the fault kinds) are tunable, so that a master can switch
-a fault on mid-run; the rest are fixed once the FMU is initialised.
+the inputs, the logged signals and `outputs_valid` (outputs), the state, its derivative, the
+algebraic unknowns and the Newton residual (locals), then every model parameter in the order of p.
+The parameters drawn per run and those any fault changes (the catalogue's presets and the fault
+kinds) are tunable, so that a master can switch a fault on mid-run; the rest are fixed once the FMU
+is initialised. One XML serves both interfaces, Co-Simulation and Model Exchange (the tank volume
+the continuous state).
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ from fuelsim.solver.trapezoid import RESIDUAL_LIMIT
 MODEL_IDENTIFIER = "fuelsim_circuit"
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
 RESIDUAL_NAME = "newton_residual"
+VALID_NAME = "outputs_valid"
+# The motor speed input's range: the registry's motor_speed_max range with this much either side for
+# the motor noise on top (15 standard deviations at the registry's largest noise power).
+SPEED_MARGIN_RAD_S = 500.0
 
 # SI base-unit exponents and factor of every unit the FMU uses (FMI 2.0 UnitDefinitions: value in SI
 # = factor x value). A unit missing here is an error of `unit_definitions`, so a new one is noticed.
@@ -65,6 +71,7 @@ class Variable:
     start: float | None = None
     lower: float | None = None
     upper: float | None = None
+    derivative_of: str | None = None  # a state derivative: the name of its state
 
     @property
     def initial(self) -> str | None:
@@ -108,21 +115,50 @@ def start_values(model: Model, fault: Fault) -> dict[str, float]:
     return values
 
 
+def input_ranges(model: Model) -> dict[str, tuple[float, float]]:
+    """Each input's (min, max): the throttle profile's [0, 1], and the speed's registry range widened
+    by `SPEED_MARGIN_RAD_S` for the noise (docs/model.md section 12)."""
+    top = BY_NAME["motor_speed_max"]
+    ranges = {"motor_speed": (top.lower - SPEED_MARGIN_RAD_S, top.upper + SPEED_MARGIN_RAD_S), "throttle": (0.0, 1.0)}
+    return {name: ranges[name] for name in model.names("input")}
+
+
+def reference_rest(model: Model) -> tuple[list[float], list[float]]:
+    """(u, p) of the reference at rest: the inputs at t = 0 (speed 0, throttle 0.2) and the registry's
+    defaults. The FMU starts its continuation here (docs/model.md sections 6.3 and 12)."""
+    u = {"motor_speed": 0.0, "throttle": REFERENCE_THROTTLE.values[0]}
+    return [u[name] for name in model.names("input")], [DEFAULTS[name] for name in model.parameter_names]
+
+
 def variables(model: Model, fault: Fault) -> tuple[Variable, ...]:
     """The FMU's variables in value-reference order (see the module's docstring)."""
     starts, tunable = start_values(model, fault), set(tunable_parameters(model))
-    input_start = {"motor_speed": 0.0, "throttle": REFERENCE_THROTTLE.values[0]}
-    input_range = {"throttle": (0.0, 1.0)}  # the throttle profile's range; the speed is any finite value
+    input_start = dict(zip(model.names("input"), reference_rest(model)[0], strict=True))
+    input_range = input_ranges(model)
     out = [Variable("time", "independent", "continuous", "s", "simulation time")]
     for d in model.declared["input"]:
-        lower, upper = input_range.get(d.name, (None, None))
+        lower, upper = input_range[d.name]
         description = _section(d.description, d.section)
         out.append(Variable(d.name, "input", "continuous", d.unit, description, input_start[d.name], lower, upper))
     for d in model.declared["output"]:
         out.append(Variable(d.name, "output", "continuous", d.unit, _section(d.description, d.section)))
-    for role in ("state", "algebraic"):
-        for d in model.declared[role]:
-            out.append(Variable(d.name, "local", "continuous", d.unit, _section(d.description, d.section)))
+    out.append(
+        Variable(
+            VALID_NAME,
+            "output",
+            "continuous",
+            "1",
+            "1 while the outputs are the solved sample at the current time; 0 after an error, when they hold "
+            "the last good sample (or, after a failed initialisation, the reference at rest) (docs/model.md "
+            "section 12)",
+        )
+    )
+    for d in model.declared["state"]:
+        out.append(Variable(d.name, "local", "continuous", d.unit, _section(d.description, d.section)))
+        description = f"time derivative of {d.name}, the Model Exchange state"
+        out.append(Variable(f"der({d.name})", "local", "continuous", f"{d.unit}/s", description, derivative_of=d.name))
+    for d in model.declared["algebraic"]:
+        out.append(Variable(d.name, "local", "continuous", d.unit, _section(d.description, d.section)))
     out.append(
         Variable(
             RESIDUAL_NAME,
@@ -141,16 +177,21 @@ def variables(model: Model, fault: Fault) -> tuple[Variable, ...]:
     return tuple(out)
 
 
-def output_dependencies(model: Model) -> list[tuple[int, ...]]:
-    """Per logged signal, the inputs (positions in u) it depends on at a sample, directly or through
-    the network solved for z: the structural nonzeros of dy/du - dy/dz (dg/dz)^-1 dg/du."""
+def dependencies(model: Model) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
+    """Per logged signal and per state derivative, the knowns it depends on at a sample, directly or
+    through the network solved for z, as positions in k = [u; x]: the structural nonzeros of
+    dy/dk - dy/dz (dg/dz)^-1 dg/dk (and the same for f)."""
     x, z, u, p = model.x, model.z, model.u, model.p
+    knowns = ca.vertcat(u, x)
     y = model.signals(x, z, u, p)
-    total = ca.jacobian(y, u) - ca.mtimes(
-        ca.jacobian(y, z), ca.solve(ca.jacobian(model.alg, z), ca.jacobian(model.alg, u))
-    )
-    pattern = np.array(ca.DM(total.sparsity(), 1)) != 0
-    return [tuple(int(j) for j in np.flatnonzero(row)) for row in pattern]
+    solve_z = ca.solve(ca.jacobian(model.alg, z), ca.jacobian(model.alg, knowns))
+
+    def pattern(expression: ca.SX) -> list[tuple[int, ...]]:
+        total = ca.jacobian(expression, knowns) - ca.mtimes(ca.jacobian(expression, z), solve_z)
+        nonzero = np.array(ca.DM(total.sparsity(), 1)) != 0
+        return [tuple(int(j) for j in np.flatnonzero(row)) for row in nonzero]
+
+    return pattern(y), pattern(model.ode)
 
 
 def unit_definitions(units: list[str]) -> ET.Element:
@@ -169,8 +210,8 @@ def unit_definitions(units: list[str]) -> ET.Element:
 
 
 def model_description(model: Model, fault: Fault, guid: str = GUID_PLACEHOLDER, sources: tuple[str, ...] = ()) -> str:
-    """modelDescription.xml of the FMU (FMI 2.0 Co-Simulation); `sources` names the C files listed
-    for importers that compile the FMU themselves."""
+    """modelDescription.xml of the FMU (FMI 2.0, Model Exchange and Co-Simulation); `sources` names
+    the C files listed for importers that compile the FMU themselves."""
     variables_ = variables(model, fault)
     root = ET.Element(
         "fmiModelDescription",
@@ -179,43 +220,50 @@ def model_description(model: Model, fault: Fault, guid: str = GUID_PLACEHOLDER, 
             "modelName": model.name,
             "guid": guid,
             "description": f"fuelsim aircraft fuel pump circuit, parameters of fault {fault.name} "
-            f"({fault.change}); fixed-grid trapezoid of docs/model.md section 6.4 in 5 ms sub-steps",
+            f"({fault.change}); Co-Simulation: the fixed-grid trapezoid of docs/model.md section 6.4 in 5 ms "
+            "sub-steps; Model Exchange: the tank volume as the state, the network solved at every call",
             "generationTool": f"fuelsim {__version__}",
             "variableNamingConvention": "flat",
             "numberOfEventIndicators": "0",
         },
     )
+    shared = {
+        "modelIdentifier": MODEL_IDENTIFIER,
+        "needsExecutionTool": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canNotUseMemoryManagementFunctions": "false",
+        "canGetAndSetFMUstate": "true",
+        "canSerializeFMUstate": "true",
+        "providesDirectionalDerivative": "false",
+    }
+    me = ET.SubElement(root, "ModelExchange", {**shared, "completedIntegratorStepNotNeeded": "true"})
     cs = ET.SubElement(
         root,
         "CoSimulation",
         {
-            "modelIdentifier": MODEL_IDENTIFIER,
-            "needsExecutionTool": "false",
+            **shared,
             "canHandleVariableCommunicationStepSize": "true",
             "canInterpolateInputs": "true",
             "maxOutputDerivativeOrder": "0",
             "canRunAsynchronuously": "false",
-            "canBeInstantiatedOnlyOncePerProcess": "false",
-            "canNotUseMemoryManagementFunctions": "false",
-            "canGetAndSetFMUstate": "true",
-            "canSerializeFMUstate": "true",
-            "providesDirectionalDerivative": "false",
         },
     )
-    if sources:
-        files = ET.SubElement(cs, "SourceFiles")
-        for name in sources:
-            ET.SubElement(files, "File", name=name)
+    for interface in (me, cs):
+        if sources:
+            files = ET.SubElement(interface, "SourceFiles")
+            for name in sources:
+                ET.SubElement(files, "File", name=name)
     used = sorted({v.unit for v in variables_ if v.unit is not None})
     root.append(unit_definitions(used))
     categories = ET.SubElement(root, "LogCategories")
     for name, text in (
         ("logStatusError", "calls that return fmi2Error, and why"),
         ("logStatusWarning", "calls that return fmi2Warning, and why"),
-        ("logNonlinearSystems", "samples that needed the fallback rootfinder (with debug logging on)"),
+        ("logNonlinearSystems", "samples that needed the fallback rootfinder or a continuation (debug logging on)"),
     ):
         ET.SubElement(categories, "Category", name=name, description=text)
     ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(DURATION_S), stepSize=repr(SAMPLE_TIME_S))
+    index = {v.name: i + 1 for i, v in enumerate(variables_)}  # ScalarVariable indices count from 1
     listed = ET.SubElement(root, "ModelVariables")
     for vr, v in enumerate(variables_):
         attributes = {"name": v.name, "valueReference": str(vr), "description": v.description}
@@ -226,20 +274,35 @@ def model_description(model: Model, fault: Fault, guid: str = GUID_PLACEHOLDER, 
         real = {}
         if v.unit is not None:
             real["unit"] = v.unit
+        if v.derivative_of is not None:
+            real["derivative"] = str(index[v.derivative_of])
         for key, value in (("min", v.lower), ("max", v.upper), ("start", v.start)):
             if value is not None:
                 real[key] = repr(float(value))
         ET.SubElement(element, "Real", real)
     structure = ET.SubElement(root, "ModelStructure")
-    index = {v.name: i + 1 for i, v in enumerate(variables_)}  # ModelStructure counts from 1
-    inputs = [index[name] for name in model.names("input")]
+    knowns = [index[name] for name in (*model.names("input"), *model.names("state"))]  # positions in [u; x]
+    signal_depends, derivative_depends = dependencies(model)
+
+    def unknown(parent: ET.Element, name: str, depends: tuple[int, ...] | None) -> None:
+        attributes = {"index": str(index[name])}
+        if depends is not None:  # no attribute: it depends on every known
+            attributes["dependencies"] = " ".join(str(i) for i in sorted(knowns[j] for j in depends))
+        ET.SubElement(parent, "Unknown", attributes)
+
     outputs = ET.SubElement(structure, "Outputs")
-    for name, depends in zip(model.signal_names, output_dependencies(model), strict=True):
-        ET.SubElement(
-            outputs, "Unknown", index=str(index[name]), dependencies=" ".join(str(inputs[j]) for j in depends)
-        )
+    for name, depends in zip(model.signal_names, signal_depends, strict=True):
+        unknown(outputs, name, depends)
+    unknown(outputs, VALID_NAME, None)  # whether the network solves depends on everything
+    derivatives = ET.SubElement(structure, "Derivatives")
+    for v in variables_:
+        if v.derivative_of is not None:
+            unknown(derivatives, v.name, derivative_depends[model.index("state", v.derivative_of)])
     initial = ET.SubElement(structure, "InitialUnknowns")
-    for name in model.signal_names:
-        ET.SubElement(initial, "Unknown", index=str(index[name]))
+    calculated = [v.name for v in variables_ if v.causality == "output"]
+    calculated += [v.name for v in variables_ if v.derivative_of is not None]
+    calculated += [v.derivative_of for v in variables_ if v.derivative_of is not None]
+    for name in sorted(calculated, key=index.__getitem__):
+        unknown(initial, name, None)
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"

@@ -224,6 +224,21 @@ def trapezoid_run_function(
     )
 
 
+# The continuation of `TrapezoidSolver._continuation`, for drivers that run it themselves (the FMU,
+# docs/model.md section 12): the first step as a fraction of the change, and the step it gives up below.
+CONTINUATION_FIRST_STEP = 0.125
+CONTINUATION_MIN_STEP = 1e-4
+
+
+def continuation_functions(model: Model) -> tuple[ca.Function, ca.Function]:
+    """The two functions `TrapezoidSolver._continuation` steps with, for drivers that continue on their
+    own (the FMU generates them to C): solve(z_guess, [x; u; p]) -> z, the robust consistent solve, and
+    check(x, z, u, p) -> (max|g|, f), which accepts a step and gives the derivative of the Euler step."""
+    solve = base.consistent_pressures(model, "robust")
+    args = [model.x, model.z, model.u, model.p]
+    return solve, ca.Function("gnorm", args, [ca.norm_inf(model.alg), model.ode])
+
+
 def parametric_map(model: Model, n_samples: int = N_SAMPLES) -> ca.Function:
     """P (n_p x n_samples) -> E: the parameter-only terms of each sample's parameters (a varying run's input)."""
     parametric = trapezoid_residual(model).parametric

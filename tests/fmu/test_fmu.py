@@ -1,6 +1,6 @@
-"""The FMU of `fuelsim fmu` (docs/model.md section 12): a valid FMI 2.0 Co-Simulation FMU that exports
-only the fmi2 functions, rebuilds from its sources, gives the trapezoid back-end's samples, and
-answers what it cannot do with fmi2Error and a message."""
+"""The FMU of `fuelsim fmu` (docs/model.md section 12): a valid FMI 2.0 FMU (Co-Simulation and Model
+Exchange) that exports only the fmi2 functions, rebuilds from its sources, gives the trapezoid
+back-end's samples, and answers what it cannot do with fmi2Error and a message."""
 
 from __future__ import annotations
 
@@ -9,30 +9,19 @@ import shutil
 import subprocess
 import threading
 import zipfile
-from ctypes import c_double, c_uint
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import simulate_fmu
 from fmpy.build import build_platform_binary
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    calloc,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-    free,
-)
 from fmpy.validation import validate_fmu
+from masters import FMI2_FUNCTIONS, Slave, master, model_parameters, relative, run_fmu
 from typer.testing import CliRunner
 
 from fuelsim.cli import app
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.faults.profiles import Profile
-from fuelsim.fmu.build import build_fmu
 from fuelsim.fmu.description import model_description, tunable_parameters
 from fuelsim.model.circuit import REFERENCE, SIGNAL_NAMES
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, NoiseMode, time_grid_s
@@ -40,136 +29,8 @@ from fuelsim.pipeline.runs import plan_run, run_inputs, simulate_run
 from fuelsim.solver.backends import get_solver
 from fuelsim.solver.trapezoid import TrapezoidOptions
 
-# The functions of FMI 2.0 Co-Simulation: what the library exports, and nothing else.
-FMI2_CS_FUNCTIONS = {
-    f"fmi2{name}"
-    for name in (
-        "GetTypesPlatform",
-        "GetVersion",
-        "SetDebugLogging",
-        "Instantiate",
-        "FreeInstance",
-        "SetupExperiment",
-        "EnterInitializationMode",
-        "ExitInitializationMode",
-        "Terminate",
-        "Reset",
-        "GetReal",
-        "GetInteger",
-        "GetBoolean",
-        "GetString",
-        "SetReal",
-        "SetInteger",
-        "SetBoolean",
-        "SetString",
-        "GetFMUstate",
-        "SetFMUstate",
-        "FreeFMUstate",
-        "SerializedFMUstateSize",
-        "SerializeFMUstate",
-        "DeSerializeFMUstate",
-        "GetDirectionalDerivative",
-        "SetRealInputDerivatives",
-        "GetRealOutputDerivatives",
-        "DoStep",
-        "CancelStep",
-        "GetStatus",
-        "GetRealStatus",
-        "GetIntegerStatus",
-        "GetBooleanStatus",
-        "GetStringStatus",
-    )
-}
 FAULT_TIME_S = 18.0
 FAULT_SAMPLE = int(round(FAULT_TIME_S / SAMPLE_TIME_S))
-
-
-@pytest.fixture(scope="session")
-def fmu(tmp_path_factory):
-    """The healthy FMU with its sources, built once, and extracted."""
-    folder = tmp_path_factory.mktemp("fmu")
-    built = build_fmu(folder / "circuit.fmu", with_sources=True)
-    unzipped = extract(built.path, unzipdir=folder / "unzipped")
-    md = read_model_description(built.path)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    return SimpleNamespace(built=built, path=built.path, unzipped=unzipped, md=md, vr=vr)
-
-
-class Slave:
-    """One instance of the FMU, with its log messages kept (status, text)."""
-
-    def __init__(self, fmu, unzipped=None, name="instance", guid=None):
-        self.messages: list[tuple[int, str]] = []
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(
-            lambda env, instance, status, category, text: self.messages.append((status, text.decode()))
-        )
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.callbacks = callbacks  # kept alive as long as the instance
-        self.vr = fmu.vr
-        self.slave = FMU2Slave(
-            guid=guid or fmu.md.guid,
-            unzipDirectory=unzipped or fmu.unzipped,
-            modelIdentifier=fmu.md.coSimulation.modelIdentifier,
-            instanceName=name,
-        )
-        self.slave.instantiate(callbacks=callbacks)
-        self.outputs = [fmu.vr[n] for n in SIGNAL_NAMES]
-        self.inputs = [fmu.vr["motor_speed"], fmu.vr["throttle"]]
-
-    def start(self, parameters=None, u0=(0.0, 0.2)):
-        self.slave.setupExperiment(startTime=0.0)
-        if parameters:
-            self.set(parameters)
-        self.slave.enterInitializationMode()
-        self.slave.setReal(self.inputs, list(u0))
-        self.slave.exitInitializationMode()
-        return self
-
-    def set(self, values):
-        self.slave.setReal([self.vr[k] for k in values], [float(v) for v in values.values()])
-
-    def raw_outputs(self):
-        """(status, values) of fmi2GetReal on the outputs, without FMPy's exception on an error."""
-        refs, values = (c_uint * len(self.outputs))(*self.outputs), (c_double * len(self.outputs))()
-        status = self.slave.dll.fmi2GetReal(self.slave.component, refs, len(self.outputs), values)
-        return status, np.array(values)
-
-    def free(self):
-        self.slave.freeInstance()
-
-    def errors(self):
-        return [text for status, text in self.messages if status == 3]
-
-
-def model_parameters(plan) -> dict[str, float]:
-    return {k: v for k, v in plan.parameters.items() if k in REFERENCE.parameter_names}
-
-
-def master(s: Slave, inputs, start=0, stop=N_SAMPLES, events=None, save_at=None):
-    """Drive the FMU on the 5 ms grid with the run's per-interval inputs (value just after each
-    sample and slope over the interval, as the back-end takes them); the outputs of each sample,
-    read after the inputs and `events` (sample -> parameter values) are set there. With `save_at`,
-    the FMU state just after the step that ends at that sample (its sample still to be solved)."""
-    u = np.column_stack([inputs.speed_rad_s, inputs.throttle])
-    slopes = np.column_stack([inputs.speed_slope_rad_s2, inputs.throttle_slope_1_s])
-    y, saved = np.full((stop - start, len(SIGNAL_NAMES)), np.nan), None
-    for k in range(start, stop):
-        s.slave.setReal(s.inputs, list(u[k]))
-        s.slave.setRealInputDerivatives(s.inputs, [1, 1], list(slopes[k]))
-        if events and k in events:
-            s.set(events[k])
-        y[k - start] = s.slave.getReal(s.outputs)
-        if k + 1 < stop:
-            s.slave.doStep(k * SAMPLE_TIME_S, SAMPLE_TIME_S)
-            if save_at == k + 1:
-                saved = s.slave.getFMUstate()
-    return (y, saved) if save_at is not None else y
-
-
-def relative(a, b):
-    return np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300))
 
 
 @pytest.fixture(scope="module")
@@ -183,14 +44,6 @@ def runs():
     return {name: (plan, run_inputs(plan), simulate_run(plan, solver)) for name, plan in cases.items()}
 
 
-def run_fmu(fmu, plan, inputs, **options):
-    s = Slave(fmu).start(model_parameters(plan))
-    try:
-        return master(s, inputs, **options)
-    finally:
-        s.free()
-
-
 # -- the file ------------------------------------------------------------------------------------
 
 
@@ -198,7 +51,7 @@ def test_fmpy_finds_no_problem_and_the_library_exports_only_the_fmi2_functions(f
     assert validate_fmu(str(fmu.path)) == []
     library = fmu.unzipped / "binaries" / "linux64" / "fuelsim_circuit.so"
     listed = subprocess.run(["nm", "-D", "--defined-only", str(library)], capture_output=True, text=True, check=True)
-    assert {line.split()[-1] for line in listed.stdout.splitlines()} == FMI2_CS_FUNCTIONS
+    assert {line.split()[-1] for line in listed.stdout.splitlines()} == FMI2_FUNCTIONS
 
 
 def test_the_library_needs_no_newer_glibc_than_the_documented_2_29(fmu):
@@ -209,18 +62,25 @@ def test_the_library_needs_no_newer_glibc_than_the_documented_2_29(fmu):
 
 
 def test_the_model_description_comes_from_the_declaration(fmu):
-    md, cs = fmu.md, fmu.md.coSimulation
+    md, cs, me = fmu.md, fmu.md.coSimulation, fmu.md.modelExchange
     assert md.guid == fmu.built.guid and md.fmiVersion == "2.0"
     assert cs.canHandleVariableCommunicationStepSize and cs.canInterpolateInputs
     assert cs.canGetAndSetFMUstate and cs.canSerializeFMUstate
+    assert me.modelIdentifier == cs.modelIdentifier and me.canGetAndSetFMUstate and me.canSerializeFMUstate
+    assert md.numberOfContinuousStates == 1 and md.numberOfEventIndicators == 0
     by_name = {v.name: v for v in md.modelVariables}
     assert [v.name for v in md.modelVariables if v.causality == "input"] == ["motor_speed", "throttle"]
     assert by_name["motor_speed"].unit == "rad/s" and by_name["throttle"].unit == "1"
+    # the speed's registry range (motor_speed_max 0-2000 rad/s) with 500 rad/s either side for the noise
+    assert (by_name["motor_speed"].min, by_name["motor_speed"].max) == ("-500.0", "2500.0")
+    assert (by_name["throttle"].min, by_name["throttle"].max) == ("0.0", "1.0")
     outputs = [v for v in md.modelVariables if v.causality == "output"]
-    assert [v.name for v in outputs] == list(SIGNAL_NAMES)
-    assert [v.unit for v in outputs] == list(REFERENCE.signal_units)
+    assert [v.name for v in outputs] == [*SIGNAL_NAMES, "outputs_valid"]
+    assert [v.unit for v in outputs] == [*REFERENCE.signal_units, "1"]
     locals_ = [v.name for v in md.modelVariables if v.causality == "local"]
-    assert locals_ == [*REFERENCE.names("state"), *REFERENCE.names("algebraic"), "newton_residual"]
+    assert locals_ == ["tank_volume", "der(tank_volume)", *REFERENCE.names("algebraic"), "newton_residual"]
+    assert [d.variable.name for d in md.derivatives] == ["der(tank_volume)"]
+    assert by_name["der(tank_volume)"].derivative is by_name["tank_volume"]
     parameters = [v for v in md.modelVariables if v.causality == "parameter"]
     assert [v.name for v in parameters] == list(REFERENCE.parameter_names)
     assert all(v.unit and v.min is not None and v.max is not None and v.description for v in parameters)
@@ -228,10 +88,13 @@ def test_the_model_description_comes_from_the_declaration(fmu):
     assert tunable == set(tunable_parameters(REFERENCE))
     assert {"pump_eta_vol", "injector_area", "chamber_pressure", "fmu_area_max", "boost_pressure"} <= tunable
     assert {"tank_area", "tank_level_initial", "liquid_density"}.isdisjoint(tunable)
-    depends = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
+    depends = {u.variable.name: sorted(d.name for d in u.dependencies or ()) for u in md.outputs}
+    assert md.outputs[-1].dependencies is None  # outputs_valid: whether the network solves depends on every known
     assert depends["RPM_Motor"] == ["motor_speed"] and depends["Signal_Throttle"] == ["throttle"]
-    assert depends["p_Pump"] == ["motor_speed", "throttle"]
-    assert [u.variable.name for u in md.initialUnknowns] == list(SIGNAL_NAMES)
+    assert depends["p_Pump"] == ["motor_speed", "tank_volume", "throttle"]  # the tank's head, through the network
+    assert sorted(d.name for d in md.derivatives[0].dependencies) == ["motor_speed", "tank_volume", "throttle"]
+    initial = [u.variable.name for u in md.initialUnknowns]
+    assert initial == [*SIGNAL_NAMES, "outputs_valid", "tank_volume", "der(tank_volume)"]
     with zipfile.ZipFile(fmu.path) as archive:
         assert "sources/fuelsim_circuit.c" in archive.namelist()
 
@@ -270,7 +133,7 @@ def test_fmpy_compile_rebuilds_the_binary_from_the_sources(fmu, tmp_path, runs):
     (tmp_path / "build").mkdir()
     build_platform_binary(folder, build_dir=tmp_path / "build")
     listed = subprocess.run(["nm", "-D", "--defined-only", str(library)], capture_output=True, text=True, check=True)
-    assert {line.split()[-1] for line in listed.stdout.splitlines()} == FMI2_CS_FUNCTIONS
+    assert {line.split()[-1] for line in listed.stdout.splitlines()} == FMI2_FUNCTIONS
     plan, inputs, reference = runs["noisy"]
     s = Slave(fmu, unzipped=folder).start(model_parameters(plan))
     try:
@@ -283,9 +146,9 @@ def test_fmpy_compile_rebuilds_the_binary_from_the_sources(fmu, tmp_path, runs):
 
 
 @pytest.mark.parametrize("case", ["healthy", "noisy"])
-def test_a_master_fed_the_runs_inputs_gives_the_trapezoid_back_ends_samples(fmu, runs, case):
+def test_a_master_fed_the_runs_inputs_gives_the_trapezoid_back_ends_samples_bit_for_bit(fmu, runs, case):
     plan, inputs, reference = runs[case]
-    assert relative(run_fmu(fmu, plan, inputs), reference) <= 1e-12
+    assert np.array_equal(run_fmu(fmu, plan, inputs), reference)
 
 
 def test_fmpy_simulate_fmu_agrees_with_fuelsim_run_no_noise_on_the_plateaus(fmu, runs):
@@ -368,7 +231,13 @@ def test_a_fixed_parameter_after_initialisation_and_out_of_range_values_are_fmi2
         with pytest.raises(FMICallException, match="status 3"):
             s.set({"fmu_area_max": 1.0})  # its range is [1e-07, 0.001] m^2, even before initialisation
         s.start()
-        for values in ({"tank_area": 2.0}, {"fmu_area_max": -1.0}, {"throttle": 1.5}, {"motor_speed": float("nan")}):
+        for values in (
+            {"tank_area": 2.0},
+            {"fmu_area_max": -1.0},
+            {"throttle": 1.5},
+            {"motor_speed": float("nan")},
+            {"motor_speed": 2600.0},
+        ):
             with pytest.raises(FMICallException, match="status 3"):
                 s.set(values)
         with pytest.raises(FMICallException, match="status 3"):
@@ -380,35 +249,69 @@ def test_a_fixed_parameter_after_initialisation_and_out_of_range_values_are_fmi2
     finally:
         s.free()
     errors = s.errors()
-    assert len(errors) == 6
+    assert len(errors) == 7
     assert "parameter fmu_area_max = 1 is not finite or out of its range [1e-07, 0.001]" in errors[0]
     assert (
-        errors[1] == errors[5] == ("parameter tank_area is fixed: set it before fmi2ExitInitializationMode (t = 0 s)")
+        errors[1] == errors[6] == ("parameter tank_area is fixed: set it before fmi2ExitInitializationMode (t = 0 s)")
     )
     assert "fmu_area_max = -1 is not" in errors[2] and "input throttle = 1.5 is not" in errors[3]
     assert "input motor_speed = nan is not finite" in errors[4]
+    assert "input motor_speed = 2600 is not finite or out of its range [-500, 2500]" in errors[5]
 
 
-def test_a_sample_newton_cannot_solve_is_an_fmi2_error_and_never_a_nan(fmu):
-    s = Slave(fmu).start(u0=(628.32, 0.3))
+# In range, but a bypass that regulates within 1 kPa of 67 bar: at 630 rad/s no Newton solve (nor a
+# continuation) reaches the 1e-9 tolerance; at rest, with the valve shut, the network solves.
+UNSOLVABLE = {"bypass_pressure_range": 1e3}
+
+
+def test_a_step_newton_cannot_solve_is_an_fmi2_error_and_the_outputs_say_so(fmu):
+    s = Slave(fmu).start(UNSOLVABLE, u0=(0.0, 0.2))
     try:
         for k in range(10):
             s.slave.getReal(s.outputs)
             s.slave.doStep(k * SAMPLE_TIME_S, SAMPLE_TIME_S)
         status, good = s.raw_outputs()
+        assert status == 0 and s.raw(["outputs_valid"]) == (0, [1.0])
         saved = s.slave.getFMUstate()
-        s.set({"motor_speed": 1e7})  # finite, and far beyond any speed the network is solved at
-        status, y = s.raw_outputs()
-        assert status == 3 and np.array_equal(y, good)  # the last good sample: no NaN
+        s.set({"motor_speed": 630.0})  # in range: a jump the network cannot be solved after
         with pytest.raises(FMICallException, match="status 3"):
             s.slave.doStep(10 * SAMPLE_TIME_S, SAMPLE_TIME_S)
+        status, y = s.raw_outputs()
+        assert status == 3 and np.array_equal(y, good)  # the last good sample: no NaN, and the status says so
+        assert s.raw(["outputs_valid"]) == (3, [0.0])
+        assert s.slave.getRealStatus(2) == pytest.approx(10 * SAMPLE_TIME_S, rel=1e-12)  # fmi2LastSuccessfulTime
+        for call in (lambda: s.slave.doStep(10 * SAMPLE_TIME_S, SAMPLE_TIME_S), lambda: s.set({"throttle": 0.3})):
+            with pytest.raises(FMICallException, match="status 3"):
+                call()
         s.slave.setFMUstate(saved)  # the way back
+        s.set({"motor_speed": 100.0})
         s.slave.doStep(10 * SAMPLE_TIME_S, SAMPLE_TIME_S)
-        assert np.isfinite(s.slave.getReal(s.outputs)).all()
+        assert np.isfinite(s.slave.getReal(s.outputs)).all() and s.raw(["outputs_valid"]) == (0, [1.0])
         s.slave.freeFMUstate(saved)
     finally:
         s.free()
     assert "Newton did not converge at t = 0.05 s" in s.errors()[0]
+    assert "not even by a continuation; the outputs hold the last good sample (outputs_valid = 0)" in s.errors()[0]
+
+
+def test_a_failed_initialisation_is_an_fmi2_error_and_shows_the_reference_at_rest(fmu):
+    rest = Slave(fmu).start()  # the reference at rest: speed 0, throttle 0.2, the registry's defaults
+    at_rest = rest.raw_outputs()[1]
+    rest.free()
+    s = Slave(fmu)
+    try:
+        with pytest.raises(FMICallException, match="fmi2ExitInitializationMode failed with status 3"):
+            s.start(UNSOLVABLE, u0=(630.0, 0.2))
+        status, y = s.raw_outputs()
+        assert status == 3 and np.array_equal(y, at_rest) and s.raw(["outputs_valid"]) == (3, [0.0])
+        with pytest.raises(FMICallException, match="status 3"):
+            s.slave.doStep(0.0, SAMPLE_TIME_S)
+        s.slave.reset()  # the other way back
+        s.start(u0=(630.0, 0.2))
+        assert s.raw(["outputs_valid"]) == (0, [1.0])
+    finally:
+        s.free()
+    assert "Newton did not converge at t = 0 s" in s.errors()[0] and "the reference at rest" in s.errors()[0]
 
 
 def test_another_guid_is_refused(fmu):
