@@ -393,8 +393,8 @@ def codegen(folder: str | os.PathLike, overwrite: bool = False) -> list[Path]:
 
 
 def fmu(out: str | os.PathLike, fault: str = "healthy", with_sources: bool = False, overwrite: bool = False):
-    """`fuelsim fmu`: the circuit as an FMI 2.0 Co-Simulation FMU (a `fuelsim.fmu.build.BuiltFmu`),
-    its parameters starting at `fault`'s values (docs/model.md section 12)."""
+    """`fuelsim fmu`: the circuit as an FMI 2.0 FMU, Co-Simulation and Model Exchange (a
+    `fuelsim.fmu.build.BuiltFmu`), its parameters starting at `fault`'s values (docs/model.md section 12)."""
     from fuelsim.fmu.build import build_fmu
 
     return build_fmu(out, fault=fault, with_sources=with_sources, overwrite=overwrite)

@@ -1,4 +1,4 @@
-"""`fuelsim fmu`: the circuit as an FMI 2.0 Co-Simulation FMU."""
+"""`fuelsim fmu`: the circuit as an FMI 2.0 FMU (Co-Simulation and Model Exchange)."""
 
 from __future__ import annotations
 
@@ -22,12 +22,12 @@ def fmu(
     ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
 ) -> None:
-    """Export the circuit as an FMI 2.0 Co-Simulation FMU, faults as tunable parameters (linux64)."""
+    """Export the circuit as an FMI 2.0 FMU (Co-Simulation, Model Exchange), faults as tunable parameters (linux64)."""
     from fuelsim import api
 
     started = time.perf_counter()
     built = api.fmu(out, fault=fault, with_sources=with_sources, overwrite=overwrite)
     how = "compiled" if not built.cache_hit else "library from the compile cache"
     sources = ", with sources" if built.with_sources else ""
-    detail = f"FMI 2.0 Co-Simulation, fault {built.fault.name}{sources}, {how}, GUID {built.guid}"
+    detail = f"FMI 2.0 Co-Simulation and Model Exchange, fault {built.fault.name}{sources}, {how}, GUID {built.guid}"
     summary(f"wrote {built.path}", detail, [built.path], started)

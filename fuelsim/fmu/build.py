@@ -214,7 +214,7 @@ def _check_platform() -> str:
 def build_fmu(
     out: str | os.PathLike, fault: str | int = "healthy", with_sources: bool = False, overwrite: bool = False
 ) -> BuiltFmu:
-    """Write the Co-Simulation FMU of the circuit, its parameters at `fault`'s values, to `out`.
+    """Write the FMU of the circuit (Co-Simulation and Model Exchange), its parameters at `fault`'s values, to `out`.
 
     OutputError (before any work) for an `out` that exists without `overwrite` or cannot be written;
     FaultError for an unknown fault, ParameterError for one the FMU cannot carry; CompileError
