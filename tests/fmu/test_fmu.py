@@ -246,10 +246,16 @@ def test_a_fixed_parameter_after_initialisation_and_out_of_range_values_are_fmi2
         s.set({"fmu_area_max": 5e-5, "throttle": 0.3})  # a tunable parameter and an input in range
         status, y = s.raw_outputs()
         assert status == 0 and np.isfinite(y).all()
+        s.slave.setRealInputDerivatives(s.inputs, [1, 1], [0.0, 10.0])  # 0.3 + 10 (s - t): 1.3 after 0.1 s
+        with pytest.raises(FMICallException, match="status 3"):
+            s.slave.doStep(0.0, 0.1)
+        s.slave.setRealInputDerivatives(s.inputs, [1, 1], [0.0, 7.0])  # to 1.0, within the range (to rounding)
+        s.slave.doStep(0.0, 0.1)
+        assert s.slave.getReal([fmu.vr["throttle"]])[0] == pytest.approx(1.0, abs=1e-15)
     finally:
         s.free()
     errors = s.errors()
-    assert len(errors) == 7
+    assert len(errors) == 8
     assert "parameter fmu_area_max = 1 is not finite or out of its range [1e-07, 0.001]" in errors[0]
     assert (
         errors[1] == errors[6] == ("parameter tank_area is fixed: set it before fmi2ExitInitializationMode (t = 0 s)")
@@ -257,6 +263,7 @@ def test_a_fixed_parameter_after_initialisation_and_out_of_range_values_are_fmi2
     assert "fmu_area_max = -1 is not" in errors[2] and "input throttle = 1.5 is not" in errors[3]
     assert "input motor_speed = nan is not finite" in errors[4]
     assert "input motor_speed = 2600 is not finite or out of its range [-500, 2500]" in errors[5]
+    assert "input throttle = 0.29999999999999999 + 10 (s - t) leaves its range [0, 1] within the step" in errors[7]
 
 
 # In range, but a bypass that regulates within 1 kPa of 67 bar: at 630 rad/s no Newton solve (nor a

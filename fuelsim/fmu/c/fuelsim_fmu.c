@@ -777,6 +777,13 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     if (!(fabs(t - c->d.time) <= 1e-9 * (1.0 + fabs(t))))
         return refuse(c, "fmi2DoStep from t = %.17g s, but the FMU is at %.17g s", t, c->d.time);
     if (h / FS_SUB_STEP > 1e9) return refuse(c, "the communication step %g s is too long", h);
+    for (i = 0; i < FS_NU; i++) { /* a straight line leaves its range at an end, if anywhere */
+        double end = c->d.u[i] + c->d.du[i] * h, slack = 1e-12 * (fs_input_max[i] - fs_input_min[i]);
+        if (!(end >= fs_input_min[i] - slack && end <= fs_input_max[i] + slack))
+            return refuse(c, "input %s = %.17g + %.17g (s - t) leaves its range [%g, %g] within the step: %.17g at "
+                          "t = %.17g s; set a smaller derivative", fs_names[FS_VR_INPUT + i], c->d.u[i], c->d.du[i],
+                          fs_input_min[i], fs_input_max[i], end, t + h);
+    }
     c->d.time = t;
     if (solve_sample(c) != fmi2OK) return fmi2Error;
     memcpy(u0, c->d.u, sizeof u0);
