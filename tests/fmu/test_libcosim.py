@@ -24,7 +24,7 @@ from masters import (
 
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.circuit import REFERENCE, SIGNAL_NAMES
-from fuelsim.model.inputs import SAMPLE_TIME_S, NoiseMode
+from fuelsim.model.inputs import SAMPLE_TIME_S, InputTrajectory, NoiseMode
 from fuelsim.model.parameters import DEFAULTS
 from fuelsim.pipeline.runs import plan_run, run_inputs, simulate_run
 from fuelsim.solver.backends import get_solver
@@ -65,8 +65,8 @@ def test_libcosim_takes_a_hot_start_and_a_speed_step_as_fmpy_and_fuelsim_run(fmu
     jump, steps = 400, 800  # at 2 s, to 4 s
     speed = ramp.speed_rad_s.copy()
     speed[arrive + jump :] = 100.0
-    inputs = type(ramp)(speed, np.where(np.arange(len(speed)) >= arrive, 0.0, ramp.speed_slope_rad_s2), ramp.throttle,
-                        ramp.throttle_slope_1_s)  # fmt: skip
+    slope = np.where(np.arange(len(speed)) >= arrive, 0.0, ramp.speed_slope_rad_s2)
+    inputs = InputTrajectory(speed, slope, ramp.throttle, ramp.throttle_slope_1_s)
     run = get_solver(TrapezoidOptions()).simulate(point.p, inputs)
     level = float(run.state[arrive, 0]) / point.parameters["tank_area"]
     start = {**point.parameters, "tank_level_initial": level, "motor_speed": 630.0, "throttle": 0.05}
