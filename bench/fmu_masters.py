@@ -25,14 +25,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "fmu"))
 
 import masters  # noqa: E402
-from fmpy import extract, read_model_description  # noqa: E402
 
 from fuelsim.faults.catalogue import FAULTS  # noqa: E402
 from fuelsim.fmu.build import build_fmu  # noqa: E402
@@ -42,14 +40,6 @@ from fuelsim.pipeline.runs import plan_run, run_inputs, simulate_run  # noqa: E4
 from fuelsim.solver.backends import get_solver  # noqa: E402
 from fuelsim.solver.idas import IdasOptions  # noqa: E402
 from fuelsim.solver.trapezoid import TrapezoidOptions  # noqa: E402
-
-
-def the_fmu(folder: Path) -> SimpleNamespace:
-    built = build_fmu(folder / "circuit.fmu")
-    md = read_model_description(built.path)
-    unzipped = extract(built.path, unzipdir=folder / "unzipped")
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    return SimpleNamespace(path=built.path, unzipped=unzipped, md=md, vr=vr)
 
 
 def hot_starts(fmu, solver, rng, n: int) -> None:
@@ -145,7 +135,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     solver = get_solver(TrapezoidOptions())
     with tempfile.TemporaryDirectory(prefix="fuelsim-fmu-bench-") as folder:
-        fmu = the_fmu(Path(folder))
+        fmu = masters.open_fmu(build_fmu(Path(folder) / "circuit.fmu").path)
         hot_starts(fmu, solver, rng, args.points)
         sequences(fmu, rng, args.sequences)
         libcosim_against_fmpy(fmu, rng, args.libcosim)

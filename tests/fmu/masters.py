@@ -1,14 +1,18 @@
 """FMI masters for the FMU's tests and bench/fmu_masters.py: FMPy driving Co-Simulation and Model
 Exchange, libcosim (libcosimpy) driving Co-Simulation, and the operating points, input histories and
-checks they share (docs/model.md section 12)."""
+checks they share (docs/model.md section 12). The tests import the `fmu` fixture (`fmu_fixture`)
+from here: a conftest.py in this folder would shadow the root conftest module that tests import."""
 
 from __future__ import annotations
 
 import math
 from ctypes import c_double, c_uint
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
+import pytest
+from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
     FMU2Model,
     FMU2Slave,
@@ -23,6 +27,7 @@ from fmpy.simulation import Input
 from fmpy.sundials import CVodeSolver
 
 from fuelsim.faults.kinds import KINDS
+from fuelsim.fmu.build import build_fmu
 from fuelsim.fmu.description import input_ranges
 from fuelsim.model.circuit import MASS_FLOW_SCALE_KG_S, REFERENCE, SIGNAL_NAMES
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory, time_grid_s
@@ -56,6 +61,29 @@ HOLD_SAMPLES = int(round(HOLD_S / SAMPLE_TIME_S))
 PARAMETER_KINDS = tuple(
     k for k in KINDS if k.target == "parameter" and all(n in REFERENCE.parameter_names for n in k.parameters)
 )
+
+
+def open_fmu(path) -> SimpleNamespace:
+    """An FMU file, extracted beside it, with its model description and value references."""
+    md = read_model_description(path)
+    unzipped = extract(path, unzipdir=path.parent / "unzipped")
+    return SimpleNamespace(
+        path=path, unzipped=unzipped, md=md, vr={v.name: v.valueReference for v in md.modelVariables}
+    )
+
+
+_BUILT: dict[str, SimpleNamespace] = {}
+
+
+@pytest.fixture(scope="session", name="fmu")
+def fmu_fixture(tmp_path_factory):
+    """`fmu`: the healthy FMU with its sources, built once per session (each module that imports the
+    fixture has a definition of its own, so the one built is kept here), and extracted."""
+    if "healthy" not in _BUILT:
+        built = build_fmu(tmp_path_factory.mktemp("fmu") / "circuit.fmu", with_sources=True)
+        _BUILT["healthy"] = open_fmu(built.path)
+        _BUILT["healthy"].built = built
+    return _BUILT["healthy"]
 
 
 def relative(a, b):

@@ -16,7 +16,15 @@ from fmpy import simulate_fmu
 from fmpy.build import build_platform_binary
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
-from masters import FMI2_FUNCTIONS, Slave, master, model_parameters, relative, run_fmu
+from masters import (
+    FMI2_FUNCTIONS,
+    Slave,
+    fmu_fixture,  # noqa: F401 (the session's FMU, the fixture `fmu`)
+    master,
+    model_parameters,
+    relative,
+    run_fmu,
+)
 from typer.testing import CliRunner
 
 from fuelsim.cli import app

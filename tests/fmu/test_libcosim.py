@@ -15,6 +15,7 @@ import pytest
 from masters import (
     OperatingPoint,
     fmpy_like_libcosim,
+    fmu_fixture,  # noqa: F401 (the session's FMU, the fixture `fmu`)
     libcosim_available,
     libcosim_run,
     model_parameters,

@@ -11,7 +11,13 @@ import pytest
 from fmpy import simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model
-from masters import Slave, model_exchange_run, model_parameters, relative
+from masters import (
+    Slave,
+    fmu_fixture,  # noqa: F401 (the session's FMU, the fixture `fmu`)
+    model_exchange_run,
+    model_parameters,
+    relative,
+)
 
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.circuit import SIGNAL_NAMES

@@ -11,6 +11,7 @@ from masters import (
     OperatingPoint,
     Slave,
     fmpy_sequence,
+    fmu_fixture,  # noqa: F401 (the session's FMU, the fixture `fmu`)
     hot_start,
     master,
     model_parameters,
