@@ -55,6 +55,19 @@ log = logging.getLogger(__name__)
 STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
 MAX_RESTARTS = 20  # continuations of one varying run (each a consistent solve and a restart of the run)
+# The continuation of `TrapezoidSolver._continuation`, also for drivers that run it themselves (the FMU,
+# docs/model.md section 12): the first step as a fraction of the change, and the step it gives up below.
+CONTINUATION_FIRST_STEP = 0.125
+CONTINUATION_MIN_STEP = 1e-4
+
+
+def continuation_functions(model: Model) -> tuple[ca.Function, ca.Function]:
+    """The two functions `TrapezoidSolver._continuation` steps with, for drivers that continue on their
+    own (the FMU generates them to C): solve(z_guess, [x; u; p]) -> z, the robust consistent solve, and
+    check(x, z, u, p) -> (max|g|, f), which accepts a step and gives the derivative of the Euler step."""
+    solve = base.consistent_pressures(model, "robust")
+    args = [model.x, model.z, model.u, model.p]
+    return solve, ca.Function("gnorm", args, [ca.norm_inf(model.alg), model.ode])
 
 
 @dataclass(frozen=True)
@@ -228,16 +241,14 @@ class TrapezoidSolver(Solver):
         steps shrink below 1e-4 of the change."""
         model, nx, nu = self.model, self.model.x.numel(), self.model.u.numel()
         if self._continuation_functions is None:
-            solve = base.consistent_pressures(model, "robust")
-            args = [model.x, model.z, model.u, model.p]
-            self._continuation_functions = (solve, ca.Function("gnorm", args, [ca.norm_inf(model.alg), model.ode]))
+            self._continuation_functions = continuation_functions(model)
         solve, check = self._continuation_functions
         x_prev, z = previous[:nx], previous[nx:]
         _, f_prev = check(x_prev, z, u[k - 1, :nu], schedule[k - 1])
         x_k = x_prev + SAMPLE_TIME_S * np.asarray(f_prev).ravel()
-        done, step = 0.0, 0.125
+        done, step = 0.0, CONTINUATION_FIRST_STEP
         while done < 1.0:
-            if step < 1e-4:
+            if step < CONTINUATION_MIN_STEP:
                 return None
             trial = min(1.0, done + step)
             uu = u[k - 1, :nu] + trial * (u[k, :nu] - u[k - 1, :nu])
