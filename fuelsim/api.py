@@ -385,11 +385,12 @@ def compare(path_a, path_b, runs: list[int] | None = None, out: str | os.PathLik
     return plots.compare(path_a, path_b, runs=runs, out=out)
 
 
-def codegen(folder: str | os.PathLike, overwrite: bool = False) -> list[Path]:
-    """The model as C sources with a README."""
+def codegen(folder: str | os.PathLike, overwrite: bool = False, with_derivatives: bool = False) -> list[Path]:
+    """The model as C sources with a README; `with_derivatives`: also the run's forward and adjoint
+    sweeps (fuelsim.casadi's compiled derivatives) and a C program that calls the adjoint."""
     from fuelsim.solver.c_sources import export_c_sources
 
-    return export_c_sources(Path(folder), overwrite=overwrite)
+    return export_c_sources(Path(folder), overwrite=overwrite, with_derivatives=with_derivatives)
 
 
 def fmu(out: str | os.PathLike, fault: str = "healthy", with_sources: bool = False, overwrite: bool = False):

@@ -18,11 +18,14 @@ app.add_typer(cache_app, name="cache")
 def codegen(
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for the generated C sources.")] = Path("fuelsim_c"),
     overwrite: Annotated[bool, typer.Option(help="Write into an existing, non-empty folder.")] = False,
+    with_derivatives: Annotated[
+        bool, typer.Option(help="Also the run's forward and adjoint sweeps, and a C example that calls the adjoint.")
+    ] = False,
 ) -> None:
     """Write the model as C sources (DAE, outputs, the compiled fixed-grid run) with a README."""
     from fuelsim import api
 
-    for path in api.codegen(out_dir, overwrite=overwrite):
+    for path in api.codegen(out_dir, overwrite=overwrite, with_derivatives=with_derivatives):
         typer.echo(str(path))
 
 

@@ -1,5 +1,9 @@
 """`fuelsim codegen`: the model's CasADi functions as standalone C sources, with a README written from
-the model declaration (every vector's entries, units and order come from the frozen `Model`)."""
+the model declaration (every vector's entries, units and order come from the frozen `Model`).
+
+With derivatives (`--with-derivatives`) also the run of `fuelsim.casadi` and its compiled forward
+and adjoint sweeps (fuelsim.solver.differentiable), the reference run's data as a C header and a
+C program that calls the adjoint (docs/model.md section 6.8)."""
 
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ from fuelsim.model.circuit import build_circuit
 from fuelsim.model.declaration import Model
 from fuelsim.model.parameters import BY_NAME
 from fuelsim.solver.compiler import FLAGS, write_c_source
+from fuelsim.solver.differentiable import RunLibrary
 from fuelsim.solver.step import trapezoid_run_function
 
 _README = """# fuelsim model as C
@@ -34,11 +39,12 @@ The semi-explicit DAE x' = f(x, z, u, p), 0 = g(x, z, u, p) of docs/model.md sec
 ## signals.c: `signals(x, z, u, p) -> y ({n_y})`
 {signals}
 
-## trapezoid_run_robust.c: `trapezoid_run_robust(xz0, W, P) -> (xz_last, samples, y, residual)`
-A whole 30 s run on the 5 ms grid (6001 intervals): xz0 = [x0; z guess], W = 4 x 6001 interval inputs
-(speed at interval start [rad/s], speed slope [rad/s^2], throttle, throttle slope [1/s]), P = p.
-y is {n_y} x 6001, residual 1 x 6001 (the Newton residual of the sample at each interval start, in the
-units of alg).
+## trapezoid_run_robust.c: `trapezoid_run_robust(xz0, U, p) -> (samples, y, diagnostics)`
+A whole 30 s run on the 5 ms grid (6001 samples): xz0 = [x0; z guess], U = 4 x 6001 (per sample the
+inputs just after it, motor speed [rad/s] and throttle, then their jump there: the value just before
+minus the value just after), p the parameters. samples = [x; z] per sample, y is {n_y} x 6001, and
+diagnostics 2 x 6001: the Newton residual of each sample (in the units of alg) and the Newton steps
+it took (7: the fallback rootfinder).
 """
 
 
@@ -67,8 +73,110 @@ def readme(model: Model) -> str:
     )
 
 
-def export_c_sources(folder: Path, overwrite: bool = False) -> list[Path]:
-    """Write dae.c, signals.c, trapezoid_run_robust.c (+ headers) and README.md into `folder`."""
+_DERIVATIVES_README = """
+## {name}.c, fwd1_{name}.c, adj1_{name}.c: the run and its derivatives
+`{name}(p, x0, z_guess, U) -> (y, v)`: the run of `fuelsim.casadi` (docs/model.md section 6.8),
+p the {n_p} parameters above, x0 ({n_x}) the initial state, z_guess ({n_z}) the unknowns' start at
+sample 0, U = 4 x {n} (per sample the inputs just after it, then their jump there: motor speed
+[rad/s], throttle, and the two jumps), y = {n_y} x {n} signals, v = {n_v} x {n} samples [x; z]. It
+returns 1 where a sample's Newton solve does not converge.
+`fwd1_{name}(p, x0, z_guess, U, out_y, out_v, fwd_p, fwd_x0, fwd_z_guess, fwd_U) -> (fwd_y, fwd_v)`:
+the directional derivative along (fwd_p, fwd_x0) from the nominal samples out_v (out_y is not read;
+z_guess and U are data, their seeds ignored). `adj1_{name}(p, x0, z_guess, U, out_y, out_v, adj_y,
+adj_v) -> (adj_p, adj_x0, adj_z_guess, adj_U)`: the gradient of sum(adj_y . y) + sum(adj_v . v)
+wrt p and x0, from one backward sweep (adj_z_guess, adj_U: zero). `adjoint_example.c` calls the
+run and the adjoint on the reference run of `example_data.h` (healthy, seed 0, run 0, no motor
+noise) and prints d(sum of p_Pump over the run [MPa]) / d p and / d x0; build and run it with
+
+    gcc -O1 adjoint_example.c {name}.c adj1_{name}.c -o adjoint_example -lm && ./adjoint_example
+"""
+
+_EXAMPLE = r"""/* The run and its adjoint from C: d(sum of p_Pump over the run, in MPa) / d every parameter. */
+#include <stdio.h>
+#include <stdlib.h>
+
+#include "{name}.h"
+#include "adj1_{name}.h"
+#include "example_data.h"
+
+#define N_SAMPLES {n}
+#define N_Y {n_y}
+#define N_V {n_v}
+
+static int call(int (*f)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int),
+                int (*work)(casadi_int*, casadi_int*, casadi_int*, casadi_int*), const casadi_real** arg,
+                casadi_real** res) {{
+  casadi_int n_arg, n_res, n_iw, n_w;
+  work(&n_arg, &n_res, &n_iw, &n_w);
+  const casadi_real** a = malloc((n_arg + 1) * sizeof *a);
+  casadi_real** r = malloc((n_res + 1) * sizeof *r);
+  casadi_int* iw = malloc((n_iw + 1) * sizeof *iw);
+  casadi_real* w = malloc((n_w + 1) * sizeof *w);
+  int i, status;
+  for (i = 0; i < n_arg; ++i) a[i] = i < 8 ? arg[i] : 0;
+  for (i = 0; i < n_res; ++i) r[i] = i < 4 ? res[i] : 0;
+  status = f(a, r, iw, w, 0);
+  free(a); free(r); free(iw); free(w);
+  return status;
+}}
+
+int main(void) {{
+  static casadi_real y[N_Y * N_SAMPLES], v[N_V * N_SAMPLES], y_bar[N_Y * N_SAMPLES], v_bar[N_V * N_SAMPLES];
+  static casadi_real p_bar[{n_p}], x0_bar[{n_x}];
+  casadi_real cost = 0;
+  int k, i;
+  const casadi_real* run_arg[8] = {{EXAMPLE_P, EXAMPLE_X0, EXAMPLE_Z_GUESS, EXAMPLE_U, 0, 0, 0, 0}};
+  casadi_real* run_res[4] = {{y, v, 0, 0}};
+  if (call({name}, {name}_work, run_arg, run_res)) {{ fprintf(stderr, "the run failed\n"); return 1; }}
+  for (k = 0; k < N_SAMPLES; ++k) {{
+    cost += y[N_Y * k] * 1e-6;  /* p_Pump, the first signal, in MPa */
+    y_bar[N_Y * k] = 1e-6;
+  }}
+  {{
+    const casadi_real* arg[8] = {{EXAMPLE_P, EXAMPLE_X0, EXAMPLE_Z_GUESS, EXAMPLE_U, y, v, y_bar, v_bar}};
+    casadi_real* res[4] = {{p_bar, x0_bar, 0, 0}};
+    if (call(adj1_{name}, adj1_{name}_work, arg, res)) {{ fprintf(stderr, "the adjoint failed\n"); return 1; }}
+  }}
+  printf("cost %.15e\n", cost);
+  for (i = 0; i < {n_p}; ++i) printf("d/d %s %.15e\n", EXAMPLE_PARAMETER_NAMES[i], p_bar[i]);
+  for (i = 0; i < {n_x}; ++i) printf("d/d x0[%d] %.15e\n", i, x0_bar[i]);
+  return 0;
+}}
+"""
+
+
+def _example_data(model: Model) -> str:
+    """example_data.h: the reference run's parameters, initial state and inputs (healthy, seed 0, run 0,
+    no motor noise) as C arrays, every value exactly."""
+    import numpy as np
+
+    from fuelsim.faults.catalogue import HEALTHY
+    from fuelsim.model.inputs import NoiseMode
+    from fuelsim.pipeline.runs import plan_run, run_inputs
+
+    plan = plan_run(0, 0, HEALTHY, 0, {}, NoiseMode.off)
+    p = np.array(plan.parameters.model_vector())
+    x0 = np.asarray(model.initial_state(p)).ravel()
+    u = run_inputs(plan).at_samples()
+
+    def array(name: str, values) -> str:
+        numbers = ",\n".join(", ".join(f"{v:.17g}" for v in values[i : i + 6]) for i in range(0, len(values), 6))
+        return f"static const casadi_real {name}[{len(values)}] = {{\n{numbers}}};\n"
+
+    names = ",\n".join(f'  "{n}"' for n in model.parameter_names)
+    return (
+        "/* The reference run of fuelsim: healthy, seed 0, run 0, no motor noise (fuelsim codegen). */\n"
+        + array("EXAMPLE_P", p)
+        + array("EXAMPLE_X0", x0)
+        + array("EXAMPLE_Z_GUESS", np.zeros(model.z.numel()))
+        + array("EXAMPLE_U", u.ravel())  # per sample: speed, throttle and their jumps (U is 4 x N, column-major)
+        + f"static const char* EXAMPLE_PARAMETER_NAMES[{len(model.parameter_names)}] = {{\n{names}}};\n"
+    )
+
+
+def export_c_sources(folder: Path, overwrite: bool = False, with_derivatives: bool = False) -> list[Path]:
+    """Write dae.c, signals.c, trapezoid_run_robust.c (+ headers) and README.md into `folder`; with
+    derivatives also the run of fuelsim.casadi, its fwd1_ and adj1_ sweeps and adjoint_example.c."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise OutputError(f"{folder} exists and is not a folder")
@@ -76,10 +184,19 @@ def export_c_sources(folder: Path, overwrite: bool = False) -> list[Path]:
         raise OutputError(f"{folder} is not empty; pass --overwrite to write into it")
     check_output_folder(folder)
     model = build_circuit()
+    functions = [model.dae, model.signals, trapezoid_run_function(model, "robust")]
+    library = RunLibrary(model) if with_derivatives else None
+    if library is not None:
+        functions += library.functions()
     try:
-        written = [
-            write_c_source(f, folder) for f in (model.dae, model.signals, trapezoid_run_function(model, "robust"))
-        ]
+        written = [write_c_source(f, folder) for f in functions]
     except (OSError, RuntimeError) as exc:  # CasADi's generator raises RuntimeError for I/O failures
         raise OutputError(f"cannot write C sources into {folder}: {exc}") from None
-    return [*written, write_text_atomically(folder / "README.md", readme(model))]
+    text = readme(model)
+    if library is not None:
+        sizes = {"name": library.name, "n": library.n_samples, "n_p": library.n_p, "n_x": library.nx,
+                 "n_z": library.nz, "n_y": library.ny, "n_v": library.nv}  # fmt: skip
+        text += _DERIVATIVES_README.format(**sizes)
+        written.append(write_text_atomically(folder / "example_data.h", _example_data(model)))
+        written.append(write_text_atomically(folder / "adjoint_example.c", _EXAMPLE.format(**sizes)))
+    return [*written, write_text_atomically(folder / "README.md", text)]

@@ -46,31 +46,20 @@ def _finite(*matrices: ca.MX) -> ca.MX:
     return (total - total) == 0
 
 
-class DifferentiableRun:
-    """The compiled run of `n_samples` samples and its compiled derivatives, for `model`."""
+class RunLibrary:
+    """The functions of a run's library (`run_name` and, for a constant run, its fwd1_ and adj1_),
+    built but not compiled: `DifferentiableRun` compiles them, `fuelsim codegen` writes their C."""
 
-    def __init__(self, model: Model, n_samples: int = N_SAMPLES, varying: bool = False, compile: bool = True):
+    def __init__(self, model: Model, n_samples: int = N_SAMPLES, varying: bool = False):
         self.model, self.n_samples, self.varying = model, n_samples, varying
         self.nx, self.nz, self.nu = model.x.numel(), model.z.numel(), model.u.numel()
         self.nv, self.ny, self.n_p = self.nx + self.nz, model.signals.size1_out(0), model.p.numel()
-        name = run_name(n_samples, varying)
-        names = [name] if varying else [name, f"fwd1_{name}", f"adj1_{name}"]
-        builders = (self._run,) if varying else (self._run, self._forward, self._reverse)
-        differentiable = {"is_diff_in": [not varying, not varying, False, False]}
-        if compile:
-            material = [
-                *run_key_material(model, sys.modules[__name__], sensitivities, adjoint),
-                f"n={n_samples}",
-                f"{varying=}",
-            ]
-            functions = compile_cached_functions(
-                name, material, names, lambda: [b() for b in builders], options={name: differentiable}
-            )
-            self.external = functions[name]
-        else:  # CasADi's VM: the run with CasADi's own derivatives of its graph (correct, much slower)
-            run = self._run()
-            self.external = ca.Function(name, run.mx_in(), run.call(run.mx_in()), differentiable)
-        self.tangents = Tangents(model, n_samples, compile)
+        self.name = run_name(n_samples, varying)
+        self.names = [self.name] if varying else [self.name, f"fwd1_{self.name}", f"adj1_{self.name}"]
+
+    def functions(self) -> list[ca.Function]:
+        """The library's functions, in the order of `names`."""
+        return [self._run()] if self.varying else [self._run(), self._forward(), self._reverse()]
 
     def _symbols(self) -> list[ca.MX]:
         p = ca.MX.sym("P", self.n_p, self.n_samples) if self.varying else ca.MX.sym("p", self.n_p)
@@ -124,6 +113,31 @@ class DifferentiableRun:
         input_names = [*self._names(), "out_y", "out_v", "adj_y", "adj_v"]
         outputs = [p_bar, x0_bar, ca.MX(self.nz, 1), ca.MX(2 * self.nu, self.n_samples)]
         return ca.Function(f"adj1_{name}", inputs, outputs, input_names, [f"adj_{n}" for n in self._names()])
+
+
+class DifferentiableRun:
+    """The compiled run of `n_samples` samples and its compiled derivatives, for `model`: `external`
+    (the run, with fwd1_/adj1_ beside it) and the tangent sweeps of its Jacobians."""
+
+    def __init__(self, model: Model, n_samples: int = N_SAMPLES, varying: bool = False, compile: bool = True):
+        library = RunLibrary(model, n_samples, varying)
+        self.model, self.n_samples, self.varying = model, n_samples, varying
+        self.nx, self.nv, self.ny, self.n_p = library.nx, library.nv, library.ny, library.n_p
+        differentiable = {"is_diff_in": [not varying, not varying, False, False]}
+        if compile:
+            material = [
+                *run_key_material(model, sys.modules[__name__], sensitivities, adjoint),
+                f"n={n_samples}",
+                f"{varying=}",
+            ]
+            functions = compile_cached_functions(
+                library.name, material, library.names, library.functions, options={library.name: differentiable}
+            )
+            self.external = functions[library.name]
+        else:  # CasADi's VM: the run with CasADi's own derivatives of its graph (correct, much slower)
+            run = library.functions()[0]
+            self.external = ca.Function(library.name, run.mx_in(), run.call(run.mx_in()), differentiable)
+        self.tangents = Tangents(model, n_samples, compile)
 
     def jacobian_columns(self, p: ca.MX, v: ca.MX, u: ca.DM, dp: ca.MX, dx0: ca.MX) -> tuple[list[ca.MX], list[ca.MX]]:
         """d y (ny x N) and d v (nv x N) along each of k directions, from the nominal samples `v` of
