@@ -242,9 +242,9 @@ def block_function(
     x0, theta = ca.MX.sym("x0", nx), ca.MX.sym("theta", len(names))
     pe = embedded(theta, data.index, p)
     inner = with_custom_jacobian("fuelsim_block_theta", graph, [x0, theta], pe, x0)
-    y, v = inner.call([x0, theta])
+    y, samples = inner.call([x0, theta])
     outer = ca.Function(
-        "fuelsim_block", [x0, theta], [y, v[:nx, -1]], ["x0", "theta"], ["y", "x_end"], {"always_inline": True}
+        "fuelsim_block", [x0, theta], [y, samples[-1, :nx].T], ["x0", "theta"], ["y", "x_end"], {"always_inline": True}
     )
     return BlockFunction(outer, data, first * SAMPLE_TIME_S, nominal[first, :nx], nominal[first + count - 1, :nx])
 

@@ -24,20 +24,26 @@ def compiled_run(n_samples: int, varying: bool) -> DifferentiableRun:
 
 
 def transformed(y: ca.MX, transforms: Sequence[SignalTransform], derivative: bool = False) -> ca.MX:
-    """`y` (n_samples x n_signals) after the sensor transforms, with the arithmetic of
-    `SignalTransform.apply`; `derivative`: its derivative along one direction (no offsets)."""
+    """`y` (n_samples x n_signals, or such matrices stacked column by column: n_samples n_signals x m,
+    e.g. derivatives) after the sensor transforms, with the arithmetic of `SignalTransform.apply`;
+    `derivative`: derivatives (no offsets)."""
     if not transforms:
         return y
-    columns = [y[:, j] for j in range(y.size2())]
+    n = transforms[0].touched.size
+    stacked = y.size1() != n
+    blocks = (
+        [y[j * n : (j + 1) * n, :] for j in range(y.size1() // n)] if stacked else [y[:, j] for j in range(y.size2())]
+    )
+    m = blocks[0].size2()
     for t in transforms:
-        column = columns[t.column]
-        value = column if t.rows is None else column[[int(r) for r in t.rows]]
+        block = blocks[t.column]
+        value = block if t.rows is None else block[[int(r) for r in t.rows], :]
         if t.factor is not None:
-            value = value * ca.DM(np.broadcast_to(t.factor, t.touched.size))
+            value = value * ca.repmat(ca.DM(np.broadcast_to(t.factor, n)), 1, m)
         if t.offset is not None and not derivative:
-            value = value + ca.DM(np.broadcast_to(t.offset, t.touched.size))
-        columns[t.column] = ca.if_else(ca.DM(t.touched.astype(float)), value, column)
-    return ca.horzcat(*columns)
+            value = value + ca.repmat(ca.DM(np.broadcast_to(t.offset, n)), 1, m)
+        blocks[t.column] = ca.if_else(ca.repmat(ca.DM(t.touched.astype(float)), 1, m), value, block)
+    return ca.vertcat(*blocks) if stacked else ca.horzcat(*blocks)
 
 
 @dataclass(frozen=True)
@@ -114,58 +120,68 @@ class Graph:
         block = matrix[:, start : start + count]
         return block if count == self.compiled else ca.horzcat(block, ca.repmat(block[:, -1], 1, self.compiled - count))
 
+    def _kept(self, b: int, count: int) -> range:
+        """The samples of block b that the run keeps (a later block's first is the last before it)."""
+        return range(0 if b == 0 else 1, count)
+
     def evaluate(self, x0: ca.MX, p: ca.MX) -> tuple[ca.MX, ca.MX]:
-        """(y as n_samples x n_signals, v = [x; z] as nv x n_samples) of the run from state x0 at
-        p (n_p, or n_p x n for a varying run)."""
+        """(y, s): the signals (n_samples x n_signals) and the samples [x; z]' (n_samples x nv) of the
+        run from state x0 at p (n_p, or n_p x n for a varying run)."""
         nx = REFERENCE.x.numel()
-        ys, vs, z_guess = [], [], self.z_guess
+        ys, ss, z_guess = [], [], self.z_guess
         for b, (start, count) in enumerate(self.blocks):
             pb = self._padded(p, start, count) if self.varying else p
             y, v = self.run.external(pb, x0, z_guess, self._inputs(start, count))
-            keep = slice(0 if b == 0 else 1, count)
-            ys.append(y[:, keep])
-            vs.append(v[:, keep])
+            kept = self._kept(b, count)
+            ys.append(y[:, kept.start : kept.stop].T)
+            ss.append(v[:, kept.start : kept.stop].T)
             x0, z_guess = v[:nx, count - 1], v[nx:, count - 1]
-        return transformed(ca.horzcat(*ys).T, self.data.transforms), ca.horzcat(*vs)
+        return transformed(ca.vertcat(*ys), self.data.transforms), ca.vertcat(*ss)
 
-    def jacobian(self, p: ca.MX, v: ca.MX, dp: ca.MX, dx0: ca.MX) -> tuple[ca.MX, ca.MX]:
-        """(d vec(y), d vec(v)) along k directions dp (n_p x k, the same at every sample), dx0 (nx x k)
-        from the run's nominal samples v: each block's tangent sweep, the state's direction carried on."""
-        nx, k = REFERENCE.x.numel(), dp.size2()
-        dys, dvs = [[] for _ in range(k)], [[] for _ in range(k)]
+    def jacobian(self, p: ca.MX, s: ca.MX, dp: ca.MX, dx0: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """(d y, d s) along k directions dp (n_p x k, the same at every sample), dx0 (nx x k) from the
+        run's nominal samples s (n_samples x nv), each column y or s stacked column by column: each
+        block's tangent sweep, the state's direction carried on from block to block."""
+        nx, ny, nv = REFERENCE.x.numel(), REFERENCE.signals.size1_out(0), s.size2()
+        if len(self.blocks) == 1 and self.blocks[0][1] == self.compiled:  # the common case: the layout as it is
+            jy, js = self.run.jacobian_columns(p, s.T, self._inputs(0, self.compiled), dp, dx0)
+            return transformed(jy, self.data.transforms, derivative=True), js
+        pieces_y, pieces_s, nc = [[] for _ in range(ny)], [[] for _ in range(nv)], self.compiled
         for b, (start, count) in enumerate(self.blocks):
             pb = self._padded(p, start, count) if self.varying else p
-            vb, ub = self._padded(v, start, count), self._inputs(start, count)
-            block_y, block_v = self.run.jacobian_columns(pb, vb, ub, dp, dx0)
-            keep = slice(0 if b == 0 else 1, count)
-            for c in range(k):
-                dys[c].append(block_y[c][:, keep])
-                dvs[c].append(block_v[c][:, keep])
-            dx0 = ca.horzcat(*(dv[:nx, count - 1] for dv in block_v))
-        columns_y = [ca.vec(transformed(ca.horzcat(*d).T, self.data.transforms, derivative=True)) for d in dys]
-        return ca.horzcat(*columns_y), ca.horzcat(*(ca.vec(ca.horzcat(*d)) for d in dvs))
+            jy, js = self.run.jacobian_columns(pb, self._padded(s.T, start, count), self._inputs(start, count), dp, dx0)
+            kept = self._kept(b, count)
+            for j in range(ny):
+                pieces_y[j].append(jy[j * nc + kept.start : j * nc + kept.stop, :])
+            for r in range(nv):
+                pieces_s[r].append(js[r * nc + kept.start : r * nc + kept.stop, :])
+            dx0 = js[[r * nc + count - 1 for r in range(nx)], :]
+        jy = ca.vertcat(*(ca.vertcat(*pieces) for pieces in pieces_y))
+        return transformed(jy, self.data.transforms, derivative=True), ca.vertcat(
+            *(ca.vertcat(*pieces) for pieces in pieces_s)
+        )
 
 
 def with_custom_jacobian(name: str, graph: Graph, symbols: list[ca.MX], p: ca.MX, x0: ca.MX) -> ca.Function:
-    """symbols -> (y, v) through `graph`, with its Jacobian as one chunked tangent sweep per block
-    (`Graph.jacobian`) and CasADi told to take it for every forward derivative (and, for a varying
-    run or many reverse directions, reverse ones too). A varying run's schedule P (the second
-    symbol) is data: not differentiated."""
+    """symbols -> (y, s), the signals and the samples, through `graph`, with its Jacobian as one
+    chunked tangent sweep per block (`Graph.jacobian`) and CasADi told to take it for every forward
+    derivative (and, for a varying run or many reverse directions, reverse ones too). A varying
+    run's schedule P (the second symbol) is data: not differentiated."""
     input_names = [s.name() for s in symbols]
     differentiable = [not (graph.varying and i == 1) for i in range(len(symbols))]
     y, v = graph.evaluate(x0, p)
     stacked = ca.vertcat(*(ca.vec(s) for s, d in zip(symbols, differentiable, strict=True) if d))
-    out_y, out_v = ca.MX.sym("out_y", y.sparsity()), ca.MX.sym("out_v", v.sparsity())
+    out_y, out_s = ca.MX.sym("out_y", y.sparsity()), ca.MX.sym("out_s", v.sparsity())
     p_first = p[:, 0]  # a varying run's theta is the same at every sample
-    d_y, d_v = graph.jacobian(p, out_v, ca.jacobian(p_first, stacked), ca.jacobian(x0, stacked))
+    d_y, d_v = graph.jacobian(p, out_s, ca.jacobian(p_first, stacked), ca.jacobian(x0, stacked))
     sizes = [s.numel() if d else 0 for s, d in zip(symbols, differentiable, strict=True)]
     at, blocks = np.cumsum([0, *sizes]), []
     for d in (d_y, d_v):
         for i, symbol in enumerate(symbols):
             blocks.append(d[:, at[i] : at[i + 1]] if differentiable[i] else ca.MX(d.size1(), symbol.numel()))
-    block_names = [f"jac_{o}_{n}" for o in ("y", "v") for n in input_names]
+    block_names = [f"jac_{o}_{n}" for o in ("y", "s") for n in input_names]
     jacobian = ca.Function(
-        f"jac_{name}", [*symbols, out_y, out_v], blocks, [*input_names, "out_y", "out_v"], block_names
+        f"jac_{name}", [*symbols, out_y, out_s], blocks, [*input_names, "out_y", "out_s"], block_names
     )
     # CasADi takes the Jacobian for a forward derivative when jac_penalty * nnz_in < directions (so:
     # always), and for reverse ones when jac_penalty * ad_weight * nnz_in < (1 - ad_weight) * directions,
@@ -182,4 +198,4 @@ def with_custom_jacobian(name: str, graph: Graph, symbols: list[ca.MX], p: ca.MX
         "never_inline": True,
         "is_diff_in": differentiable,
     }
-    return ca.Function(name, symbols, [y, v], input_names, ["y", "v"], options)
+    return ca.Function(name, symbols, [y, v], input_names, ["y", "s"], options)

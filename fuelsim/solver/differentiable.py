@@ -139,13 +139,14 @@ class DifferentiableRun:
             self.external = ca.Function(library.name, run.mx_in(), run.call(run.mx_in()), differentiable)
         self.tangents = Tangents(model, n_samples, compile)
 
-    def jacobian_columns(self, p: ca.MX, v: ca.MX, u: ca.DM, dp: ca.MX, dx0: ca.MX) -> tuple[list[ca.MX], list[ca.MX]]:
-        """d y (ny x N) and d v (nv x N) along each of k directions, from the nominal samples `v` of
-        the run at `p` (n_p, or per sample n_p x N) with inputs `u`: dp (n_p x k, the same at every
-        sample) and dx0 (nx x k) are the directions of the parameters and of the initial state. One
-        pass per chunk of compiled width."""
+    def jacobian_columns(self, p: ca.MX, v: ca.MX, u: ca.DM, dp: ca.MX, dx0: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """(d y, d v) along k directions from the nominal samples `v` (nv x N) of the run at `p` (n_p,
+        or per sample n_p x N) with inputs `u`: dp (n_p x k, the same at every sample) and dx0 (nx x k)
+        are the directions of the parameters and of the initial state. Each column is the derivative
+        of y (N x ny) or of v' (N x nv) stacked column by column: sample i of signal j at i + N j.
+        One pass per chunk of compiled width."""
         k, n = dp.size2(), self.n_samples
-        dys, dvs = [], []
+        jy, jv = [], []
         for start, width in chunks(k):
             cols = list(range(start, min(start + width, k)))
             pad = width - len(cols)
@@ -157,8 +158,7 @@ class DifferentiableRun:
                 dy, dv = kernels["tangent"](v, u, terms, d_terms, seeds[1])
             else:
                 dy, dv = kernels["tangent"](v, u, p, *seeds)
-            dy, dv = ca.reshape(dy, self.ny, width * n), ca.reshape(dv, self.nv, width * n)
-            for c in range(len(cols)):  # column c of the chunk: every width-th column of the reshaped sweep
-                dys.append(dy[:, c::width])
-                dvs.append(dv[:, c::width])
-        return dys, dvs
+            # dy's column i is vec(d y_i, ny x width): its transpose, read column-major, is the layout above
+            jy.append(ca.reshape(dy.T, n * self.ny, width)[:, : len(cols)])
+            jv.append(ca.reshape(dv.T, n * self.nv, width)[:, : len(cols)])
+        return ca.horzcat(*jy), ca.horzcat(*jv)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import needs_compiler
 
 import fuelsim.casadi as fc
 from fuelsim import api
@@ -23,6 +24,7 @@ from fuelsim.model.inputs import NoiseMode
 from fuelsim.pipeline.runs import plan_run, run_inputs, simulate_run
 from fuelsim.pipeline.scenario import load_scenario
 from fuelsim.solver.backends import get_solver
+from fuelsim.solver.differentiable import DifferentiableRun
 from fuelsim.solver.idas import IdasOptions, IdasSolver
 from fuelsim.solver.sensitivities import column_errors
 
@@ -322,3 +324,19 @@ def test_bad_values_are_refused_by_name(leaky):
     frame.iloc[100, 2] = 1.7
     with pytest.raises(ParameterError, match=r"throttle=1.7 is out of range \[0, 1\]"):
         fc.run_function(THREE, inputs=frame)
+
+
+@needs_compiler
+def test_the_virtual_machine_gives_the_compiled_numbers(leaky_plan):
+    # without a C compiler fuelsim.casadi runs the same functions in CasADi's VM
+    p = np.array(leaky_plan.parameters.model_vector())
+    u = ca.DM(run_inputs(leaky_plan).at_samples()[2000:2201].T)
+    x0, z_guess = np.asarray(REFERENCE.initial_state(p)).ravel(), np.zeros(REFERENCE.z.numel())
+    runs = compiled_run(201, False), DifferentiableRun(REFERENCE, 201, compile=False)
+    (y_c, v_c), (y_v, v_v) = (run.external(p, x0, z_guess, u) for run in runs)
+    assert np.array_equal(np.array(y_c), np.array(y_v)) and np.array_equal(np.array(v_c), np.array(v_v))
+    dp = np.zeros((p.size, 2))
+    dp[REFERENCE.parameter_names.index("pump_eta_vol"), 0] = 1.0
+    dx0 = np.array([[0.0, 1.0]])
+    jy_c, jy_v = (ca.evalf(run.jacobian_columns(ca.DM(p), v_c, u, ca.DM(dp), ca.DM(dx0))[0]) for run in runs)
+    np.testing.assert_allclose(np.array(jy_v), np.array(jy_c), rtol=1e-12, atol=1e-300)
