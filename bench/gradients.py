@@ -11,6 +11,9 @@ invocation (the baseline):
 - for comparison, the interpreted MX route (reverse mode through `trapezoid_run_function`'s graph in
   CasADi's VM) and IDAS with and without sensitivities.
 Medians of R repeats; the first call of each reports whether its library came from the cache.
+CasADi functions are called through their buffer interface (`fuelsim.solver.step.evaluate`), as
+inside IPOPT: a call with numpy arrays converts every input and output to a DM first, which for
+a 78013 x 8 Jacobian costs more than computing it.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from fuelsim.pipeline.runs import plan_run, run_inputs
 from fuelsim.solver.backends import get_solver
 from fuelsim.solver.base import initial_guess, options_for
 from fuelsim.solver.idas import IdasOptions, IdasSolver
-from fuelsim.solver.step import trapezoid_run_function
+from fuelsim.solver.step import evaluate, trapezoid_run_function
 
 EIGHT = ["pump_eta_vol", "injector_area", "chamber_pressure", "pump_displacement", "prv_leak_area",
          "fmu_area_max", "bypass_area_max", "boost_pressure"]  # fmt: skip
@@ -91,21 +94,21 @@ def main() -> None:
         y = run(theta)
         both = ca.Function("both", [theta], [y, ca.jacobian(y, theta)])
         forward = run.forward(len(names))
-        nominal = run(run.theta0)
-        identity = np.eye(len(names))
-        note = first_call(lambda b=both, r=run: b(r.theta0))
-        row(f"  run, {len(names)} parameters", median_time(lambda r=run: r(r.theta0), args.repeats), base)
-        t = median_time(lambda f=forward, r=run, y0=nominal, s=identity: f(r.theta0, y0, s), args.repeats)
+        nominal, identity = np.array(run(run.theta0)), np.eye(len(names))
+        note = first_call(lambda b=both, r=run: evaluate(b, r.theta0))
+        row(f"  run, {len(names)} parameters", median_time(lambda r=run: evaluate(r, r.theta0), args.repeats), base)
+        y0 = nominal if forward.nnz_in(1) else np.zeros(0)  # CasADi drops a nominal output it does not read
+        t = median_time(lambda f=forward, r=run, y0=y0, s=identity: evaluate(f, r.theta0, y0, s), args.repeats)
         row(f"  forward({len(names)}) (the run again inside)", t, base)
-        t = median_time(lambda b=both, r=run: b(r.theta0), args.repeats)
+        t = median_time(lambda b=both, r=run: evaluate(b, r.theta0), args.repeats)
         row(f"  signals and Jacobian, {len(names)} parameters", t, base, note)
     run = fc.run_function(every, fault="pump_leakage", seed=7, run=3)
     theta = ca.MX.sym("theta", len(every))
     y = run(theta)
     cost = ca.sumsqr(y[:, 0] / 1e6) + ca.sumsqr(y[:, 6] * 1e3)
     gradient = ca.Function("gradient", [theta], [cost, ca.gradient(cost, theta)])
-    note = first_call(lambda: gradient(run.theta0))
-    t = median_time(lambda: gradient(run.theta0), args.repeats)
+    note = first_call(lambda: evaluate(gradient, run.theta0))
+    t = median_time(lambda: evaluate(gradient, run.theta0), args.repeats)
     row(f"  cost and its gradient wrt all {len(every)} parameters", t, base, note)
 
     if not args.no_interpreted:
@@ -114,7 +117,7 @@ def main() -> None:
         _, y_mx, _ = mx_run(initial_guess(model, p), inputs.at_samples().T, pp)
         mx_cost = ca.sumsqr(y_mx[0, :] / 1e6) + ca.sumsqr(y_mx[6, :] * 1e3)
         interpreted = ca.Function("interpreted", [pp], [mx_cost, ca.gradient(mx_cost, pp)])
-        row("  the same gradient, interpreted MX route", median_time(lambda: interpreted(p), 1), base)
+        row("  the same gradient, interpreted MX route", median_time(lambda: evaluate(interpreted, p), 1), base)
 
     if not args.no_idas:
         idas = IdasSolver(model, IdasOptions())

@@ -18,21 +18,36 @@ its cost does not depend on the number of parameters: about one run.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as ca
 
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
-from fuelsim.solver.sensitivities import BLOCK_INTERVALS, blocked_mapaccum
+from fuelsim.solver import loops
+from fuelsim.solver.sensitivities import blocked_mapaccum
 from fuelsim.solver.step import trapezoid_residual
 
 
-def adjoint_steps(model: Model) -> tuple[ca.Function, ca.Function]:
-    """(first, step) as SX functions of a stored sample, its seeds and the adjoints handed back.
+@dataclass(frozen=True)
+class AdjointSteps:
+    """An adjoint sweep's SX functions (named `prefix`_step, _first, _prep, _pull), shared by its C
+    loop and its `mapaccum` version, so both give the same bits.
 
-    step(v, u, e, ybar, vbar, xbar, fbar)  -> (xbar_prev, fbar_prev, ebar)   samples 1 ... n-1
+    step(v, u, e, ybar, vbar, xbar, fbar)  -> (xbar_prev, fbar_prev, ebar)   samples n-1 ... 1
     first(v, u, e, ybar, vbar, xbar, fbar) -> (x0bar, ebar)                  sample 0
+    prep(p) -> e,   pull(p, ebar) -> pbar = e_p' ebar                        the parametric terms
     ebar: this sample's contribution to the parametric terms' adjoint.
     """
+
+    step: ca.Function
+    first: ca.Function
+    prep: ca.Function
+    pull: ca.Function
+
+
+def adjoint_steps(model: Model, prefix: str = "adjoint") -> AdjointSteps:
+    """The SX functions of the adjoint sweep of `model` (this module's docstring gives the equations)."""
     r = trapezoid_residual(model)
     nx, nz, ny = model.x.numel(), model.z.numel(), model.signals.size1_out(0)
     nv = nx + nz
@@ -46,12 +61,19 @@ def adjoint_steps(model: Model) -> tuple[ca.Function, ca.Function]:
 
     mu = -ca.solve(ca.jacobian(r.trap, v).T, vbar)
     ebar = seeded[nv:] + ca.jtimes(r.trap, e, mu, True)
-    step = ca.Function("adjoint_step", arguments, ca.cse([-mu[:nx], -SAMPLE_TIME_S / 2 * mu[:nx], ebar]))
+    outputs = [ca.densify(m) for m in ca.cse([-mu[:nx], -SAMPLE_TIME_S / 2 * mu[:nx], ebar])]
+    step = ca.Function(f"{prefix}_step", arguments, outputs)
 
     nu = -ca.solve(ca.jacobian(r.g, r.z1).T, vbar[nx:])
     g_bar = ca.jtimes(r.g, ca.vertcat(r.x1, e), nu, True)
-    first = ca.Function("adjoint_first", arguments, ca.cse([vbar[:nx] + g_bar[:nx], seeded[nv:] + g_bar[nx:]]))
-    return first, step
+    outputs = [ca.densify(m) for m in ca.cse([vbar[:nx] + g_bar[:nx], seeded[nv:] + g_bar[nx:]])]
+    first = ca.Function(f"{prefix}_first", arguments, outputs)
+
+    p, e_bar = ca.SX.sym("p", model.p.numel()), ca.SX.sym("ebar", e.numel())
+    terms = r.parametric(p)
+    prep = ca.Function(f"{prefix}_prep", [p], [ca.densify(terms)])
+    pull = ca.Function(f"{prefix}_pull", [p, e_bar], [ca.densify(ca.jtimes(terms, p, e_bar, True))])
+    return AdjointSteps(step, first, prep, pull)
 
 
 def _reversed_columns(n: int) -> ca.DM:
@@ -60,22 +82,23 @@ def _reversed_columns(n: int) -> ca.DM:
     return ca.DM(ca.Sparsity.triplet(n, n, list(range(n)), list(range(n - 1, -1, -1))), 1.0)
 
 
-def adjoint_function(model: Model, n_samples: int = N_SAMPLES, varying: bool = False) -> ca.Function:
-    """The adjoint sweep of a run of `n_samples` samples, as one CasADi function.
+def adjoint_name(n_samples: int) -> str:
+    return f"fuelsim_adjoint_{n_samples}"
 
-    constant: (V, U, p, YB, VB) -> (pbar [n_p], x0bar [nx])
-    varying:  (V, U, P, YB, VB) -> (Pbar [n_p x n], x0bar [nx])
+
+def adjoint_function(model: Model, n_samples: int = N_SAMPLES) -> ca.Function:
+    """The adjoint sweep of a run of `n_samples` samples, as one CasADi function (with `mapaccum`: the
+    version CasADi's virtual machine runs; `adjoint_loop` is the compiled one).
+
+    (V, U, p, YB, VB) -> (pbar [n_p], x0bar [nx])
 
     V (nv x n) are the run's samples [x; z], U (2 nu x n) its inputs (`InputTrajectory.at_samples`),
-    p its parameters (P: per sample, n_p x n), YB (ny x n) and VB (nv x n) the seeds on the signals
-    and the samples; the results are sum_k YB_k . dy_k + VB_k . dv_k differentiated along p (or each
-    sample's parameters) and the initial state x(0).
+    p its parameters, YB (ny x n) and VB (nv x n) the seeds on the signals and the samples; the
+    results are sum_k YB_k . dy_k + VB_k . dv_k differentiated along p and the initial state x(0).
     """
-    first, step = adjoint_steps(model)
+    steps = adjoint_steps(model)
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
-    nv, ny = nx + nz, model.signals.size1_out(0)
-    parametric = trapezoid_residual(model).parametric
-    ne = parametric.size1_out(0)
+    nv, ny, ne = nx + nz, model.signals.size1_out(0), trapezoid_residual(model).e.numel()
     V, U = ca.MX.sym("V", nv, n_samples), ca.MX.sym("U", 2 * nu, n_samples)
     YB, VB = ca.MX.sym("YB", ny, n_samples), ca.MX.sym("VB", nv, n_samples)
     columns = ca.vertcat(V, U[:nu, :], YB, VB)
@@ -85,34 +108,79 @@ def adjoint_function(model: Model, n_samples: int = N_SAMPLES, varying: bool = F
         v, u, ybar, vbar = column[:nv], column[nv : nv + nu], column[nv + nu : nv + nu + ny], column[nv + nu + ny :]
         return v, u, e, ybar, vbar, carried[:nx], carried[nx : 2 * nx]
 
-    carried, column, e = (
-        ca.MX.sym("carried", 2 * nx + (0 if varying else ne)),
-        ca.MX.sym("column", columns.size1()),
-        ca.MX.sym("e", ne),
-    )
-    x_prev, f_prev, ebar = step(*at(column, e, carried))
-    if varying:
-        P = ca.MX.sym("P", model.p.numel(), n_samples)
-        E = parametric.map(n_samples)(P)
-        interval = ca.Function("adjoint_interval", [carried, column, e], [ca.vertcat(x_prev, f_prev), ebar])
-        chained = interval.mapaccum("adjoint_intervals", n_samples - 1, [0], [0], {"base": BLOCK_INTERVALS})
-        ends, ebars = chained(ca.DM.zeros(2 * nx), backwards, ca.mtimes(E[:, 1:], _reversed_columns(n_samples - 1)))
-        last = ends[:, -1]
-        x0bar, ebar0 = first(*at(columns[:, 0], E[:, 0], last))
-        Ebar = ca.horzcat(ebar0, ca.mtimes(ebars, _reversed_columns(n_samples - 1)))
-        p1, eb1 = ca.MX.sym("p", model.p.numel()), ca.MX.sym("ebar", ne)
-        pullback = ca.Function("parametric_adjoint", [p1, eb1], [ca.jtimes(parametric(p1), p1, eb1, True)])
-        Pbar = pullback.map(n_samples)(P, Ebar)
-        name, inputs, names = f"fuelsim_adjoint_varying_{n_samples}", [V, U, P, YB, VB], ["V", "U", "P", "YB", "VB"]
-        return ca.Function(name, inputs, [Pbar, x0bar], names, ["Pbar", "x0bar"])
-    p = ca.MX.sym("p", model.p.numel())
-    ev = parametric(p)
+    carried, column, e = ca.MX.sym("carried", 2 * nx + ne), ca.MX.sym("column", columns.size1()), ca.MX.sym("e", ne)
+    x_prev, f_prev, ebar = steps.step(*at(column, e, carried))
     interval = ca.Function(
         "adjoint_interval", [carried, column, e], [ca.vertcat(x_prev, f_prev, carried[2 * nx :] + ebar)]
     )
+    p = ca.MX.sym("p", model.p.numel())
+    ev = steps.prep(p)
     chained = blocked_mapaccum(interval, n_samples - 1, n_repeated=1)  # e the same every interval
     (last,) = chained.call([ca.DM.zeros(2 * nx + ne), backwards, ev])
-    x0bar, ebar0 = first(*at(columns[:, 0], ev, last))
-    pbar = ca.jtimes(ev, p, last[2 * nx :] + ebar0, True)
-    name, inputs, names = f"fuelsim_adjoint_{n_samples}", [V, U, p, YB, VB], ["V", "U", "p", "YB", "VB"]
-    return ca.Function(name, inputs, [pbar, x0bar], names, ["pbar", "x0bar"])
+    x0bar, ebar0 = steps.first(*at(columns[:, 0], ev, last))
+    pbar = steps.pull(p, last[2 * nx :] + ebar0)
+    names = ["V", "U", "p", "YB", "VB"]
+    return ca.Function(adjoint_name(n_samples), [V, U, p, YB, VB], [pbar, x0bar], names, ["pbar", "x0bar"])
+
+
+def adjoint_loop(model: Model, n_samples: int, name: str | None = None, interface: str = "sweep") -> loops.Loop:
+    """The adjoint sweep as a C loop (`fuelsim.solver.loops`), the same steps as `adjoint_function`.
+
+    interface "sweep": `adjoint_function`'s inputs and outputs; "adj": a constant run's adj1_
+    function (p, x0, z_guess, U, out_y, out_v, adj_y, adj_v) -> (adj_p, adj_x0, adj_z_guess, adj_U),
+    the nominal samples out_v, nothing flowing to z_guess and U (fuelsim.solver.differentiable)."""
+    name = name or adjoint_name(n_samples)
+    steps = adjoint_steps(model, prefix=name)
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    nv, ny, ne, n_p, n = (
+        nx + nz,
+        model.signals.size1_out(0),
+        trapezoid_residual(model).e.numel(),
+        model.p.numel(),
+        n_samples,
+    )
+    if interface == "adj":
+        inputs = [("p", n_p, 1), ("x0", nx, 1), ("z_guess", nz, 1), ("U", 2 * nu, n), ("out_y", ny, n)]
+        inputs += [("out_v", nv, n), ("adj_y", ny, n), ("adj_v", nv, n)]
+        outputs = [("adj_p", n_p, 1), ("adj_x0", nx, 1), ("adj_z_guess", nz, 1), ("adj_U", 2 * nu, n)]
+        where = {"V": "arg[5]", "U": "arg[3]", "p": "arg[0]", "YB": "arg[6]", "VB": "arg[7]"}
+        clear = f"""  if (res[2]) memset(res[2], 0, {nz} * sizeof(casadi_real));
+  if (res[3]) memset(res[3], 0, {2 * nu * n} * sizeof(casadi_real));
+"""
+    else:
+        inputs = [("V", nv, n), ("U", 2 * nu, n), ("p", n_p, 1), ("YB", ny, n), ("VB", nv, n)]
+        outputs = [("pbar", n_p, 1), ("x0bar", nx, 1)]
+        where = {"V": "arg[0]", "U": "arg[1]", "p": "arg[2]", "YB": "arg[3]", "VB": "arg[4]"}
+        clear = ""
+    declare, at = loops.own_work(
+        {"e": ne, "acc": ne, "eb": ne, "xb": nx, "fb": nx, "xb1": nx, "fb1": nx, "x0b": nx, "pb": n_p}
+    )
+    yb, vb = loops.pointer("YB", ny), loops.pointer("VB", nv)
+    body = f"""  const casadi_real *V = {where["V"]}, *U = {where["U"]}, *p = {where["p"]};
+  const casadi_real *YB = {where["YB"]}, *VB = {where["VB"]};
+{declare}
+  if (!V || !U || !p) return 1;
+  a[0] = p; r[0] = e;
+  if ({steps.prep.name()}(a, r, iw, wk, 0)) return 1;
+  memset(acc, 0, {ne} * sizeof(casadi_real));
+  memset(xb, 0, {nx} * sizeof(casadi_real));
+  memset(fb, 0, {nx} * sizeof(casadi_real));
+  for (k = {n - 1}; k >= 1; --k) {{
+    a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = e; a[3] = {yb}; a[4] = {vb}; a[5] = xb; a[6] = fb;
+    r[0] = xb1; r[1] = fb1; r[2] = eb;
+    if ({steps.step.name()}(a, r, iw, wk, 0)) return 1;
+    for (i = 0; i < {ne}; ++i) acc[i] += eb[i];
+    memcpy(xb, xb1, {nx} * sizeof(casadi_real));
+    memcpy(fb, fb1, {nx} * sizeof(casadi_real));
+  }}
+  k = 0;
+  a[0] = V; a[1] = U; a[2] = e; a[3] = {yb}; a[4] = {vb}; a[5] = xb; a[6] = fb;
+  r[0] = x0b; r[1] = eb;
+  if ({steps.first.name()}(a, r, iw, wk, 0)) return 1;
+  for (i = 0; i < {ne}; ++i) acc[i] += eb[i];
+  a[0] = p; a[1] = acc; r[0] = pb;
+  if ({steps.pull.name()}(a, r, iw, wk, 0)) return 1;
+  if (res[0]) memcpy(res[0], pb, {n_p} * sizeof(casadi_real));
+  if (res[1]) memcpy(res[1], x0b, {nx} * sizeof(casadi_real));
+{clear}"""
+    return loops.Loop(name, inputs, outputs, [steps.prep, steps.step, steps.first, steps.pull], at, body)

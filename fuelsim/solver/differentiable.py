@@ -10,6 +10,8 @@ under CasADi's names, so that `casadi.external` finds the derivatives beside the
     fwd1_fuelsim_run_N(..., out_y, out_v, fwd_...)      one tangent sweep over the stored samples
     adj1_fuelsim_run_N(..., out_y, out_v, adj_y, adj_v) the adjoint sweep (fuelsim.solver.adjoint)
 
+(the sweeps as C loops over CasADi-generated steps, fuelsim.solver.loops).
+
 y is ny x N, v = [x; z] per sample nv x N; z_guess (the unknowns' start at sample 0) and U (the
 inputs, `InputTrajectory.at_samples`) are data: CasADi is told they are not differentiable.
 `fuelsim_run_varying_N` takes P, the parameters per sample (n_p x N), in place of p, and is given
@@ -28,9 +30,8 @@ import casadi as ca
 
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES
-from fuelsim.solver import adjoint, sensitivities
-from fuelsim.solver.compiler import compile_cached_functions
-from fuelsim.solver.sensitivities import Tangents, chunks, tangent_function
+from fuelsim.solver import adjoint, loops, sensitivities
+from fuelsim.solver.sensitivities import Tangents, chunks, tangent_loop
 from fuelsim.solver.step import RESIDUAL_LIMIT, parametric_map, run_key_material, trapezoid_run_function
 
 NOT_CONVERGED = "fuelsim run: a sample's Newton solve did not converge"
@@ -47,19 +48,26 @@ def _finite(*matrices: ca.MX) -> ca.MX:
 
 
 class RunLibrary:
-    """The functions of a run's library (`run_name` and, for a constant run, its fwd1_ and adj1_),
-    built but not compiled: `DifferentiableRun` compiles them, `fuelsim codegen` writes their C."""
+    """What a run's library holds, built but not compiled: the run (`run_name`, CasADi's C) and, for a
+    constant run, its fwd1_ and adj1_ sweeps as C loops (`fuelsim.solver.loops`). `DifferentiableRun`
+    compiles them, `fuelsim codegen --with-derivatives` writes their C."""
 
     def __init__(self, model: Model, n_samples: int = N_SAMPLES, varying: bool = False):
         self.model, self.n_samples, self.varying = model, n_samples, varying
         self.nx, self.nz, self.nu = model.x.numel(), model.z.numel(), model.u.numel()
         self.nv, self.ny, self.n_p = self.nx + self.nz, model.signals.size1_out(0), model.p.numel()
         self.name = run_name(n_samples, varying)
-        self.names = [self.name] if varying else [self.name, f"fwd1_{self.name}", f"adj1_{self.name}"]
 
     def functions(self) -> list[ca.Function]:
-        """The library's functions, in the order of `names`."""
-        return [self._run()] if self.varying else [self._run(), self._forward(), self._reverse()]
+        """The CasADi functions of the library: the run."""
+        return [self._run()]
+
+    def loops(self) -> list[loops.Loop]:
+        """The library's sweeps (a constant run's fwd1_ and adj1_; a varying run has none)."""
+        if self.varying:
+            return []
+        forward = tangent_loop(self.model, 1, self.n_samples, False, name=f"fwd1_{self.name}", interface="fwd")
+        return [forward, adjoint.adjoint_loop(self.model, self.n_samples, name=f"adj1_{self.name}", interface="adj")]
 
     def _symbols(self) -> list[ca.MX]:
         p = ca.MX.sym("P", self.n_p, self.n_samples) if self.varying else ca.MX.sym("p", self.n_p)
@@ -84,36 +92,6 @@ class RunLibrary:
             run_name(self.n_samples, self.varying), [p, x0, z_guess, u], [y, samples], self._names(), ["y", "v"]
         )
 
-    def _forward(self) -> ca.Function:
-        """fwd1: one tangent sweep over the nominal samples out_v (z_guess and U are data)."""
-        p, x0, z_guess, u = self._symbols()
-        out_y, out_v = (
-            ca.MX.sym("out_y", ca.Sparsity(self.ny, self.n_samples)),
-            ca.MX.sym("out_v", self.nv, self.n_samples),
-        )
-        seeds = [ca.MX.sym(f"fwd_{n}", s.sparsity()) for n, s in zip(self._names(), (p, x0, z_guess, u), strict=True)]
-        dy, dv = tangent_function(self.model, 1, self.n_samples)(out_v, u, p, seeds[0], seeds[1])
-        name = run_name(self.n_samples, self.varying)
-        inputs = [p, x0, z_guess, u, out_y, out_v, *seeds]
-        input_names = [*self._names(), "out_y", "out_v", *(f"fwd_{n}" for n in self._names())]
-        return ca.Function(f"fwd1_{name}", inputs, [dy, dv], input_names, ["fwd_y", "fwd_v"])
-
-    def _reverse(self) -> ca.Function:
-        """adj1: the adjoint sweep over the nominal samples out_v (nothing flows to z_guess and U)."""
-        p, x0, z_guess, u = self._symbols()
-        out_y, out_v = (
-            ca.MX.sym("out_y", ca.Sparsity(self.ny, self.n_samples)),
-            ca.MX.sym("out_v", self.nv, self.n_samples),
-        )
-        adj_y, adj_v = ca.MX.sym("adj_y", self.ny, self.n_samples), ca.MX.sym("adj_v", self.nv, self.n_samples)
-        sweep = adjoint.adjoint_function(self.model, self.n_samples, self.varying)
-        p_bar, x0_bar = sweep(out_v, u, p, adj_y, adj_v)
-        name = run_name(self.n_samples, self.varying)
-        inputs = [p, x0, z_guess, u, out_y, out_v, adj_y, adj_v]
-        input_names = [*self._names(), "out_y", "out_v", "adj_y", "adj_v"]
-        outputs = [p_bar, x0_bar, ca.MX(self.nz, 1), ca.MX(2 * self.nu, self.n_samples)]
-        return ca.Function(f"adj1_{name}", inputs, outputs, input_names, [f"adj_{n}" for n in self._names()])
-
 
 class DifferentiableRun:
     """The compiled run of `n_samples` samples and its compiled derivatives, for `model`: `external`
@@ -124,16 +102,14 @@ class DifferentiableRun:
         self.model, self.n_samples, self.varying = model, n_samples, varying
         self.nx, self.nv, self.ny, self.n_p = library.nx, library.nv, library.ny, library.n_p
         differentiable = {"is_diff_in": [not varying, not varying, False, False]}
+        built = None
         if compile:
-            material = [
-                *run_key_material(model, sys.modules[__name__], sensitivities, adjoint),
-                f"n={n_samples}",
-                f"{varying=}",
-            ]
-            functions = compile_cached_functions(
-                library.name, material, library.names, library.functions, options={library.name: differentiable}
-            )
-            self.external = functions[library.name]
+            modules = (sys.modules[__name__], sensitivities, adjoint, loops)
+            material = [*run_key_material(model, *modules), f"{n_samples=} {varying=}"]
+            build = lambda: (library.functions(), library.loops())  # noqa: E731  (only on a cache miss)
+            built = loops.compiled(library.name, material, build, [library.name], {library.name: differentiable})
+        if built is not None:
+            self.external = built[library.name]
         else:  # CasADi's VM: the run with CasADi's own derivatives of its graph (correct, much slower)
             run = library.functions()[0]
             self.external = ca.Function(library.name, run.mx_in(), run.call(run.mx_in()), differentiable)

@@ -22,7 +22,7 @@ run in chunks of the compiled widths (`chunks`), each width compiled once and ca
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -30,7 +30,7 @@ import numpy as np
 from fuelsim.errors import ParameterError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
-from fuelsim.solver.compiler import compile_cached_functions
+from fuelsim.solver import loops
 from fuelsim.solver.step import evaluate, parametric_map, run_key_material, trapezoid_residual
 
 # The compiled sweep widths: k columns run as whole chunks of 16 and one chunk of the smallest
@@ -58,12 +58,23 @@ def sweep_cost(k: int) -> float:
 ADJOINT_COST = 0.7  # one adjoint sweep, in runs (bench/gradients.py)
 
 
-def tangent_steps(model: Model, k: int) -> tuple[ca.Function, ca.Function]:
-    """(first, step) as SX functions of a stored solution and the incoming sensitivities.
+@dataclass(frozen=True)
+class TangentSteps:
+    """A tangent sweep's SX functions (named `prefix`_first, _step, _prep), shared by its C loop
+    and its `mapaccum` version, so both give the same bits.
 
-    first(x0, z0, u0, e, Sx0, dE) -> (Sz0, Sf0, dY0)
-    step(v1, u1, e, Sx0, Sf0, dE) -> (Sv1, Sf1, dY1)
+    first(x0, z0, u0, e, Sx0, dE) -> (Sv0, Sf0, dY0)    sample 0; Sv0 = [Sx0; Sz0]
+    step(v1, u1, e, Sx0, Sf0, dE) -> (Sv1, Sf1, dY1)    sample k+1 from sample k's Sx, Sf
+    prep(p, S) -> (e, dE)                              a constant run's terms and their directions
     """
+
+    first: ca.Function
+    step: ca.Function
+    prep: ca.Function
+
+
+def tangent_steps(model: Model, k: int, prefix: str = "tangent") -> TangentSteps:
+    """The SX functions of a `k`-column tangent sweep of `model` (docs/model.md section 6.7)."""
     r = trapezoid_residual(model)
     nx = model.x.numel()
     ne = r.e.numel()
@@ -80,14 +91,19 @@ def tangent_steps(model: Model, k: int) -> tuple[ca.Function, ca.Function]:
     sv1 = -ca.solve(trap_v, incoming)
     fy = ca.vertcat(r.f1, r.y1)
     dfy = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sv1, de))
-    step = ca.Function("tangent_step", [v, r.u1, r.e, sx0, sf0, de], ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]]))
+    outputs = [ca.densify(m) for m in ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]])]
+    step = ca.Function(f"{prefix}_step", [v, r.u1, r.e, sx0, sf0, de], outputs)
 
     g_z = ca.jacobian(r.g, r.z1)
     sz0 = -ca.solve(g_z, ca.jtimes(r.g, ca.vertcat(r.x1, r.e), ca.vertcat(sx0, de)))
     dfy0 = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sx0, sz0, de))
-    outputs = ca.cse([sz0, dfy0[:nx, :], dfy0[nx:, :]])
-    first = ca.Function("tangent_first", [r.x1, r.z1, r.u1, r.e, sx0, de], outputs)
-    return first, step
+    outputs = [ca.densify(m) for m in ca.cse([ca.vertcat(sx0, sz0), dfy0[:nx, :], dfy0[nx:, :]])]
+    first = ca.Function(f"{prefix}_first", [r.x1, r.z1, r.u1, r.e, sx0, de], outputs)
+
+    p, seeds = ca.SX.sym("p", model.p.numel()), ca.SX.sym("S", model.p.numel(), k)
+    e = r.parametric(p)
+    prep = ca.Function(f"{prefix}_prep", [p, seeds], [ca.densify(e), ca.densify(ca.mtimes(ca.jacobian(e, p), seeds))])
+    return TangentSteps(first, step, prep)
 
 
 BLOCK_INTERVALS = 80
@@ -126,7 +142,8 @@ def blocked_mapaccum(step: ca.Function, n: int, n_repeated: int) -> ca.Function:
 
 
 def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: bool = False) -> ca.Function:
-    """The tangent sweep of `k` columns over a run of `n_samples` samples, as one CasADi function.
+    """The tangent sweep of `k` columns over a run of `n_samples` samples, as one CasADi function
+    (with `mapaccum`: the version CasADi's virtual machine runs; `tangent_loop` is the compiled one).
 
     constant:  (V, U, p, S, Sx0)  -> (dY, dV)      S: parameters x k seeds, p: the parameters
     varying:   (V, U, E, dE, Sx0) -> (dY, dV)      E: the parametric terms per sample (ne x n),
@@ -137,13 +154,13 @@ def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: 
     of which the values just after each sample are used), Sx0 (nx x k) d x(0) / d theta. Column j of
     dY holds d y_j / d theta as vec(ny x k) (signal-major), of dV d v_j / d theta as vec(nv x k).
     """
-    first, step = tangent_steps(model, k)
+    steps = tangent_steps(model, k)
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     nv, ne = nx + nz, trapezoid_residual(model).e.numel()
     state, column = ca.MX.sym("state", 2 * nx * k), ca.MX.sym("column", nv + nu)
     e, de = ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
     sx, sf = ca.reshape(state[: nx * k], nx, k), ca.reshape(state[nx * k :], nx, k)
-    sv1, sf1, dy1 = step(column[:nv], column[nv:], e, sx, sf, ca.reshape(de, ne, k))
+    sv1, sf1, dy1 = steps.step(column[:nv], column[nv:], e, sx, sf, ca.reshape(de, ne, k))
     carried = ca.vertcat(ca.vec(sv1[:nx, :]), ca.vec(sf1))
     interval = ca.Function("tangent_interval", [state, column, e, de], [carried, ca.vec(dy1), ca.vec(sv1)])
     V, U = ca.MX.sym("V", nv, n_samples), ca.MX.sym("U", 2 * nu, n_samples)
@@ -158,16 +175,78 @@ def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: 
     else:
         p, seeds = ca.MX.sym("p", model.p.numel()), ca.MX.sym("S", model.p.numel(), k)
         inputs, names = [V, U, p, seeds, sx0], ["V", "U", "p", "S", "Sx0"]
-        e0 = trapezoid_residual(model).parametric(p)
-        de0 = ca.mtimes(ca.jacobian(e0, p), seeds)
+        e0, de0 = steps.prep(p, seeds)
         chained = blocked_mapaccum(interval, n_samples - 1, n_repeated=2)  # e and dE the same every interval
         rest = (e0, ca.vec(de0))
-    sz0, sf0, dy0 = first(V[:nx, 0], V[nx:, 0], U[:nu, 0], e0, sx0, de0)
+    sv0, sf0, dy0 = steps.first(V[:nx, 0], V[nx:, 0], U[:nu, 0], e0, sx0, de0)
     start = ca.vertcat(ca.vec(sx0), ca.vec(sf0))
     _, dy, dv = chained(start, columns, *rest)
-    outputs = [ca.densify(ca.horzcat(ca.vec(dy0), dy)), ca.horzcat(ca.vec(ca.vertcat(sx0, sz0)), dv)]
-    name = f"fuelsim_tangent{'_varying' if varying else ''}{k}_{n_samples}"
-    return ca.Function(name, inputs, outputs, names, ["dY", "dV"])
+    outputs = [ca.horzcat(ca.vec(dy0), dy), ca.horzcat(ca.vec(sv0), dv)]
+    return ca.Function(tangent_name(k, n_samples, varying), inputs, outputs, names, ["dY", "dV"])
+
+
+def tangent_name(k: int, n_samples: int, varying: bool) -> str:
+    return f"fuelsim_tangent{'_varying' if varying else ''}{k}_{n_samples}"
+
+
+def tangent_loop(
+    model: Model, k: int, n_samples: int, varying: bool, name: str | None = None, interface: str = "sweep"
+) -> loops.Loop:
+    """The tangent sweep as a C loop (`fuelsim.solver.loops`), the same steps as `tangent_function`.
+
+    interface "sweep": `tangent_function`'s inputs and outputs; "fwd": a constant run's fwd1_
+    function (p, x0, z_guess, U, out_y, out_v, fwd_p, fwd_x0, fwd_z_guess, fwd_U) -> (fwd_y, fwd_v),
+    one column, the nominal samples out_v (fuelsim.solver.differentiable)."""
+    name = name or tangent_name(k, n_samples, varying)
+    steps = tangent_steps(model, k, prefix=name)
+    nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
+    nv, ne, ny, n_p = nx + nz, trapezoid_residual(model).e.numel(), model.signals.size1_out(0), model.p.numel()
+    n = n_samples
+    if interface == "fwd":
+        names = ["p", "x0", "z_guess", "U"]
+        shapes = [(n_p, 1), (nx, 1), (nz, 1), (2 * nu, n)]
+        inputs = [*((a, *b) for a, b in zip(names, shapes, strict=True)), ("out_y", ny, n), ("out_v", nv, n)]
+        inputs += [(f"fwd_{a}", *b) for a, b in zip(names, shapes, strict=True)]
+        outputs = [("fwd_y", ny, n), ("fwd_v", nv, n)]
+        where = {"V": "arg[5]", "U": "arg[3]", "p": "arg[0]", "S": "arg[6]", "Sx0": "arg[7]"}
+    elif varying:
+        inputs = [("V", nv, n), ("U", 2 * nu, n), ("E", ne, n), ("dE", ne * k, n), ("Sx0", nx, k)]
+        outputs = [("dY", ny * k, n), ("dV", nv * k, n)]
+        where = {"V": "arg[0]", "U": "arg[1]", "E": "arg[2]", "dE": "arg[3]", "Sx0": "arg[4]"}
+    else:
+        inputs = [("V", nv, n), ("U", 2 * nu, n), ("p", n_p, 1), ("S", n_p, k), ("Sx0", nx, k)]
+        outputs = [("dY", ny * k, n), ("dV", nv * k, n)]
+        where = {"V": "arg[0]", "U": "arg[1]", "p": "arg[2]", "S": "arg[3]", "Sx0": "arg[4]"}
+    # own work: the carried Sx and Sf (and Sf's next), scratch for absent outputs, a constant run's e and dE
+    layout = {"sx": nx * k, "sf": nx * k, "sf1": nx * k, "ys": ny * k, "vs": nv * k}
+    declare, at = loops.own_work(layout if varying else layout | {"e": ne, "de": ne * k})
+    e_k, de_k = ("e", "de") if not varying else (loops.pointer(where["E"], ne), loops.pointer(where["dE"], ne * k))
+    prep = (
+        ""
+        if varying
+        else f"""  a[0] = {where["p"]}; a[1] = {where["S"]}; r[0] = e; r[1] = de;
+  if ({steps.prep.name()}(a, r, iw, wk, 0)) return 1;
+"""
+    )
+    body = f"""  const casadi_real *V = {where["V"]}, *U = {where["U"]}, *Sx0 = {where["Sx0"]};
+  casadi_real *dY = res[0], *dV = res[1];
+{declare}
+  if (!V || !U) return 1;
+{prep}  for (i = 0; i < {nx * k}; ++i) sx[i] = Sx0 ? Sx0[i] : 0;
+  k = 0;
+  a[0] = V; a[1] = V + {nx}; a[2] = U; a[3] = {e_k}; a[4] = sx; a[5] = {de_k};
+  r[0] = dV ? dV : vs; r[1] = sf; r[2] = dY ? dY : ys;
+  if ({steps.first.name()}(a, r, iw, wk, 0)) return 1;
+  for (k = 1; k < {n}; ++k) {{
+    casadi_real* sv = dV ? dV + {nv * k} * k : vs;
+    a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = {e_k}; a[3] = sx; a[4] = sf; a[5] = {de_k};
+    r[0] = sv; r[1] = sf1; r[2] = dY ? dY + {ny * k} * k : ys;
+    if ({steps.step.name()}(a, r, iw, wk, 0)) return 1;
+    for (c = 0; c < {k}; ++c) for (i = 0; i < {nx}; ++i) sx[i + {nx} * c] = sv[i + {nv} * c];
+    memcpy(sf, sf1, {nx * k} * sizeof(casadi_real));
+  }}"""
+    used = [steps.first, steps.step] if varying else [steps.prep, steps.first, steps.step]
+    return loops.Loop(name, inputs, outputs, used, at, body)
 
 
 def parametric_directions_map(model: Model, k: int, n_samples: int = N_SAMPLES) -> ca.Function:
@@ -185,23 +264,31 @@ def tangent_kernels(
     model: Model, width: int, n_samples: int = N_SAMPLES, varying: bool = False, compile: bool = True
 ) -> dict[str, ca.Function]:
     """The sweep of `width` columns ("tangent") and, for a varying run, the map of its parametric
-    terms ("parametric") and their directions ("directions"): compiled into one cached library
-    (CasADi's VM without `compile`)."""
-    builders: dict[str, Callable[[], ca.Function]] = {
-        "tangent": lambda: tangent_function(model, width, n_samples, varying)
-    }
+    terms ("parametric") and their directions ("directions"): compiled into one cached library (the
+    sweep as a C loop, `tangent_loop`), or CasADi's VM without `compile` or a compiler."""
+    maps = {}
     if varying:
-        builders["directions"] = lambda: parametric_directions_map(model, width, n_samples)
-        builders["parametric"] = lambda: parametric_map(model, n_samples)
-    if not compile:
-        return {key: build() for key, build in builders.items()}
-    tangent = f"fuelsim_tangent{'_varying' if varying else ''}{width}_{n_samples}"
-    names = {"tangent": tangent, "directions": f"parametric_directions{width}_map", "parametric": "parametric_map"}
-    material = [*run_key_material(model, sys.modules[__name__]), f"width={width}", f"n={n_samples}", f"{varying=}"]
-    functions = compile_cached_functions(
-        tangent, material, [names[k] for k in builders], lambda: [build() for build in builders.values()]
-    )
-    return {key: functions[names[key]] for key in builders}
+        maps = {
+            "directions": parametric_directions_map(model, width, n_samples),
+            "parametric": parametric_map(model, n_samples),
+        }
+    name = tangent_name(width, n_samples, varying)
+    if compile:
+        material = [
+            *run_key_material(model, sys.modules[__name__], loops),
+            f"width={width}",
+            f"n={n_samples}",
+            f"{varying=}",
+        ]
+        built = loops.compiled(
+            name,
+            material,
+            lambda: (list(maps.values()), [tangent_loop(model, width, n_samples, varying)]),
+            [name, *(f.name() for f in maps.values())],
+        )
+        if built is not None:
+            return {"tangent": built[name], **{key: built[f.name()] for key, f in maps.items()}}
+    return {"tangent": tangent_function(model, width, n_samples, varying), **maps}
 
 
 class Tangents:
