@@ -81,8 +81,8 @@ p the {n_p} parameters above, x0 ({n_x}) the initial state, z_guess ({n_z}) the 
 sample 0, U = 4 x {n} (per sample the inputs just after it, then their jump there: motor speed
 [rad/s], throttle, and the two jumps), y = {n_y} x {n} signals, v = {n_v} x {n} samples [x; z]. It
 returns 1 where a sample's Newton solve does not converge.
-The two sweeps are C loops (`fwd1_{name}.c`, `adj1_{name}.c`) over CasADi-generated steps (the
-files `fwd1_{name}_*.c`, `adj1_{name}_*.c` beside them).
+The run and its two sweeps are C loops (`{name}.c`, `fwd1_{name}.c`, `adj1_{name}.c`) over
+CasADi-generated steps (the files `{name}_*.c`, `fwd1_{name}_*.c`, `adj1_{name}_*.c` beside them).
 `fwd1_{name}(p, x0, z_guess, U, out_y, out_v, fwd_p, fwd_x0, fwd_z_guess, fwd_U) -> (fwd_y, fwd_v)`:
 the directional derivative along (fwd_p, fwd_x0) from the nominal samples out_v (out_y is not read;
 z_guess and U are data, their seeds ignored). `adj1_{name}(p, x0, z_guess, U, out_y, out_v, adj_y,
@@ -91,7 +91,7 @@ wrt p and x0, from one backward sweep (adj_z_guess, adj_U: zero). `adjoint_examp
 run and the adjoint on the reference run of `example_data.h` (healthy, seed 0, run 0, no motor
 noise) and prints d(sum of p_Pump over the run [MPa]) / d p and / d x0; build and run it with
 
-    gcc -O1 adjoint_example.c {name}.c adj1_{name}*.c -o adjoint_example -lm && ./adjoint_example
+    gcc -O1 adjoint_example.c {name}*.c adj1_{name}*.c -o adjoint_example -lm && ./adjoint_example
 """
 
 _EXAMPLE = r"""/* The run and its adjoint from C: d(sum of p_Pump over the run, in MPa) / d every parameter. */
@@ -192,7 +192,7 @@ def export_c_sources(folder: Path, overwrite: bool = False, with_derivatives: bo
     try:
         written = [write_c_source(f, folder) for f in functions]
         if library is not None:
-            written += write_sources(library.functions(), library.loops(), folder)
+            written += write_sources((), library.loops(), folder)
     except (OSError, RuntimeError) as exc:  # CasADi's generator raises RuntimeError for I/O failures
         raise OutputError(f"cannot write C sources into {folder}: {exc}") from None
     text = readme(model)

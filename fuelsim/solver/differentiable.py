@@ -3,14 +3,14 @@
 One cached library per run length and kind (constant or per-sample parameters) holds three functions
 under CasADi's names, so that `casadi.external` finds the derivatives beside the run:
 
-    fuelsim_run_N(p, x0, z_guess, U) -> (y, v)          the run: the plain compiled run of
-                                                        fuelsim.solver.step, failing (CasADi's
-                                                        "Evaluation failed") where a sample's
-                                                        Newton solve did not converge
+    fuelsim_run_N(p, x0, z_guess, U) -> (y, v)          the run: the steps of fuelsim.solver.step,
+                                                        failing (CasADi's "Evaluation failed")
+                                                        where a sample's Newton solve did not
+                                                        converge or a value is not finite
     fwd1_fuelsim_run_N(..., out_y, out_v, fwd_...)      one tangent sweep over the stored samples
     adj1_fuelsim_run_N(..., out_y, out_v, adj_y, adj_v) the adjoint sweep (fuelsim.solver.adjoint)
 
-(the sweeps as C loops over CasADi-generated steps, fuelsim.solver.loops).
+(all three C loops over CasADi-generated steps, fuelsim.solver.loops).
 
 y is ny x N, v = [x; z] per sample nv x N; z_guess (the unknowns' start at sample 0) and U (the
 inputs, `InputTrajectory.at_samples`) are data: CasADi is told they are not differentiable.
@@ -32,7 +32,7 @@ from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES
 from fuelsim.solver import adjoint, loops, sensitivities
 from fuelsim.solver.sensitivities import Tangents, chunks, tangent_loop
-from fuelsim.solver.step import RESIDUAL_LIMIT, parametric_map, run_key_material, trapezoid_run_function
+from fuelsim.solver.step import RESIDUAL_LIMIT, parametric_map, run_key_material, run_loop, trapezoid_run_function
 
 NOT_CONVERGED = "fuelsim run: a sample's Newton solve did not converge"
 
@@ -41,16 +41,11 @@ def run_name(n_samples: int, varying: bool) -> str:
     return f"fuelsim_run{'_varying' if varying else ''}_{n_samples}"
 
 
-def _finite(*matrices: ca.MX) -> ca.MX:
-    """1 where every entry is finite: a sum is NaN or infinite otherwise, and then s - s is not 0."""
-    total = sum(ca.sum1(ca.sum2(m)) for m in matrices)
-    return (total - total) == 0
-
-
 class RunLibrary:
-    """What a run's library holds, built but not compiled: the run (`run_name`, CasADi's C) and, for a
-    constant run, its fwd1_ and adj1_ sweeps as C loops (`fuelsim.solver.loops`). `DifferentiableRun`
-    compiles them, `fuelsim codegen --with-derivatives` writes their C."""
+    """What a run's library holds, as C loops over CasADi-generated steps (`fuelsim.solver.loops`):
+    the run (`run_name`, which fails where a sample's Newton solve did not converge or a value is not
+    finite) and, for a constant run, its fwd1_ and adj1_ sweeps. `DifferentiableRun` compiles them,
+    `fuelsim codegen --with-derivatives` writes their C; `virtual_run` is the run for CasADi's VM."""
 
     def __init__(self, model: Model, n_samples: int = N_SAMPLES, varying: bool = False):
         self.model, self.n_samples, self.varying = model, n_samples, varying
@@ -58,39 +53,36 @@ class RunLibrary:
         self.nv, self.ny, self.n_p = self.nx + self.nz, model.signals.size1_out(0), model.p.numel()
         self.name = run_name(n_samples, varying)
 
-    def functions(self) -> list[ca.Function]:
-        """The CasADi functions of the library: the run."""
-        return [self._run()]
-
     def loops(self) -> list[loops.Loop]:
-        """The library's sweeps (a constant run's fwd1_ and adj1_; a varying run has none)."""
+        """The run and (a constant run's) fwd1_ and adj1_ sweeps."""
+        run = run_loop(self.model, self.n_samples, self.varying, name=self.name, checked=True)
         if self.varying:
-            return []
+            return [run]
         forward = tangent_loop(self.model, 1, self.n_samples, False, name=f"fwd1_{self.name}", interface="fwd")
-        return [forward, adjoint.adjoint_loop(self.model, self.n_samples, name=f"adj1_{self.name}", interface="adj")]
-
-    def _symbols(self) -> list[ca.MX]:
-        p = ca.MX.sym("P", self.n_p, self.n_samples) if self.varying else ca.MX.sym("p", self.n_p)
         return [
-            p,
+            run,
+            forward,
+            adjoint.adjoint_loop(self.model, self.n_samples, name=f"adj1_{self.name}", interface="adj"),
+        ]
+
+    def virtual_run(self) -> ca.Function:
+        """The run as a CasADi graph (for the VM, without a compiler): the same numbers, with an
+        assertion in place of the loop's check."""
+        p = ca.MX.sym("P", self.n_p, self.n_samples) if self.varying else ca.MX.sym("p", self.n_p)
+        x0, z_guess, u = (
             ca.MX.sym("x0", self.nx),
             ca.MX.sym("z_guess", self.nz),
             ca.MX.sym("U", 2 * self.nu, self.n_samples),
-        ]
-
-    def _names(self) -> list[str]:
-        return ["P" if self.varying else "p", "x0", "z_guess", "U"]
-
-    def _run(self) -> ca.Function:
-        p, x0, z_guess, u = self._symbols()
+        )
         run = trapezoid_run_function(self.model, n_samples=self.n_samples, varying=self.varying)
         parameters = parametric_map(self.model, self.n_samples)(p) if self.varying else p
         samples, y, diagnostics = run(ca.vertcat(x0, z_guess), u, parameters)
-        converged = (ca.mmax(diagnostics[0, :]) <= RESIDUAL_LIMIT) * _finite(samples, y)
+        total = ca.sum1(ca.sum2(samples)) + ca.sum1(ca.sum2(y)) + ca.sum1(ca.sum2(diagnostics))
+        # fmax skips NaN, so the residual bound alone passes a NaN run; the sum is NaN or infinite then
+        converged = (ca.mmax(diagnostics[0, :]) <= RESIDUAL_LIMIT) * (ca.fabs(total) <= 1e308)
         y = y.attachAssert(converged, NOT_CONVERGED)
-        return ca.Function(
-            run_name(self.n_samples, self.varying), [p, x0, z_guess, u], [y, samples], self._names(), ["y", "v"]
-        )
+        names = ["P" if self.varying else "p", "x0", "z_guess", "U"]
+        return ca.Function(self.name, [p, x0, z_guess, u], [y, samples], names, ["y", "v"])
 
 
 class DifferentiableRun:
@@ -106,12 +98,12 @@ class DifferentiableRun:
         if compile:
             modules = (sys.modules[__name__], sensitivities, adjoint, loops)
             material = [*run_key_material(model, *modules), f"{n_samples=} {varying=}"]
-            build = lambda: (library.functions(), library.loops())  # noqa: E731  (only on a cache miss)
+            build = lambda: ((), library.loops())  # noqa: E731  (only on a cache miss)
             built = loops.compiled(library.name, material, build, [library.name], {library.name: differentiable})
         if built is not None:
             self.external = built[library.name]
         else:  # CasADi's VM: the run with CasADi's own derivatives of its graph (correct, much slower)
-            run = library.functions()[0]
+            run = library.virtual_run()
             self.external = ca.Function(library.name, run.mx_in(), run.call(run.mx_in()), differentiable)
         self.tangents = Tangents(model, n_samples, compile)
 

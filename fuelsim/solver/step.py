@@ -20,7 +20,7 @@ import numpy as np
 from fuelsim.errors import SolverError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
-from fuelsim.solver import base, newton
+from fuelsim.solver import base, loops, newton
 from fuelsim.solver.base import CONSISTENCY_MAX_ITER, NEWTON_ABSTOL, NEWTON_SOLVES
 from fuelsim.solver.compiler import source_of
 from fuelsim.solver.newton import newton_chain
@@ -255,3 +255,103 @@ def evaluate(function: ca.Function, *args: np.ndarray) -> list[np.ndarray]:
     if buffer.ret() != 0:
         raise SolverError(f"{function.name()} failed (CasADi returned {buffer.ret()})")
     return outputs
+
+
+def _renamed(function: ca.Function, name: str) -> ca.Function:
+    """`function` under another name (a loop's steps are named after it: no two libraries clash)."""
+    symbols = function.mx_in()
+    return ca.Function(name, symbols, function.call(symbols), function.name_in(), function.name_out())
+
+
+def run_loop(
+    model: Model, n_samples: int = N_SAMPLES, varying: bool = False, name: str | None = None, checked: bool = False
+) -> loops.Loop:
+    """`trapezoid_run_function` as a C loop over the same steps (`fuelsim.solver.loops`): the same
+    samples bit for bit, without the copies of CasADi's map (about a fifth of a run).
+
+    Its interface is `trapezoid_run_function`'s, or with `checked` that of fuelsim.casadi's run
+    (p, x0, z_guess, U) -> (y, v) (P, the parameters per sample, for a varying run), which fails
+    (returns 1) where a sample's Newton solve did not converge or a value is not finite."""
+    name = name or trapezoid_run_function(model, n_samples=2, varying=varying).name()
+    fns = step_functions(model)
+    first, sample = _renamed(fns.first, f"{name}_first"), _renamed(fns.sample, f"{name}_sample")
+    interval, parametric = _renamed(fns.interval, f"{name}_interval"), _renamed(fns.parametric, f"{name}_parametric")
+    nx, nz, nu, n_p = model.x.numel(), model.z.numel(), model.u.numel(), model.p.numel()
+    nv, ny, ne, n = nx + nz, model.signals.size1_out(0), fns.parametric.size1_out(0), n_samples
+    n_state = fns.interval.size1_in(0)
+    declare, own = loops.own_work(
+        {
+            "e": ne,
+            "cat": nx + nu + ne,
+            "s0": n_state,
+            "s1": n_state,
+            "f": nx,
+            "z": nz,
+            "rr": 1,
+            "vs": nv,
+            "ys": ny,
+            "ds": 2,
+        }
+    )
+    if checked:
+        inputs = [("P", n_p, n) if varying else ("p", n_p, 1), ("x0", nx, 1), ("z_guess", nz, 1), ("U", 2 * nu, n)]
+        outputs = [("y", ny, n), ("v", nv, n)]
+        where = {"p": "arg[0]", "x0": "arg[1]", "zg": "arg[2]", "U": "arg[3]", "Y": "res[0]", "V": "res[1]", "D": "0"}
+    else:
+        inputs = [("xz0", nv, 1), ("U", 2 * nu, n), ("E", ne, n) if varying else ("p", n_p, 1)]
+        outputs = [("samples", nv, n), ("y", ny, n), ("diagnostics", 2, n)]
+        where = {"p": "arg[2]", "x0": "arg[0]", "zg": f"(arg[0] ? arg[0] + {nx} : 0)", "U": "arg[1]",
+                 "Y": "res[1]", "V": "res[0]", "D": "res[2]"}  # fmt: skip
+    if not varying:
+        terms = f"""  a[0] = P; r[0] = e;
+  if ({parametric.name()}(a, r, iw, wk, 0)) return 1;"""
+        e_k = "e"
+    elif checked:  # each sample's terms from its parameters, as the varying library's map gives them
+        terms = f"""  a[0] = P + {n_p} * k; r[0] = e;
+  if ({parametric.name()}(a, r, iw, wk, 0)) return 1;"""
+        e_k = "e"
+    else:
+        terms, e_k = "", f"P + {ne} * k"
+    limit = repr(RESIDUAL_LIMIT)
+    check = (
+        f"""    if (!(d[0] <= {limit})) return 1;
+    for (i = 0; i < {ny}; ++i) if (!(y[i] - y[i] == 0)) return 1;
+    for (i = 0; i < {nv}; ++i) if (!(v[i] - v[i] == 0)) return 1;"""
+        if checked
+        else ""
+    )
+    body = f"""  const casadi_real *P = {where["p"]}, *x0 = {where["x0"]}, *zg = {where["zg"]}, *U = {where["U"]};
+  casadi_real *Y = {where["Y"]}, *V = {where["V"]}, *D = {where["D"]};
+  casadi_real *y, *v, *d, *swap;
+{declare}
+  if (!U || !P || !x0) return 1;
+  k = 0;
+{terms if not varying or checked else ""}
+  for (i = 0; i < {nx}; ++i) cat[i] = x0[i];
+  for (i = 0; i < {nu}; ++i) cat[{nx} + i] = U[i];
+  memcpy(cat + {nx + nu}, {e_k}, {ne} * sizeof(casadi_real));
+  a[0] = zg; a[1] = cat; r[0] = z;
+  if ({first.name()}(a, r, iw, wk, 0)) return 1;
+  y = Y ? Y : ys; v = V ? V : vs; d = D ? D : ds;
+  a[0] = x0; a[1] = z; a[2] = U; a[3] = {e_k}; r[0] = f; r[1] = y; r[2] = rr;
+  if ({sample.name()}(a, r, iw, wk, 0)) return 1;
+  for (i = 0; i < {nx}; ++i) v[i] = x0[i];
+  for (i = 0; i < {nz}; ++i) v[{nx} + i] = z[i];
+  d[0] = rr[0]; d[1] = 0;
+  {{
+{check}
+  }}
+  memset(s0, 0, {n_state} * sizeof(casadi_real));
+  memcpy(s0, v, {nv} * sizeof(casadi_real));
+  memcpy(s0 + {nv}, f, {nx} * sizeof(casadi_real));
+  memcpy(s0 + {nv + nx}, U, {nu} * sizeof(casadi_real));
+  for (k = 1; k < {n}; ++k) {{
+{terms if varying and checked else ""}
+    y = Y ? Y + {ny} * k : ys; v = V ? V + {nv} * k : vs; d = D ? D + 2 * k : ds;
+    a[0] = s0; a[1] = U + {2 * nu} * k; a[2] = {e_k}; r[0] = s1; r[1] = v; r[2] = y; r[3] = d;
+    if ({interval.name()}(a, r, iw, wk, 0)) return 1;
+{check}
+    swap = s0; s0 = s1; s1 = swap;
+  }}"""
+    steps = [first, sample, interval] + ([parametric] if not varying or checked else [])
+    return loops.Loop(name, inputs, outputs, steps, own, body)

@@ -340,3 +340,19 @@ def test_the_virtual_machine_gives_the_compiled_numbers(leaky_plan):
     dx0 = np.array([[0.0, 1.0]])
     jy_c, jy_v = (ca.evalf(run.jacobian_columns(ca.DM(p), v_c, u, ca.DM(dp), ca.DM(dx0))[0]) for run in runs)
     np.testing.assert_allclose(np.array(jy_v), np.array(jy_c), rtol=1e-12, atol=1e-300)
+
+
+def test_a_run_that_does_not_converge_fails_inside_casadi(leaky_plan):
+    # what IPOPT sees at a bad point: an evaluation that fails (it backtracks), never numbers
+    p = np.array(leaky_plan.parameters.model_vector())
+    p[REFERENCE.parameter_names.index("pump_eta_vol")] = np.nan
+    u = ca.DM(run_inputs(leaky_plan).at_samples()[:201].T)
+    x0, z_guess = [5.0], np.zeros(REFERENCE.z.numel())
+    for run in (compiled_run(201, False), DifferentiableRun(REFERENCE, 201, compile=False)):
+        with pytest.raises(RuntimeError, match="Evaluation failed|did not converge"):
+            run.external(p, x0, z_guess, u)
+    run = fc.run_function(THREE, fault="pump_leakage", seed=7, run=3)
+    theta = ca.MX.sym("theta", 3)
+    through_graph = ca.Function("f", [theta], [ca.sumsqr(run(theta))])
+    with pytest.raises(RuntimeError, match="Evaluation failed"):
+        through_graph([np.nan, 2.5e-5, 1.2e6])  # no check of ours on this path: the run's own

@@ -27,12 +27,11 @@ def test_the_adjoint_example_builds_and_agrees_with_fuelsim_casadi(tmp_path):
     )
     folder = tmp_path / "c"
     assert "adj1_fuelsim_run_6001(p, x0, z_guess, U, out_y, out_v, adj_y" in (folder / "README.md").read_text()
-    sources = [
-        "adjoint_example.c",
-        "fuelsim_run_6001.c",
-        *sorted(p.name for p in folder.glob("adj1_fuelsim_run_6001*.c")),
-    ]
-    assert len(sources) == 7  # the loop and its four steps
+    run, adjoint = (
+        sorted(p.name for p in folder.glob(f"{n}*.c")) for n in ("fuelsim_run_6001", "adj1_fuelsim_run_6001")
+    )
+    assert len(run) == 5 and len(adjoint) == 5  # each a loop and its steps
+    sources = ["adjoint_example.c", *run, *adjoint]
     subprocess.run([find_compiler(), "-O1", *sources, "-o", "adjoint_example", "-lm"], cwd=folder, check=True)
     out = subprocess.run(["./adjoint_example"], cwd=folder, capture_output=True, text=True, check=True).stdout
     printed = dict(re.findall(r"^(?:d/d )?(\S+) (\S+)$", out, re.MULTILINE))
