@@ -47,7 +47,34 @@ def _check_schedule(names: Sequence[str], value, n_samples: int) -> np.ndarray:
     return schedule
 
 
-class RunFunction(ca.Function):
+class CheckedFunction(ca.Function):
+    """A `casadi.Function` whose calls with numbers are checked first (`checked`: ParameterError
+    naming a bad value) and whose failing evaluations become SolverError; a symbolic call is checked
+    for its shapes and builds a CasADi graph as any Function's does."""
+
+    def checked(self, args: list) -> list:
+        """The numeric arguments, checked (each subclass knows its inputs)."""
+        return args
+
+    def __call__(self, *args, **kwargs):
+        if args and not any(isinstance(a, ca.MX | ca.SX) for a in args):
+            args = self.checked(list(args))
+            try:
+                return super().__call__(*args, **kwargs)
+            except RuntimeError as exc:
+                values = ", ".join(
+                    f"{n}={np.asarray(a).ravel().tolist()}"
+                    for n, a in zip(self.name_in(), args, strict=False)
+                    if np.size(a) < 50
+                )
+                raise SolverError(f"the run at {values} did not converge ({_casadi_reason(exc)})") from None
+        for i, a in enumerate(args[: self.n_in()]):
+            if isinstance(a, ca.MX | ca.SX) and a.shape != self.size_in(i) and a.numel() != self.numel_in(i):
+                raise ParameterError(f"input {self.name_in(i)} has shape {a.shape}, expected {self.size_in(i)}")
+        return super().__call__(*args, **kwargs)
+
+
+class RunFunction(CheckedFunction):
     """A run as a `casadi.Function` theta -> y (varying: (theta, P) -> y), built by `run_function`.
 
     theta: the named parameters `names` in SI units; y: n_samples x 13 in the /signals layout
@@ -68,27 +95,13 @@ class RunFunction(ca.Function):
         self.signal_names, self.signal_units = REFERENCE.signal_names, REFERENCE.signal_units
         self.time_s = time_grid_s(samples)
 
-    def __call__(self, *args, **kwargs):
-        if args and not any(isinstance(a, ca.MX | ca.SX) for a in args):
-            args = [_check_theta(self.names, args[0]), *args[1:]]
-            if self.schedule is not None:
-                if len(args) < 2:
-                    raise ParameterError("a varying run function takes theta and the schedule P (its .schedule)")
-                args[1] = _check_schedule(self.names, args[1], len(self.time_s))
-            try:
-                return super().__call__(*args, **kwargs)
-            except RuntimeError as exc:
-                raise SolverError(
-                    f"the run at theta={list(args[0])} did not converge ({_casadi_reason(exc)})"
-                ) from None
-        _check_symbolic(self, args)
-        return super().__call__(*args, **kwargs)
-
-
-def _check_symbolic(function: ca.Function, args) -> None:
-    for i, a in enumerate(args[: function.n_in()]):
-        if isinstance(a, ca.MX | ca.SX) and a.shape != function.size_in(i) and a.numel() != function.numel_in(i):
-            raise ParameterError(f"input {function.name_in(i)} has shape {a.shape}, expected {function.size_in(i)}")
+    def checked(self, args: list) -> list:
+        args = [_check_theta(self.names, args[0]), *args[1:]]
+        if self.schedule is not None:
+            if len(args) < 2:
+                raise ParameterError("a varying run function takes theta and the schedule P (its .schedule)")
+            args[1] = _check_schedule(self.names, args[1], len(self.time_s))
+        return args
 
 
 def _casadi_reason(exc: RuntimeError) -> str:
@@ -175,7 +188,7 @@ def _run_function(data: RunData) -> RunFunction:
     return RunFunction(outer, data, data.n_samples)
 
 
-class BlockFunction(ca.Function):
+class BlockFunction(CheckedFunction):
     """A stretch of a run as a `casadi.Function` (x0, theta) -> (y, x_end), built by `block_function`:
     from the tank state x0 (nx, m^3) at its first sample, n_samples samples of the signals y
     (n_samples x 13) and the state x_end at its last sample, for multiple shooting (continuity:
@@ -189,21 +202,14 @@ class BlockFunction(ca.Function):
         self.signal_names, self.signal_units = REFERENCE.signal_names, REFERENCE.signal_units
         self.time_s = start_s + time_grid_s(data.n_samples)
 
-    def __call__(self, *args, **kwargs):
-        if len(args) >= 2 and not any(isinstance(a, ca.MX | ca.SX) for a in args):
-            x0 = checked_vector("x0", args[0], REFERENCE.x.numel())
-            for i, name in enumerate(REFERENCE.names("state")):
-                if not x0[i] > 0:
-                    raise ParameterError(f"x0 {name}={x0[i]:g} must be positive")
-            args = [x0, _check_theta(self.names, args[1]), *args[2:]]
-            try:
-                return super().__call__(*args, **kwargs)
-            except RuntimeError as exc:
-                raise SolverError(
-                    f"the block from x0={list(x0)} at theta={list(args[1])} did not converge ({_casadi_reason(exc)})"
-                ) from None
-        _check_symbolic(self, args)
-        return super().__call__(*args, **kwargs)
+    def checked(self, args: list) -> list:
+        if len(args) < 2:
+            raise ParameterError("a block function takes x0 and theta")
+        x0 = checked_vector("x0", args[0], REFERENCE.x.numel())
+        for i, name in enumerate(REFERENCE.names("state")):
+            if not x0[i] > 0:
+                raise ParameterError(f"x0 {name}={x0[i]:g} must be positive")
+        return [x0, _check_theta(self.names, args[1]), *args[2:]]
 
 
 def block_function(
@@ -281,7 +287,7 @@ def _nominal_samples(p: np.ndarray, trajectory: InputTrajectory) -> np.ndarray:
     return np.hstack([result.state, result.algebraic])
 
 
-class ResidualFunction(ca.Function):
+class ResidualFunction(CheckedFunction):
     """The weighted residuals of a logged run as a `casadi.Function` theta -> r, built by
     `residual_function`: r = (model - measured) / std over the fitted `signals` and `rows`
     (samples), sample-major, exactly the residuals `fuelsim identify` minimises; sum(r^2) is chi^2.
@@ -294,15 +300,8 @@ class ResidualFunction(ca.Function):
         self.names, self.start, self.std, self.measured = names, start, std, measured
         self.signals, self.rows, self.inputs = signals, rows, input_frame(inputs)
 
-    def __call__(self, *args, **kwargs):
-        if args and not isinstance(args[0], ca.MX | ca.SX):
-            theta = _check_theta(self.names, args[0])
-            try:
-                return super().__call__(theta, *args[1:], **kwargs)
-            except RuntimeError as exc:
-                raise SolverError(f"the run at theta={list(theta)} did not converge ({_casadi_reason(exc)})") from None
-        _check_symbolic(self, args)
-        return super().__call__(*args, **kwargs)
+    def checked(self, args: list) -> list:
+        return [_check_theta(self.names, args[0]), *args[1:]]
 
 
 def residual_function(
