@@ -25,7 +25,6 @@ from fuelsim.pipeline.runs import plan_run, run_inputs, simulate_run
 from fuelsim.pipeline.scenario import load_scenario
 from fuelsim.solver.backends import get_solver
 from fuelsim.solver.differentiable import DifferentiableRun
-from fuelsim.solver.idas import IdasOptions, IdasSolver
 from fuelsim.solver.sensitivities import column_errors
 
 EIGHT = ["pump_eta_vol", "injector_area", "chamber_pressure", "pump_displacement", "prv_leak_area",
@@ -152,7 +151,9 @@ def test_jacobian_and_forward_are_the_solvers_sensitivities(leaky, leaky_plan):
     np.testing.assert_array_equal(forward.reshape(N, 3, NY).transpose(0, 2, 1), reference.jacobian[:, :, :3])
 
 
-def test_derivatives_match_central_differences_and_idas(leaky, leaky_plan):
+def test_derivatives_match_central_differences(leaky):
+    # and IDAS's sensitivities: the Jacobian is Solver.sensitivities' bit for bit (above), which
+    # tests/solver/test_sensitivities.py holds to IDAS's within 1e-6 on these 8 parameters
     theta = ca.MX.sym("theta", len(EIGHT))
     y = leaky(theta)
     jacobian = columns(ca.Function("J", [theta], [ca.jacobian(y, theta)])(leaky.theta0), 8)
@@ -164,12 +165,6 @@ def test_derivatives_match_central_differences_and_idas(leaky, leaky_plan):
         plus, minus = (np.array(leaky(leaky.theta0 + s)) for s in (step, -step))
         difference[:, :, c] = (plus - minus) / (2 * step[c])
     assert (column_errors(jacobian, difference, base) < 1e-6).all()
-    # IDAS's own forward sensitivities, the cross-check of record, on the leak's efficiency
-    p = np.array(leaky_plan.parameters.model_vector())
-    seeds = np.zeros((p.size, 1))
-    seeds[REFERENCE.parameter_names.index("pump_eta_vol"), 0] = 1.0
-    idas = IdasSolver(REFERENCE, IdasOptions(rtol=1e-10, atol=1e-12)).sensitivities(p, run_inputs(leaky_plan), seeds)
-    assert column_errors(jacobian[:, :, :1], idas.jacobian, idas.trajectory.signals)[0] < 1e-6
 
 
 def test_reverse_is_the_forward_sweep_transposed(leaky):
@@ -184,24 +179,24 @@ def test_reverse_is_the_forward_sweep_transposed(leaky):
     assert np.abs(reverse - forward).max() <= 1e-9 * np.abs(forward).max()
 
 
-def test_the_gradient_wrt_every_parameter_is_one_adjoint_sweep(leaky_plan):
-    every = [n for n in REFERENCE.parameter_names]
+def test_the_gradient_wrt_every_parameter_is_one_adjoint_sweep(leaky):
+    every = list(REFERENCE.parameter_names)
     run = fc.run_function(every, fault="pump_leakage", seed=7, run=3)
     theta = ca.MX.sym("theta", len(every))
-    y = run(theta)
-    cost = ca.sumsqr(y[:, REFERENCE.index("output", "p_Pump")] / 1e6)
+    signal = REFERENCE.index("output", "p_Pump")
+    cost = ca.sumsqr(run(theta)[:, signal] / 1e6)
     gradient = ca.Function("g", [theta], [ca.gradient(cost, theta)])
-    # reverse mode through the compiled adjoint, not a sweep of 47 tangent columns
+    # reverse mode through the compiled adjoint, not sweeps of 47 tangent columns
     assert "adj1_fuelsim_run_6001" in reached(gradient) and "fuelsim_tangent16_6001" not in reached(gradient)
     g = np.array(gradient(run.theta0)).ravel()
-    p = np.array(leaky_plan.parameters.model_vector())
-    seeds = np.eye(p.size)
-    jacobian = get_solver().sensitivities(p, run_inputs(leaky_plan), seeds)
-    signals = jacobian.trajectory.signals[:, REFERENCE.index("output", "p_Pump")]
-    forward = 2 * np.einsum(
-        "n,nc->c", signals / 1e6, jacobian.jacobian[:, REFERENCE.index("output", "p_Pump"), :] / 1e6
-    )
-    assert np.abs(g - forward).max() <= 1e-9 * np.abs(forward).max()
+    # its entries for EIGHT are the 8-parameter function's gradient, by the forward sweep's Jacobian
+    eight = ca.MX.sym("eight", len(EIGHT))
+    y = leaky(eight)
+    forward = ca.Function("J", [eight], [y, ca.jacobian(y, eight)])
+    values, jacobian = (np.array(a) for a in forward(leaky.theta0))
+    reference = 2 * (values[:, signal] / 1e6) @ (columns(jacobian, 8)[:, signal, :] / 1e6)
+    ours = g[[every.index(n) for n in EIGHT]]
+    assert np.abs(ours - reference).max() <= 1e-9 * np.abs(reference).max()
 
 
 def test_every_derivative_takes_the_compiled_route():
