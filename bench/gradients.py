@@ -10,7 +10,9 @@ invocation (the baseline):
   gradient of a scalar cost wrt all 47 model parameters (reverse mode, 5x; aim 3x);
 - for comparison, the interpreted MX route (reverse mode through `trapezoid_run_function`'s graph in
   CasADi's VM) and IDAS with and without sensitivities.
-Medians of R repeats; the first call of each reports whether its library came from the cache.
+Each figure is the median over R repeats of the call's time over the simulation's, timed right
+before it (pairs, so that the machine's drifting load cancels); the first call of each reports
+whether its library came from the cache.
 CasADi functions are called through their buffer interface (`fuelsim.solver.step.evaluate`), as
 inside IPOPT: a call with numpy arrays converts every input and output to a DM first, which for
 a 78013 x 8 Jacobian costs more than computing it.
@@ -55,8 +57,20 @@ def median_time(call, repeats: int) -> float:
     return statistics.median(times)
 
 
-def row(label: str, seconds: float, base: float, note: str = "") -> None:
-    print(f"{label:<44} {seconds * 1e3:9.2f} ms  {seconds / base:6.2f}x  {note}")
+class Pairs:
+    """Times calls against the baseline, each repeat the baseline right before the call."""
+
+    def __init__(self, baseline, repeats: int):
+        self.baseline, self.repeats = baseline, repeats
+
+    def row(self, label: str, call, note: str = "", repeats: int | None = None) -> None:
+        times, ratios = [], []
+        for _ in range(repeats or self.repeats):
+            base = median_time(self.baseline, 1)
+            t = median_time(call, 1)
+            times.append(t)
+            ratios.append(t / base)
+        print(f"{label:<52} {statistics.median(times) * 1e3:9.2f} ms  {statistics.median(ratios):6.2f}x  {note}")
 
 
 def first_call(call) -> str:
@@ -78,13 +92,13 @@ def main() -> None:
     def simulate():
         solver.simulate(p, inputs)
 
-    base = median_time(simulate, args.repeats)
-    row("trapezoid simulate (the baseline)", base, base, "1.00x")
+    pairs = Pairs(simulate, args.repeats)
+    pairs.row("trapezoid simulate (the baseline)", simulate)
     for names in (EIGHT[:1], EIGHT[:3], EIGHT):
         seeds = seeds_for(model, p, names)
         note = first_call(lambda s=seeds: solver.sensitivities(p, inputs, s))
-        t = median_time(lambda s=seeds: solver.sensitivities(p, inputs, s), args.repeats)
-        row(f"Solver.sensitivities, {len(names)} parameters", t, base, note)
+        label = f"Solver.sensitivities, {len(names)} parameters"
+        pairs.row(label, lambda s=seeds: solver.sensitivities(p, inputs, s), note)
 
     print("fuelsim.casadi.run_function:")
     every = list(model.parameter_names)
@@ -95,21 +109,22 @@ def main() -> None:
         both = ca.Function("both", [theta], [y, ca.jacobian(y, theta)])
         forward = run.forward(len(names))
         nominal, identity = np.array(run(run.theta0)), np.eye(len(names))
-        note = first_call(lambda b=both, r=run: evaluate(b, r.theta0))
-        row(f"  run, {len(names)} parameters", median_time(lambda r=run: evaluate(r, r.theta0), args.repeats), base)
         y0 = nominal if forward.nnz_in(1) else np.zeros(0)  # CasADi drops a nominal output it does not read
-        t = median_time(lambda f=forward, r=run, y0=y0, s=identity: evaluate(f, r.theta0, y0, s), args.repeats)
-        row(f"  forward({len(names)}) (the run again inside)", t, base)
-        t = median_time(lambda b=both, r=run: evaluate(b, r.theta0), args.repeats)
-        row(f"  signals and Jacobian, {len(names)} parameters", t, base, note)
+        note = first_call(lambda b=both, r=run: evaluate(b, r.theta0))
+        k = len(names)
+        pairs.row(f"  run, {k} parameters", lambda r=run: evaluate(r, r.theta0))
+        pairs.row(
+            f"  forward({k}) (the run again inside)",
+            lambda f=forward, r=run, y0=y0, s=identity: evaluate(f, r.theta0, y0, s),
+        )
+        pairs.row(f"  signals and Jacobian, {k} parameters", lambda b=both, r=run: evaluate(b, r.theta0), note)
     run = fc.run_function(every, fault="pump_leakage", seed=7, run=3)
     theta = ca.MX.sym("theta", len(every))
     y = run(theta)
     cost = ca.sumsqr(y[:, 0] / 1e6) + ca.sumsqr(y[:, 6] * 1e3)
     gradient = ca.Function("gradient", [theta], [cost, ca.gradient(cost, theta)])
     note = first_call(lambda: evaluate(gradient, run.theta0))
-    t = median_time(lambda: evaluate(gradient, run.theta0), args.repeats)
-    row(f"  cost and its gradient wrt all {len(every)} parameters", t, base, note)
+    pairs.row(f"  cost and its gradient wrt all {len(every)} parameters", lambda: evaluate(gradient, run.theta0), note)
 
     if not args.no_interpreted:
         mx_run = trapezoid_run_function(model)
@@ -117,13 +132,13 @@ def main() -> None:
         _, y_mx, _ = mx_run(initial_guess(model, p), inputs.at_samples().T, pp)
         mx_cost = ca.sumsqr(y_mx[0, :] / 1e6) + ca.sumsqr(y_mx[6, :] * 1e3)
         interpreted = ca.Function("interpreted", [pp], [mx_cost, ca.gradient(mx_cost, pp)])
-        row("  the same gradient, interpreted MX route", median_time(lambda: evaluate(interpreted, p), 1), base)
+        pairs.row("  the same gradient, interpreted MX route", lambda: evaluate(interpreted, p), repeats=1)
 
     if not args.no_idas:
         idas = IdasSolver(model, IdasOptions())
-        row("idas simulate (rtol 1e-4)", median_time(lambda: idas.simulate(p, inputs), 3), base)
-        t = median_time(lambda: idas.sensitivities(p, inputs, seeds_for(model, p, EIGHT[:3])), 1)
-        row("idas + 3 sensitivities", t, base)
+        pairs.row("idas simulate (rtol 1e-4)", lambda: idas.simulate(p, inputs), repeats=3)
+        three = seeds_for(model, p, EIGHT[:3])
+        pairs.row("idas + 3 sensitivities", lambda: idas.sensitivities(p, inputs, three), repeats=1)
 
 
 if __name__ == "__main__":

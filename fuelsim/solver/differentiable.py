@@ -126,7 +126,6 @@ class DifferentiableRun:
                 dy, dv = kernels["tangent"](v, u, terms, d_terms, seeds[1])
             else:
                 dy, dv = kernels["tangent"](v, u, p, *seeds)
-            # dy's column i is vec(d y_i, ny x width): its transpose, read column-major, is the layout above
-            jy.append(ca.reshape(dy.T, n * self.ny, width)[:, : len(cols)])
-            jv.append(ca.reshape(dv.T, n * self.nv, width)[:, : len(cols)])
+            jy.append(dy[:, : len(cols)])  # the sweeps' own layout (fuelsim.solver.sensitivities)
+            jv.append(dv[:, : len(cols)])
         return ca.horzcat(*jy), ca.horzcat(*jv)

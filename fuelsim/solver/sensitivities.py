@@ -151,8 +151,9 @@ def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: 
                                                    sample (ne k x n, each column ne x k column-major)
 
     V (nv x n) are the run's samples [x; z], U (2 nu x n) its inputs (`InputTrajectory.at_samples`,
-    of which the values just after each sample are used), Sx0 (nx x k) d x(0) / d theta. Column j of
-    dY holds d y_j / d theta as vec(ny x k) (signal-major), of dV d v_j / d theta as vec(nv x k).
+    of which the values just after each sample are used), Sx0 (nx x k) d x(0) / d theta. Column c of
+    dY (n ny x k) is d y / d theta_c with y the n x ny signals stacked column by column (sample i
+    of signal j at i + n j), of dV (n nv x k) d v' / d theta_c likewise: the layout of a Jacobian.
     """
     steps = tangent_steps(model, k)
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
@@ -181,7 +182,9 @@ def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: 
     sv0, sf0, dy0 = steps.first(V[:nx, 0], V[nx:, 0], U[:nu, 0], e0, sx0, de0)
     start = ca.vertcat(ca.vec(sx0), ca.vec(sf0))
     _, dy, dv = chained(start, columns, *rest)
-    outputs = [ca.horzcat(ca.vec(dy0), dy), ca.horzcat(ca.vec(sv0), dv)]
+    dy, dv = ca.horzcat(ca.vec(dy0), dy), ca.horzcat(ca.vec(sv0), dv)  # sample j's ny x k (nv x k) in column j
+    ny = model.signals.size1_out(0)
+    outputs = [ca.reshape(dy.T, n_samples * ny, k), ca.reshape(dv.T, n_samples * nv, k)]
     return ca.Function(tangent_name(k, n_samples, varying), inputs, outputs, names, ["dY", "dV"])
 
 
@@ -207,16 +210,19 @@ def tangent_loop(
         shapes = [(n_p, 1), (nx, 1), (nz, 1), (2 * nu, n)]
         inputs = [*((a, *b) for a, b in zip(names, shapes, strict=True)), ("out_y", ny, n), ("out_v", nv, n)]
         inputs += [(f"fwd_{a}", *b) for a, b in zip(names, shapes, strict=True)]
-        outputs = [("fwd_y", ny, n), ("fwd_v", nv, n)]
+        outputs = [("fwd_y", ny, n), ("fwd_v", nv, n)]  # one column: sample j's derivatives in column j
         where = {"V": "arg[5]", "U": "arg[3]", "p": "arg[0]", "S": "arg[6]", "Sx0": "arg[7]"}
+        stacked = False
     elif varying:
         inputs = [("V", nv, n), ("U", 2 * nu, n), ("E", ne, n), ("dE", ne * k, n), ("Sx0", nx, k)]
-        outputs = [("dY", ny * k, n), ("dV", nv * k, n)]
+        outputs = [("dY", n * ny, k), ("dV", n * nv, k)]
         where = {"V": "arg[0]", "U": "arg[1]", "E": "arg[2]", "dE": "arg[3]", "Sx0": "arg[4]"}
+        stacked = True
     else:
         inputs = [("V", nv, n), ("U", 2 * nu, n), ("p", n_p, 1), ("S", n_p, k), ("Sx0", nx, k)]
-        outputs = [("dY", ny * k, n), ("dV", nv * k, n)]
+        outputs = [("dY", n * ny, k), ("dV", n * nv, k)]
         where = {"V": "arg[0]", "U": "arg[1]", "p": "arg[2]", "S": "arg[3]", "Sx0": "arg[4]"}
+        stacked = True
     # own work: the carried Sx and Sf (and Sf's next), scratch for absent outputs, a constant run's e and dE
     layout = {"sx": nx * k, "sf": nx * k, "sf1": nx * k, "ys": ny * k, "vs": nv * k}
     declare, at = loops.own_work(layout if varying else layout | {"e": ne, "de": ne * k})
@@ -228,22 +234,33 @@ def tangent_loop(
   if ({steps.prep.name()}(a, r, iw, wk, 0)) return 1;
 """
     )
+    # each sample's derivatives (ny x k, nv x k) into the output: contiguous (fwd) or stacked per column
+    if stacked:
+        y_at, v_at = f"k + {n} * i + {n * ny} * c", f"k + {n} * i + {n * nv} * c"
+        store = f"""    if (dY) for (c = 0; c < {k}; ++c) for (i = 0; i < {ny}; ++i) dY[{y_at}] = ys[i + {ny} * c];
+    if (dV) for (c = 0; c < {k}; ++c) for (i = 0; i < {nv}; ++i) dV[{v_at}] = sv[i + {nv} * c];"""
+        sample_out, state_out = "ys", "vs"
+    else:
+        store = ""
+        sample_out, state_out = f"(dY ? dY + {ny * k} * k : ys)", f"(dV ? dV + {nv * k} * k : vs)"
     body = f"""  const casadi_real *V = {where["V"]}, *U = {where["U"]}, *Sx0 = {where["Sx0"]};
-  casadi_real *dY = res[0], *dV = res[1];
+  casadi_real *dY = res[0], *dV = res[1], *sv;
 {declare}
   if (!V || !U) return 1;
 {prep}  for (i = 0; i < {nx * k}; ++i) sx[i] = Sx0 ? Sx0[i] : 0;
-  k = 0;
-  a[0] = V; a[1] = V + {nx}; a[2] = U; a[3] = {e_k}; a[4] = sx; a[5] = {de_k};
-  r[0] = dV ? dV : vs; r[1] = sf; r[2] = dY ? dY : ys;
-  if ({steps.first.name()}(a, r, iw, wk, 0)) return 1;
-  for (k = 1; k < {n}; ++k) {{
-    casadi_real* sv = dV ? dV + {nv * k} * k : vs;
-    a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = {e_k}; a[3] = sx; a[4] = sf; a[5] = {de_k};
-    r[0] = sv; r[1] = sf1; r[2] = dY ? dY + {ny * k} * k : ys;
-    if ({steps.step.name()}(a, r, iw, wk, 0)) return 1;
-    for (c = 0; c < {k}; ++c) for (i = 0; i < {nx}; ++i) sx[i + {nx} * c] = sv[i + {nv} * c];
-    memcpy(sf, sf1, {nx * k} * sizeof(casadi_real));
+  for (k = 0; k < {n}; ++k) {{
+    sv = {state_out};
+    r[0] = sv; r[1] = k ? sf1 : sf; r[2] = {sample_out};
+    if (k == 0) {{
+      a[0] = V; a[1] = V + {nx}; a[2] = U; a[3] = {e_k}; a[4] = sx; a[5] = {de_k};
+      if ({steps.first.name()}(a, r, iw, wk, 0)) return 1;
+    }} else {{
+      a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = {e_k}; a[3] = sx; a[4] = sf; a[5] = {de_k};
+      if ({steps.step.name()}(a, r, iw, wk, 0)) return 1;
+      for (c = 0; c < {k}; ++c) for (i = 0; i < {nx}; ++i) sx[i + {nx} * c] = sv[i + {nv} * c];
+      memcpy(sf, sf1, {nx * k} * sizeof(casadi_real));
+    }}
+{store}
   }}"""
     used = [steps.first, steps.step] if varying else [steps.prep, steps.first, steps.step]
     return loops.Loop(name, inputs, outputs, used, at, body)
@@ -348,8 +365,9 @@ class Tangents:
         for start, width in chunks(k):
             cols = list(range(start, min(start + width, k)))
             dy, _ = evaluate(self.kernels(width, varying)["tangent"], *arguments(width, cols))
-            n_signals = dy.shape[1] // width
-            parts.append(dy.reshape(dy.shape[0], width, n_signals).transpose(0, 2, 1)[:, :, : len(cols)])
+            dy = dy.reshape(width, -1)  # column c: d y / d theta_c, samples x signals stacked (evaluate's layout)
+            n_signals = dy.shape[1] // self.n_samples
+            parts.append(dy[: len(cols)].reshape(len(cols), n_signals, self.n_samples).transpose(2, 1, 0))
         return np.ascontiguousarray(np.concatenate(parts, axis=2))
 
 
