@@ -17,7 +17,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,42 +131,6 @@ def compile_cached(
     else:
         log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
     return CompiledFunction(ca.external(name, str(library)), library, hit, seconds)
-
-
-def compile_cached_functions(
-    name: str,
-    material: Iterable[str | bytes],
-    names: Sequence[str],
-    build: Callable[[], Sequence[ca.Function]],
-    flags: tuple[str, ...] = KERNEL_FLAGS,
-    options: Mapping[str, dict] | None = None,
-) -> dict[str, ca.Function]:
-    """The functions `build()` returns (named `names`, in order), compiled into one cached library
-    `name` (each function its own C file, the files compiled in parallel) and loaded by name, each
-    with its `options[name]` (e.g. `is_diff_in`). One library lets `casadi.external` find a
-    function's `fwd1_NAME` and `adj1_NAME` beside it. Without a compiler: the built functions (VM)."""
-    compiler = find_compiler()
-    options = options or {}
-
-    def functions() -> Sequence[ca.Function]:
-        built = build()
-        if [f.name() for f in built] != list(names):
-            raise ValueError(f"built functions {[f.name() for f in built]}, expected {list(names)}")
-        return built
-
-    if compiler is None:
-        _warn_no_compiler()
-        return {f.name(): f for f in functions()}
-
-    def write_sources(folder: Path) -> list[Path]:
-        return [write_c_source(f, folder) for f in functions()]
-
-    library, hit, seconds = cached_library(name, material, write_sources, compiler, flags)
-    if hit:
-        log.debug("loaded %s from the cache %s", name, library)
-    else:
-        log.info("compiled %s in %.1f s (cached as %s)", name, seconds, library)
-    return {n: ca.external(n, str(library), options.get(n, {})) for n in names}
 
 
 def cached_library(
