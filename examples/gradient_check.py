@@ -27,7 +27,11 @@ def main() -> None:
     parser.add_argument("--params", default="pump_eta_vol,injector_area,chamber_pressure")
     parser.add_argument("--fault", default="pump_leakage")
     parser.add_argument("--step", type=float, default=1e-5, help="relative step of the finite differences")
-    parser.add_argument("--no-idas", action="store_true", help="skip IDAS (about a second per parameter)")
+    parser.add_argument(
+        "--no-idas",
+        action="store_true",
+        help="skip IDAS (its forward sensitivities take about 20 s per parameter on one core)",
+    )
     args = parser.parse_args()
     names = [n.strip() for n in args.params.split(",")]
 

@@ -54,7 +54,7 @@ __all__ = [
     "validate_dataset",
 ]
 
-EXPORT_FORMATS = ("csv", "parquet")
+EXPORT_FORMATS = ("csv", "parquet", "tsb-ad", "timeeval")
 
 
 def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None = None, deep: int = 0):
@@ -68,7 +68,26 @@ def validate_dataset(path: str | os.PathLike, manifest: str | os.PathLike | None
     check_int("deep", deep, 0, 10_000)
     if problem := missing_input(path):
         raise ParameterError(problem)
+    if not _has_hdf5_signature(path):  # a CSV, a PNG: the wrong file, as for `info` and `plot` (exit 2)
+        raise ParameterError(f"{path}: not an HDF5 file (no HDF5 signature); validate checks fuelsim HDF5 datasets")
     return validate(path, manifest=manifest, deep=deep)
+
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _has_hdf5_signature(path: str | os.PathLike) -> bool:
+    """Whether `path` starts like an HDF5 file (its signature at 0, 512, 1024, ... bytes), damaged or not."""
+    with open(path, "rb") as fh:
+        offset = 0
+        while True:
+            fh.seek(offset)
+            head = fh.read(len(_HDF5_SIGNATURE))
+            if head == _HDF5_SIGNATURE:
+                return True
+            if len(head) < len(_HDF5_SIGNATURE):
+                return False
+            offset = 512 if offset == 0 else 2 * offset
 
 
 def sensor_model(spec: str | os.PathLike):
@@ -361,12 +380,20 @@ def export_dataset(
     runs: str | None = None,
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
+    stitch: bool = False,
 ) -> Path:
-    """Export runs of a dataset as `fmt` (csv: the reference layout; parquet: long format)."""
-    from fuelsim.io import export
+    """Export runs of a dataset as `fmt`: csv (the reference layout), parquet (long format), or a
+    folder for a detector benchmark, tsb-ad or timeeval (a series per run, or one with `stitch`, the
+    per-sample fault labels as the label column; docs/data_schema.md section 10)."""
+    from fuelsim.io import detectors, export
 
     if fmt not in EXPORT_FORMATS:
         raise ParameterError(f"format {fmt!r} is not one of: {', '.join(EXPORT_FORMATS)}")
+    if fmt in detectors.FORMATS:
+        selected = None if runs is None else run_selection(path, runs)
+        return detectors.export_detector_format(path, out, fmt, selected, stitch, overwrite, progress)
+    if stitch:
+        raise ParameterError(f"--stitch is for tsb-ad and timeeval; {fmt} stacks the runs already")
     writer = export.export_csv if fmt == "csv" else export.export_parquet
     return writer(path, out, runs=runs, overwrite=overwrite, progress=progress)
 

@@ -51,6 +51,7 @@ from fuelsim.model.topology import Balance, mass_balances
 from fuelsim.pipeline.labelled import LabelledRun, plan_labelled_run
 from fuelsim.pipeline.runs import Mission, parameter_row, plan_run, run_seed, simulate_run
 from fuelsim.pipeline.scenario import Scenario, fault_table_label, parse_scenario
+from fuelsim.text import plural
 
 # Mass balances rebuilt from the logged signals must close within CONSERVATION_RTOL of the run's
 # largest pump mass flow plus CONSERVATION_ATOL_KG_S. Measured on datasets of every fault, both
@@ -209,7 +210,7 @@ def _schema_check(f: h5py.File) -> Check:
     return Check(
         "schema",
         True,
-        f"{schema.SCHEMA_NAME} v{_version(f)}, complete: {n_runs} runs x {n_samples} samples x {n_signals} "
+        f"{schema.SCHEMA_NAME} v{_version(f)}, complete: {plural(n_runs, 'run')} x {n_samples} samples x {n_signals} "
         f"signals, {prm.shape[1]} parameters",
     )
 
@@ -250,11 +251,11 @@ def _finite_check(nonfinite: list[str], params: np.ndarray, param_names: list[st
         r, q = bad[0]
         problems.append(
             f"/params run {r} {param_names[q]} = {float(params[r, q])!r} "
-            f"({len(np.unique(bad[:, 0]))} runs with non-finite parameters)"
+            f"({plural(len(np.unique(bad[:, 0])), 'run')} with non-finite parameters)"
         )
     if problems:
         return _failed("finite", problems)
-    return Check("finite", True, f"every signal and parameter value finite ({params.shape[0]} runs)")
+    return Check("finite", True, f"every signal and parameter value finite ({plural(params.shape[0], 'run')})")
 
 
 def _time_grid_check(f: h5py.File) -> Check:
@@ -418,14 +419,14 @@ def _label_tail(f: h5py.File, names: list[str], problems: list[str], drop_proble
             r = int(wrong[0])
             problems.append(
                 f"/runs/seed[{r}] = {int(seeds[r])}, the seed of run {r} of dataset seed {recipe.seed} is "
-                f"{int(expected[r])} ({wrong.size} runs differ)"
+                f"{int(expected[r])} ({plural(wrong.size, 'run')} differ)"
             )
     if problems:
         return _failed("labels", problems)
     what = "fault ids, names, health, phase labels and run seeds"
     if _version(f) == schema_v2.SCHEMA_VERSION:
         what += ", per-sample fault and health labels and /faults rows"
-    return Check("labels", True, f"{len(names)} runs: {what} as derived")
+    return Check("labels", True, f"{plural(len(names), 'run')}: {what} as derived")
 
 
 @dataclass(frozen=True)
@@ -507,7 +508,9 @@ def _parameters_check(params: np.ndarray, names: list[str], recipe: _Recipe | No
         bad = np.flatnonzero(~((column >= entry.lower) & (column <= entry.upper)))
         if bad.size:
             r, allowed = int(bad[0]), range_text(entry.lower, entry.upper, entry.unit)
-            problems.append(f"run {r} {name} = {float(column[r])!r} is out of range {allowed} ({bad.size} runs)")
+            problems.append(
+                f"run {r} {name} = {float(column[r])!r} is out of range {allowed} ({plural(bad.size, 'run')})"
+            )
     if recipe is None and not problems:
         detail = "the draws are not checked: the root attributes do not say how the runs were drawn (see labels)"
         return Check("parameters", True, f"{params.size} values within their ranges; {detail}")
@@ -519,7 +522,7 @@ def _parameters_check(params: np.ndarray, names: list[str], recipe: _Recipe | No
                 q = int(np.argmax(params[r] != expected))
                 wrong.append(f"run {r} {names[q]} = {float(params[r, q])!r}, drawn {float(expected[q])!r}")
         if wrong:
-            problems.append(f"{wrong[0]} from its seed ({len(wrong)} runs differ from their draws)")
+            problems.append(f"{wrong[0]} from its seed ({plural(len(wrong), 'run')} differ from their draws)")
     if problems:
         return _failed("parameters", problems)
     return Check(
@@ -545,7 +548,7 @@ def _integrity_check(f: h5py.File, checksums: np.ndarray) -> Check:
             wrong = np.flatnonzero(stored.astype(np.int64) != checksums)
             if wrong.size:
                 problems.append(
-                    f"run {int(wrong[0])}: its signals do not match their CRC-32 ({wrong.size} runs differ)"
+                    f"run {int(wrong[0])}: its signals do not match their CRC-32 ({plural(wrong.size, 'run')} differ)"
                 )
     digest = plain(f.attrs.get("content_sha256"))
     if not isinstance(digest, str):
@@ -554,7 +557,7 @@ def _integrity_check(f: h5py.File, checksums: np.ndarray) -> Check:
         problems.append("labels, parameters, seeds, time grid or attributes differ from content_sha256")
     if problems:
         return _failed("integrity", problems)
-    return Check("integrity", True, f"{checksums.size} runs match their CRC-32s; the rest matches content_sha256")
+    return Check("integrity", True, f"{plural(checksums.size, 'run')}: CRC-32 matches; the rest matches content_sha256")
 
 
 def _version_tuple(text: str) -> tuple[int, ...]:
@@ -593,7 +596,7 @@ def _deep_check(f: h5py.File, recipe: _Recipe | None, count: int, others_passed:
         worst = max(worst, relative)
         if not relative <= rtol:
             problems.append(f"run {r}: stored signals differ from a new simulation by {relative:.2g} (> {rtol:g})")
-    note = f"{len(runs)} runs ({', '.join(map(str, runs))}) re-simulated with {name} v{cls.version}"
+    note = f"{plural(len(runs), 'run')} ({', '.join(map(str, runs))}) re-simulated with {name} v{cls.version}"
     if problems:
         return _failed("deep", [*problems, note])
     return Check("deep", True, f"{note}: worst relative difference {worst:.2g} (tolerance {rtol:g})")
@@ -756,9 +759,9 @@ class _Conservation:
         self.n_balances = max(self.n_balances, checked)
 
     def check(self, n_runs: int) -> Check:
-        notes = "".join(f"; {reason} in {len(runs)} runs" for reason, runs in self.skipped.items())
+        notes = "".join(f"; {reason} in {plural(len(runs), 'run')}" for reason, runs in self.skipped.items())
         if n_runs > self.checked_runs:
-            notes += f"; {n_runs - self.checked_runs} runs with non-finite values not checked"
+            notes += f"; {plural(n_runs - self.checked_runs, 'run')} with non-finite values not checked"
         if self.failures:
             return Check("conservation", False, _failed("conservation", self.failures).detail + notes)
         if self.checked_runs == 0:
@@ -767,7 +770,7 @@ class _Conservation:
         return Check(
             "conservation",
             True,
-            f"up to {self.n_balances} mass balances per run in {self.checked_runs} runs, worst residual "
+            f"up to {self.n_balances} mass balances per run in {plural(self.checked_runs, 'run')}, worst residual "
             f"{residual:.2g} kg/s = {relative:.2g} of the run's max pump mass flow (tolerance "
             f"{CONSERVATION_RTOL:g} of it + {CONSERVATION_ATOL_KG_S:g} kg/s)" + notes,
         )

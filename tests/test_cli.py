@@ -140,7 +140,7 @@ def test_data_commands_end_to_end(tmp_path):
     assert invoke("run", "--fault", "prv_leakage", "--runs", 2, "--healthy-runs", 1, "--out", out).exit_code == 0
     ok = invoke("validate", out)
     assert ok.exit_code == 0 and "valid (" in ok.output and "FAIL" not in ok.output
-    csv = invoke("export", out, "--format", "csv", "--out", tmp_path / "d.csv", "--runs", "1")
+    csv = invoke("export", out, "--format", "csv", "--out", tmp_path / "d.csv", "--run-range", "1")
     assert csv.exit_code == 0 and (tmp_path / "d.csv").read_text().count("\n") == 1 + 6001
     assert invoke("export", out, "--format", "xlsx", "--out", tmp_path / "d.x").exit_code == 2
     png = invoke("plot", out, "--run", 1, "--out", tmp_path / "r.png")

@@ -124,14 +124,14 @@ def test_the_closing_line_gives_size_and_elapsed_time(dataset, tmp_path):
     result = invoke("run", "--runs", 2, "--out", tmp_path / "a.h5")
     assert result.exit_code == 0
     assert re.fullmatch(r"wrote \S+a\.h5 \(2 runs, fault healthy, [0-9.]+ MB, [0-9.]+ s\)\n", result.output)
-    result = invoke("export", dataset, "--runs", "0", "--out", tmp_path / "a.csv")
-    assert re.fullmatch(r"wrote \S+a\.csv \(1 runs, csv, [0-9.]+ MB, [0-9.]+ s\)\n", result.output), result.output
+    result = invoke("export", dataset, "--run-range", "0", "--out", tmp_path / "a.csv")
+    assert re.fullmatch(r"wrote \S+a\.csv \(1 run, csv, [0-9.]+ MB, [0-9.]+ s\)\n", result.output), result.output
 
 
 def test_export_runs_are_plain_indices_like_everywhere_else(dataset, tmp_path):
     # `--runs -1` exported the last run while plot and the API rejected it; 0:2000 was silently cut.
     for text in ("-1", "0:2000", "-1:"):
-        one_line_error(invoke("export", dataset, "--runs", text, "--out", tmp_path / "x.csv"), "is out of range")
+        one_line_error(invoke("export", dataset, "--run-range", text, "--out", tmp_path / "x.csv"), "is out of range")
     assert list(tmp_path.iterdir()) == []
 
 

@@ -9,23 +9,31 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
 import logging
 import signal
 import threading
+import typing
+from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from typer.models import OptionInfo
 
 from fuelsim import __version__
 from fuelsim.errors import FuelsimError, ParameterError
+from fuelsim.text import plural  # noqa: F401  (the commands' wording)
 
+VERBOSE_HELP = "Report compilation, the compile cache used and every solver fallback."
 app = typer.Typer(
     name="fuelsim",
     help="Physics-based simulator and fault-diagnosis benchmark of an aircraft main fuel pump circuit.",
     no_args_is_help=True,
     add_completion=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help: Rich read "fuelsim[ml]" as markup and dropped "[ml]"
+    context_settings={"max_content_width": 200},  # as wide as the terminal (COLUMNS), not 80
 )
 err = Console(stderr=True)
 
@@ -38,13 +46,23 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def main_options(
-    verbose: bool = typer.Option(
-        False, "--verbose", "-v", help="Report compilation, the compile cache used and every solver fallback."
-    ),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help=VERBOSE_HELP),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """Physics-based simulator and fault-diagnosis benchmark of an aircraft main fuel pump circuit."""
     logging.getLogger("fuelsim").setLevel(logging.DEBUG if verbose else logging.WARNING)
+
+
+def deprecated(old: str, new: str, old_value, new_value):
+    """The value of option `new`, or of its old spelling `old` (kept for one release, with a warning)."""
+    if old_value is None:
+        return new_value
+    if new_value is not None:
+        raise ParameterError(f"{old} is the old spelling of {new}; give {new} only")
+    warn(
+        f"{old} is deprecated here and goes in the next release; use {new} ({old} is a count of runs in run and suite)"
+    )
+    return old_value
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
@@ -102,11 +120,76 @@ def stop_requests():
             signal.signal(sig, old)
 
 
+# Metavars of the options, one meaning per name across commands (typer would print `<int>`, `<list[str]>`).
+METAVARS = {
+    "--fault": "NAME|ID",
+    "--runs": "N",
+    "--run": "K",
+    "--run-range": "A:B",
+    "--seed": "S",
+    "--seeds": "N",
+    "--set": "NAME=VALUE",
+    "--start": "NAME=VALUE",
+    "--noise": "independent|legacy|off",
+    "--healthy-runs": "K",
+    "--solver": "NAME",
+    "--rtol": "R",
+    "--atol": "A",
+    "--jobs": "J",
+    "--batch-size": "B",
+    "--executor": "processes|dask",
+    "--scheduler": "ADDRESS",
+    "--params": "NAME,...",
+    "--signals": "NAME,...",
+    "--t-from": "SECONDS",
+    "--t-to": "SECONDS",
+    "--max-iterations": "N",
+    "--deep": "N",
+    "--manifest": "PATH",
+    "--detector": "NAME",
+    "--window": "SAMPLES",
+    "--stride": "SAMPLES",
+    "--alpha": "ALPHA",
+    "--data": "FOLDER",
+    "--out": "PATH",
+}
+_TYPE_METAVARS = {int: "INTEGER", float: "NUMBER", str: "TEXT", Path: "PATH"}
+
+
+def _readable(parameter: inspect.Parameter) -> inspect.Parameter:
+    """`parameter` with a readable metavar (METAVARS by option name, else by type) where it has none."""
+    annotation, info = parameter.annotation, parameter.default
+    if typing.get_origin(annotation) is typing.Annotated:
+        annotation, *extra = typing.get_args(annotation)
+        info = next((e for e in extra if isinstance(e, OptionInfo)), info)
+    if not isinstance(info, OptionInfo) or info.metavar is not None:
+        return parameter
+    kind = next((a for a in (*typing.get_args(annotation), annotation) if a in _TYPE_METAVARS or a is bool), None)
+    if kind is bool:
+        return parameter
+    names = [d for d in (info.param_decls or ()) if d.startswith("--")] or ["--" + parameter.name.replace("_", "-")]
+    info.metavar = METAVARS.get(names[0], _TYPE_METAVARS.get(kind, "VALUE"))
+    return parameter
+
+
 def cli_errors(command):
-    """Turn fuelsim's typed errors into a message and exit 2, Ctrl-C into exit 130 and SIGTERM into 143."""
+    """Turn fuelsim's typed errors into a message and exit 2, Ctrl-C into exit 130 and SIGTERM into 143.
+
+    Every command also takes `-v/--verbose` after its name (as `fuelsim -v COMMAND` does before it),
+    and its options get readable metavars (METAVARS)."""
+    signature = inspect.signature(command, eval_str=True)
+    verbose = inspect.Parameter(
+        "verbose_",
+        inspect.Parameter.KEYWORD_ONLY,
+        default=typer.Option(False, "--verbose", "-v", help=VERBOSE_HELP),
+        annotation=bool,
+    )
+    parameters = [*(_readable(p) for p in signature.parameters.values()), verbose]
 
     @functools.wraps(command)
-    def wrapper(*args, **kwargs):
+    def wrapper(*args, verbose_: bool = False, **kwargs):
+        if verbose_:
+            logging.getLogger("fuelsim").setLevel(logging.DEBUG)
         try:
             return command(*args, **kwargs)
         except FuelsimError as exc:
@@ -121,6 +204,7 @@ def cli_errors(command):
         except KeyboardInterrupt:
             raise fail("interrupted; nothing was written", 130) from None
 
+    wrapper.__signature__ = signature.replace(parameters=parameters)
     return wrapper
 
 

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, progress_bar, summary
+from fuelsim.cli.app import app, cli_errors, deprecated, plural, progress_bar, summary
 
 
 @app.command()
@@ -34,7 +34,8 @@ def info(path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")]) 
                 "faults      "
                 + (
                     ", ".join(
-                        f"[{k}] {name} in {n} runs" for k, (name, n) in enumerate(summary["fault_tables"].items())
+                        f"[{k}] {name} in {plural(n, 'run')}"
+                        for k, (name, n) in enumerate(summary["fault_tables"].items())
                     )
                     or "none in the scenario"
                 )
@@ -80,18 +81,37 @@ def validate(
 def export(
     path: Annotated[Path, typer.Argument(help="A fuelsim HDF5 dataset.")],
     out_file: Annotated[str, typer.Option("--out", metavar="PATH", help="Output file.")],
-    fmt: Annotated[str, typer.Option("--format", help="csv (the reference layout) or parquet (long format).")] = "csv",
-    runs: Annotated[str | None, typer.Option(help="Runs to export, a:b (b exclusive) or k (default: all).")] = None,
+    fmt: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            metavar="csv|parquet|tsb-ad|timeeval",
+            help="csv (the reference layout), parquet (long format), tsb-ad or timeeval (the detector benchmarks' "
+            "layouts, with a label column; docs/data_schema.md section 10).",
+        ),
+    ] = "csv",
+    run_range: Annotated[
+        str | None, typer.Option("--run-range", help="Runs to export, A:B (B exclusive) or K (default: all).")
+    ] = None,
+    stitch: Annotated[
+        bool,
+        typer.Option(
+            "--stitch", help="tsb-ad, timeeval: one series of all runs with a run column (default: a file per run)."
+        ),
+    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output file.")] = False,
+    runs: Annotated[str | None, typer.Option("--runs", hidden=True, help="Deprecated: --run-range.")] = None,
 ) -> None:
-    """Export runs to CSV exactly as the reference files, or to parquet for dataframe users."""
+    """Export runs to CSV exactly as the reference files, to parquet for dataframe users, or for TSB-AD and TimeEval."""
     from fuelsim import api
 
+    runs = deprecated("--runs", "--run-range", runs, run_range)
     started = time.perf_counter()
     total = api.count_runs(path, runs)
     with progress_bar(fmt) as bar:
         task = bar.add_task(fmt, total=total)
         written = api.export_dataset(
-            path, out_file, fmt, runs=runs, overwrite=overwrite, progress=lambda n: bar.advance(task, n)
+            path, out_file, fmt, runs=runs, overwrite=overwrite, progress=lambda n: bar.advance(task, n), stitch=stitch
         )
-    summary(f"wrote {written}", f"{total} runs, {fmt}", [written], started)
+    files = [p for p in written.rglob("*") if p.is_file()] if written.is_dir() else [written]
+    summary(f"wrote {written}", f"{plural(total, 'run')}, {fmt}", files, started)

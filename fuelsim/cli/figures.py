@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors
+from fuelsim.cli.app import app, cli_errors, deprecated
 
 
 @app.command()
@@ -30,12 +30,19 @@ def plot(
 def compare(
     path_a: Annotated[Path, typer.Argument(help="Reference dataset (e.g. healthy).")],
     path_b: Annotated[Path, typer.Argument(help="Dataset to compare (e.g. a fault).")],
-    runs: Annotated[list[int] | None, typer.Option("--runs", help="Run index used in both files (repeatable).")] = None,
+    run: Annotated[
+        list[int] | None, typer.Option("--run", metavar="K", help="Run index used in both files (repeatable).")
+    ] = None,
     out_file: Annotated[
         str | None, typer.Option("--out", metavar="PATH", help="PNG file (default: <A>_vs_<B>.png).")
     ] = None,
+    runs: Annotated[list[int] | None, typer.Option("--runs", hidden=True, help="Deprecated: --run.")] = None,
 ) -> None:
-    """Overlay B's runs on A's with a difference panel (default: A's first healthy, B's first faulty run)."""
+    """Overlay B's runs on A's with a difference panel (default: A's first healthy, B's first faulty run).
+
+    The differences B - A hold the fault and also the two runs' own random draws (pump efficiency,
+    injector area, chamber pressure, motor noise): the figure names the draws of each run."""
     from fuelsim import api
 
-    typer.echo(f"wrote {api.compare(path_a, path_b, runs=runs or None, out=out_file)}")
+    runs = deprecated("--runs", "--run", runs or None, run or None)
+    typer.echo(f"wrote {api.compare(path_a, path_b, runs=runs, out=out_file)}")

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, parse_assignments, print_table, progress_bar
+from fuelsim.cli.app import app, cli_errors, deprecated, parse_assignments, plural, print_table, progress_bar
 from fuelsim.errors import ParameterError
 
 _DATA = typer.Argument(help="A fuelsim HDF5 dataset, or a CSV in the reference layout.")
@@ -126,11 +126,11 @@ def _ranking_rows(diagnosis) -> list[list[str]]:
 def diagnose(
     data: Annotated[Path, _DATA],
     run: Annotated[int | None, typer.Option(help="Diagnose this run (0-based).")] = None,
-    runs: Annotated[
+    run_range: Annotated[
         str | None,
-        typer.Option(metavar="A:B", help="Diagnose runs A to B-1 in parallel and print the confusion table."),
+        typer.Option("--run-range", help="Diagnose runs A to B-1 in parallel and print the confusion table."),
     ] = None,
-    jobs: Annotated[int | None, typer.Option(help="Worker processes for --runs (default: all cores).")] = None,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes for --run-range (default: all cores).")] = None,
     sensor_noise: Annotated[str | None, _SENSORS] = None,
     solver: Annotated[str, _SOLVER] = "trapezoid",
     kinds: Annotated[
@@ -142,6 +142,7 @@ def diagnose(
         ),
     ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    runs: Annotated[str | None, typer.Option("--runs", hidden=True, help="Deprecated: --run-range.")] = None,
 ) -> None:
     """Rank the catalogue's faults by posterior probability for logged runs (docs/model.md section 11).
 
@@ -151,8 +152,9 @@ def diagnose(
     from fuelsim import api
     from fuelsim.pipeline.sweep import default_jobs
 
+    runs = deprecated("--runs", "--run-range", runs, run_range)
     if (run is None) == (runs is None):
-        raise ParameterError("give either --run K or --runs A:B")
+        raise ParameterError("give either --run K or --run-range A:B")
     if run is not None:
         with progress_bar(f"diagnose run {run}") as bar:  # one run takes seconds: a pulsing bar says it is busy
             bar.add_task("fits", total=None)
@@ -191,5 +193,5 @@ def diagnose(
     print_table(["", *columns], [[t, *(str(v) for v in row.values())] for t, row in confusion.items()])
     accuracy = result.accuracy()
     if accuracy is not None:
-        typer.echo(f"accuracy {accuracy:.3f} over {len(result.diagnoses)} runs")
+        typer.echo(f"accuracy {accuracy:.3f} over {plural(len(result.diagnoses), 'run')}")
     typer.echo(f"{result.seconds_per_diagnosis:.2f} s per diagnosis (wall, {jobs} jobs)")

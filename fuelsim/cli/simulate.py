@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, parse_assignments, progress_bar, stop_requests, summary, warn
+from fuelsim.cli.app import app, cli_errors, parse_assignments, plural, progress_bar, stop_requests, summary, warn
 from fuelsim.errors import ParameterError
 
 
@@ -135,7 +135,8 @@ def run(
     path = out_path or api.default_output_path(request.name)
     has_faults = request.fault.id != 0 or (request.labelled and request.scenario.faults)
     if has_faults and request.n_healthy == request.runs:
-        warn(f"all {runs} runs are healthy (the fault starts after run {request.n_healthy}); see --healthy-runs")
+        every = "the only run is" if runs == 1 else f"all {runs} runs are"
+        warn(f"{every} healthy (the fault starts after run {request.n_healthy}); see --healthy-runs")
     with stop_requests() as cancelled, progress_bar(request.name) as bar:
         task = bar.add_task("runs", total=request.runs)
         written = api.generate_dataset(
@@ -149,7 +150,7 @@ def run(
             resume=resume,
         )
     what = f"scenario {request.name} (schema v2)" if request.labelled else f"fault {request.fault.name}"
-    summary(f"wrote {written}", f"{request.runs} runs, {what}", [written], started)
+    summary(f"wrote {written}", f"{plural(request.runs, 'run')}, {what}", [written], started)
 
 
 @app.command()
@@ -184,7 +185,7 @@ def suite(
     files = [Path(out_dir) / e["file"] for e in manifest["datasets"]]
     summary(
         f"wrote {len(files)} datasets and {Path(out_dir) / MANIFEST_NAME}",
-        f"{the_suite.runs} runs each, seed {the_suite.seed}",
+        f"{plural(the_suite.runs, 'run')} each, seed {the_suite.seed}",
         files,
         started,
     )

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, size_text
+from fuelsim.cli.app import app, cli_errors, plural, size_text
 
 cache_app = typer.Typer(help="The compile cache: compiled model libraries, reused by every run.", no_args_is_help=True)
 app.add_typer(cache_app, name="cache")
@@ -61,4 +61,4 @@ def cache_clear(
     from fuelsim import api
 
     removed = api.cache_clear(stale_only=stale)
-    typer.echo(f"removed {len(removed)} libraries ({size_text(sum(e.size_bytes for e in removed))})")
+    typer.echo(f"removed {plural(len(removed), 'library')} ({size_text(sum(e.size_bytes for e in removed))})")

@@ -209,8 +209,15 @@ def system_dot(model: Model) -> str:
     for branch in model.branches:
         label = branch.name + (f" ({branch.health})" if branch.health else "")
         lines.append(f'  "{branch.port_a}" -> "{branch.port_b}" [label="{label}"];')
-    for name, sensor in model.sensors.items():
+    for name, sensor in model.sensors.items():  # every sensor of the JSON description, as a note
         if sensor.kind == "pressure":
             lines.append(f'  "{name}" [shape=note]; "{name}" -> "{sensor.node}" [style=dashed, arrowhead=none];')
+        elif sensor.kind == "flow":  # on a branch: tied to the node it is logged at, labelled with the branch
+            lines.append(
+                f'  "{name}" [shape=note]; "{name}" -> "{sensor.node}" '
+                f'[style=dotted, arrowhead=none, label="on {sensor.branch}"];'
+            )
+        else:  # a logged input: no node, its source named
+            lines.append(f'  "{name}" [shape=note, label="{name}\\n(input {sensor.source})"];')
     lines.append("}")
     return "\n".join(lines) + "\n"

@@ -104,7 +104,7 @@ def test_cli_diagnose_one_run(mixed):
 
 
 def test_cli_diagnose_many_runs_in_parallel_with_a_confusion_table(mixed):
-    result = runner.invoke(app, ["diagnose", str(mixed), "--runs", "0:3", "--jobs", "2", "--json"])
+    result = runner.invoke(app, ["diagnose", str(mixed), "--run-range", "0:3", "--jobs", "2", "--json"])
     assert result.exit_code == 0, result.output
     survey = json.loads(result.stdout)
     assert [r["run"] for r in survey["runs"]] == [0, 1, 2]
@@ -114,7 +114,7 @@ def test_cli_diagnose_many_runs_in_parallel_with_a_confusion_table(mixed):
         "prv_leakage": {"healthy": 0, "prv_leakage": 2},
     }
     assert survey["accuracy"] == 1.0
-    serial = runner.invoke(app, ["diagnose", str(mixed), "--runs", "0:1", "--jobs", "1", "--json"])
+    serial = runner.invoke(app, ["diagnose", str(mixed), "--run-range", "0:1", "--jobs", "1", "--json"])
     one = json.loads(serial.stdout)["runs"][0]
     assert one["ranking"] == survey["runs"][0]["ranking"]  # the same numbers on any worker
 
@@ -122,11 +122,11 @@ def test_cli_diagnose_many_runs_in_parallel_with_a_confusion_table(mixed):
 @pytest.mark.parametrize(
     "args, message",
     [
-        ([], "give either --run K or --runs A:B"),
-        (["--run", "1", "--runs", "0:2"], "give either --run K or --runs A:B"),
-        (["--runs", "2:1"], "selects no run"),
-        (["--runs", "0:9"], "out of range"),
-        (["--runs", "0:2", "--jobs", "0"], r"--jobs=0 is out of range"),
+        ([], "give either --run K or --run-range A:B"),
+        (["--run", "1", "--run-range", "0:2"], "give either --run K or --run-range A:B"),
+        (["--run-range", "2:1"], "selects no run"),
+        (["--run-range", "0:9"], "out of range"),
+        (["--run-range", "0:2", "--jobs", "0"], r"--jobs=0 is out of range"),
         (["--run", "3"], r"run 3 is out of range"),
         (["--run", "0", "--kinds", "--solver", "idas"], r"--kinds needs .* \(trapezoid\); solver idas has none"),
     ],

@@ -146,8 +146,8 @@ def scenario_dataset(tmp_path_factory):
 
 
 def test_cli_diagnose_kinds_on_a_schema_v2_run(scenario_dataset):
-    """--runs with --kinds: the dataset's /faults name the truth, and the confusion table has the kind."""
-    result = runner.invoke(app, ["diagnose", str(scenario_dataset), "--runs", "0:1", "--kinds", "--json"])
+    """--run-range with --kinds: the dataset's /faults name the truth, and the confusion table has the kind."""
+    result = runner.invoke(app, ["diagnose", str(scenario_dataset), "--run-range", "0:1", "--kinds", "--json"])
     assert result.exit_code == 0, result.output
     document = json.loads(result.output)
     (run,) = document["runs"]

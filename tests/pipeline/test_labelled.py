@@ -279,7 +279,7 @@ def test_a_mission_with_a_throttle_csv_is_stored_with_its_profile_and_own_phases
         df = ds.to_pandas(2)
         assert list(df["UID2"]) == list(uid2)
     csv = tmp_path / "climb.csv"
-    assert runner.invoke(app, ["export", str(out), "--out", str(csv), "--runs", "2"]).exit_code == 0
+    assert runner.invoke(app, ["export", str(out), "--out", str(csv), "--run-range", "2"]).exit_code == 0
     rows = csv.read_text().splitlines()
     assert len(rows) == 1 + 8001 and rows[1 + 2800].endswith(",running,accelerating")  # t = 14 s
     parquet = tmp_path / "climb.parquet"
