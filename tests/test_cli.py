@@ -190,7 +190,7 @@ def test_info_exits_0_on_a_damaged_superblock_only_when_the_file_still_validates
 
 
 def test_help_version_completion_and_a_mistyped_option(tmp_path):
-    help_text = CliRunner().invoke(app, ["run", "--help"], env={"COLUMNS": "220"}).output
+    help_text = " ".join(CliRunner().invoke(app, ["run", "--help"], env={"COLUMNS": "220"}).output.split())
     for default in ("[default: 1000]", "[default: healthy]", "(default: data/FAULT.h5)", "[default: trapezoid]"):
         assert default in help_text  # rich once read the brackets as markup and dropped them
     exe = os.path.join(os.path.dirname(sys.executable), "fuelsim")
