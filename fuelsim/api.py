@@ -429,18 +429,27 @@ def fmu(out: str | os.PathLike, fault: str = "healthy", with_sources: bool = Fal
 
 
 def cache_info() -> dict[str, object]:
-    """The compile cache: its folder, the compiler, every library and whether this fuelsim uses it."""
+    """The compile cache: its folder, the compiler, every library and whether this fuelsim uses it.
+
+    "Used" is every library the current fuelsim would load: each back-end's (runs, faults with an
+    onset, the tangent sweeps of identify and diagnose, fuelsim.casadi's runs of any length) and
+    the FMU binaries of `fuelsim fmu`, at the cache keys this model, CasADi and compiler give."""
+    from fuelsim.fmu import build
     from fuelsim.model.circuit import build_circuit
     from fuelsim.solver import compiler
 
     model = build_circuit()
-    current = {p for cls in BACKENDS.values() for p in cls.cached_libraries(model, cls.options_class())}
+    entries = compiler.cache_entries()
+    names = {entry.path.stem.rpartition("-")[0] for entry in entries}  # NAME-KEY.so
+    current = {p for cls in BACKENDS.values() for p in cls.cached_libraries(model, cls.options_class(), names)}
+    if build.LIBRARY_NAME in names:
+        current.update(build.cached_libraries(model))
     cc = compiler.find_compiler()
     return {
         "folder": compiler.cache_dir(),
         "compiler": compiler.compiler_identity(cc) if cc else None,
         "flags": " ".join(compiler.FLAGS),
-        "entries": [(entry, entry.path in current) for entry in compiler.cache_entries()],
+        "entries": [(entry, entry.path in current) for entry in entries],
     }
 
 

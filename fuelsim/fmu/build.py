@@ -206,6 +206,38 @@ def _check_platform() -> str:
     return compiler
 
 
+LIBRARY_NAME = f"fmu_{MODEL_IDENTIFIER}"
+LIBRARY_FLAGS = (*FLAGS, f"-I{C_FOLDER / 'third_party' / 'fmi2'}")
+
+
+def fmu_sources(model: Model, fault: Fault, model_c: str | None = None) -> tuple[str, dict[str, str]]:
+    """(GUID, {file name: C text}) of the FMU of `model` with its parameters at `fault`'s values
+    (`model_c`: `model_source(model)`, when the caller has it already)."""
+    listed = variables(model, fault)
+    wrapper = (C_FOLDER / "fuelsim_fmu.c").read_text(encoding="utf-8")
+    model_c = model_source(model) if model_c is None else model_c
+    guid = guid_of(wrapper, model_c, config_header(model, listed, GUID_PLACEHOLDER), model_description(model, fault))
+    return guid, {WRAPPER_NAME: wrapper, CONFIG_NAME: config_header(model, listed, guid), MODEL_NAME: model_c}
+
+
+def cached_libraries(model: Model) -> list[Path]:
+    """The compiled FMU binaries `fuelsim fmu` loads from the compile cache, one per catalogue fault
+    (`--fault` sets start values in the configuration it compiles); none without a compiler."""
+    from fuelsim.faults.catalogue import FAULTS
+    from fuelsim.solver.compiler import library_path
+
+    if find_compiler() is None:
+        return []
+    model_c, paths = model_source(model), []
+    for fault in FAULTS:
+        try:
+            _, sources = fmu_sources(model, fault, model_c)
+        except ParameterError:  # a fault the FMU cannot carry (motor noise, a dropped sensor)
+            continue
+        paths.append(library_path(LIBRARY_NAME, [*sources.values(), *LIBRARIES], LIBRARY_FLAGS))
+    return [p for p in paths if p is not None]
+
+
 def build_fmu(
     out: str | os.PathLike, fault: str | int = "healthy", with_sources: bool = False, overwrite: bool = False
 ) -> BuiltFmu:
@@ -220,24 +252,16 @@ def build_fmu(
     target = check_output_file(out, overwrite)
     the_fault = get_fault(fault)
     model = build_circuit()
-    listed = variables(model, the_fault)
     compiler = _check_platform()
-    wrapper = (C_FOLDER / "fuelsim_fmu.c").read_text(encoding="utf-8")
-    model_c = model_source(model)
-    guid = guid_of(
-        wrapper, model_c, config_header(model, listed, GUID_PLACEHOLDER), model_description(model, the_fault)
-    )
-    config = config_header(model, listed, guid)
-    sources = {WRAPPER_NAME: wrapper, CONFIG_NAME: config, MODEL_NAME: model_c}
+    guid, sources = fmu_sources(model, the_fault)
 
     def write_sources(folder: Path) -> Path:
         for name, text in sources.items():
             (folder / name).write_text(text, encoding="utf-8")
         return folder / WRAPPER_NAME
 
-    flags = (*FLAGS, f"-I{C_FOLDER / 'third_party' / 'fmi2'}")
     library, hit, seconds = cached_library(
-        f"fmu_{MODEL_IDENTIFIER}", [*sources.values(), *LIBRARIES], write_sources, compiler, flags, LIBRARIES
+        LIBRARY_NAME, [*sources.values(), *LIBRARIES], write_sources, compiler, LIBRARY_FLAGS, LIBRARIES
     )
     xml = model_description(model, the_fault, guid, (WRAPPER_NAME,) if with_sources else ())
     entries = {"modelDescription.xml": xml.encode("utf-8"), f"{BINARY_FOLDER}/{MODEL_IDENTIFIER}.so": library}

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -117,8 +118,10 @@ class Solver(abc.ABC):
         return None
 
     @classmethod
-    def cached_libraries(cls, model: Model, options: Options) -> list[Path]:
-        """The compiled libraries this back-end loads for `model` from the cache (whether built yet or not)."""
+    def cached_libraries(cls, model: Model, options: Options, names: Iterable[str] = ()) -> list[Path]:
+        """The compiled libraries this back-end loads for `model` from the cache (whether built yet or
+        not): its fixed ones, and of `names` (the library names found in the cache) those of families
+        with a width or a run length in the name that are its own, at the key this fuelsim builds."""
         return []
 
     @classmethod

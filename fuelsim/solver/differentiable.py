@@ -22,6 +22,7 @@ kinds): the chunked tangent sweeps of fuelsim.solver.sensitivities, k columns in
 
 from __future__ import annotations
 
+import re
 import sys
 
 import casadi as ca
@@ -38,6 +39,16 @@ NOT_CONVERGED = "fuelsim run: a sample's Newton solve did not converge"
 
 def run_name(n_samples: int, varying: bool) -> str:
     return f"fuelsim_run{'_varying' if varying else ''}_{n_samples}"
+
+
+# The names of the run libraries (`run_library`), for `fuelsim cache info`.
+RUN_LIBRARY = re.compile(r"fuelsim_run(?P<varying>_varying)?_(?P<n_samples>[0-9]+)")
+
+
+def run_library(model: Model, n_samples: int = N_SAMPLES, varying: bool = False) -> tuple[str, list]:
+    """(name, key material) of the cached library of `DifferentiableRun(model, n_samples, varying)`."""
+    material = [*run_key_material(model, sys.modules[__name__], sensitivities, adjoint), f"n={n_samples}"]
+    return run_name(n_samples, varying), [*material, f"{varying=}"]
 
 
 def _finite(*matrices: ca.MX) -> ca.MX:
@@ -125,11 +136,7 @@ class DifferentiableRun:
         self.nx, self.nv, self.ny, self.n_p = library.nx, library.nv, library.ny, library.n_p
         differentiable = {"is_diff_in": [not varying, not varying, False, False]}
         if compile:
-            material = [
-                *run_key_material(model, sys.modules[__name__], sensitivities, adjoint),
-                f"n={n_samples}",
-                f"{varying=}",
-            ]
+            _, material = run_library(model, n_samples, varying)
             functions = compile_cached_functions(
                 library.name, material, library.names, library.functions, options={library.name: differentiable}
             )

@@ -21,6 +21,7 @@ run in chunks of the compiled widths (`chunks`), each width compiled once and ca
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Callable
 
@@ -181,6 +182,16 @@ def parametric_directions_map(model: Model, k: int, n_samples: int = N_SAMPLES) 
     return one.map(f"parametric_directions{k}_map", "serial", n_samples, [], [])
 
 
+# The names of the tangent sweeps' cached libraries (`tangent_library`), for `fuelsim cache info`.
+TANGENT_LIBRARY = re.compile(r"fuelsim_tangent(?P<varying>_varying)?(?P<width>[0-9]+)_(?P<n_samples>[0-9]+)")
+
+
+def tangent_library(model: Model, width: int, n_samples: int = N_SAMPLES, varying: bool = False) -> tuple[str, list]:
+    """(name, key material) of the cached library of `tangent_kernels(model, width, n_samples, varying)`."""
+    name = f"fuelsim_tangent{'_varying' if varying else ''}{width}_{n_samples}"
+    return name, [*run_key_material(model, sys.modules[__name__]), f"width={width}", f"n={n_samples}", f"{varying=}"]
+
+
 def tangent_kernels(
     model: Model, width: int, n_samples: int = N_SAMPLES, varying: bool = False, compile: bool = True
 ) -> dict[str, ca.Function]:
@@ -195,9 +206,8 @@ def tangent_kernels(
         builders["parametric"] = lambda: parametric_map(model, n_samples)
     if not compile:
         return {key: build() for key, build in builders.items()}
-    tangent = f"fuelsim_tangent{'_varying' if varying else ''}{width}_{n_samples}"
+    tangent, material = tangent_library(model, width, n_samples, varying)
     names = {"tangent": tangent, "directions": f"parametric_directions{width}_map", "parametric": "parametric_map"}
-    material = [*run_key_material(model, sys.modules[__name__]), f"width={width}", f"n={n_samples}", f"{varying=}"]
     functions = compile_cached_functions(
         tangent, material, [names[k] for k in builders], lambda: [build() for build in builders.values()]
     )

@@ -11,6 +11,7 @@ run after an abrupt change, and the sensitivities (`fuelsim.solver.sensitivities
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -35,8 +36,9 @@ from fuelsim.solver.base import (
     register,
     split_samples,
 )
-from fuelsim.solver.compiler import compile_cached, compile_function, library_path
-from fuelsim.solver.sensitivities import Tangents
+from fuelsim.solver.compiler import KERNEL_FLAGS, compile_cached, compile_function, library_path
+from fuelsim.solver.differentiable import RUN_LIBRARY, run_library
+from fuelsim.solver.sensitivities import TANGENT_LIBRARY, Tangents, tangent_library
 from fuelsim.solver.step import (
     NEWTON_LEVELS,
     RESIDUAL_LIMIT,
@@ -51,6 +53,8 @@ from fuelsim.solver.step import (
 
 log = logging.getLogger(__name__)
 
+# The varying run's libraries: the run, its parametric map and its stiffness check, in that order.
+VARYING_LIBRARIES = (VARYING_RUN_NAME, "parametric_map", "stiffness_varying_map")
 # Accept a run only if the state's own dynamics stay slow against the step: |lambda| dt below this bound.
 STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
@@ -119,13 +123,26 @@ class TrapezoidSolver(Solver):
         return dict(self._libraries) if set(self._libraries) == {"run", "stiffness"} else {}
 
     @classmethod
-    def cached_libraries(cls, model: Model, options: TrapezoidOptions) -> list[Path]:
+    def cached_libraries(cls, model: Model, options: TrapezoidOptions, names: Iterable[str] = ()) -> list[Path]:
+        """The run and its stiffness check, the varying run's three libraries (faults with an onset,
+        `diagnose --kinds`) and, of `names`, the tangent sweeps' and fuelsim.casadi's run libraries
+        (one per width and run length: their names say which)."""
         n_checked = len(range(0, N_SAMPLES, STIFFNESS_EVERY))
         stiffness = stiffness_function(model, n_checked)
+        material = run_key_material(model)
         paths = [
-            library_path(RUN_NAME, run_key_material(model)),
+            library_path(RUN_NAME, material),
             library_path(stiffness.name(), [stiffness.serialize()]),
+            *(library_path(name, [*material, name]) for name in VARYING_LIBRARIES),
         ]
+        for name in names:
+            if tangent := TANGENT_LIBRARY.fullmatch(name):
+                width, n = int(tangent["width"]), int(tangent["n_samples"])
+                paths.append(library_path(*tangent_library(model, width, n, bool(tangent["varying"])), KERNEL_FLAGS))
+            elif run := RUN_LIBRARY.fullmatch(name):
+                paths.append(
+                    library_path(*run_library(model, int(run["n_samples"]), bool(run["varying"])), KERNEL_FLAGS)
+                )
         return [p for p in paths if p is not None]
 
     @classmethod
@@ -316,11 +333,12 @@ class TrapezoidSolver(Solver):
         and cached, like the run) on first use: most runs never need them."""
         if self._varying is None:
             model, n_checked = self.model, len(range(0, N_SAMPLES, STIFFNESS_EVERY))
-            builders = {
-                "run": (VARYING_RUN_NAME, lambda: trapezoid_run_function(model, varying=True)),
-                "parametric": ("parametric_map", lambda: parametric_map(model)),
-                "stiffness": ("stiffness_varying_map", lambda: stiffness_function(model, n_checked, varying=True)),
-            }
+            builds = (
+                lambda: trapezoid_run_function(model, varying=True),
+                lambda: parametric_map(model),
+                lambda: stiffness_function(model, n_checked, varying=True),
+            )
+            builders = dict(zip(("run", "parametric", "stiffness"), zip(VARYING_LIBRARIES, builds, strict=True)))
             if self._compile:
                 material = run_key_material(model)
                 self._varying = {
