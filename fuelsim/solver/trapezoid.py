@@ -338,7 +338,8 @@ class TrapezoidSolver(Solver):
                 lambda: parametric_map(model),
                 lambda: stiffness_function(model, n_checked, varying=True),
             )
-            builders = dict(zip(("run", "parametric", "stiffness"), zip(VARYING_LIBRARIES, builds, strict=True)))
+            keys = ("run", "parametric", "stiffness")
+            builders = dict(zip(keys, zip(VARYING_LIBRARIES, builds, strict=True), strict=True))
             if self._compile:
                 material = run_key_material(model)
                 self._varying = {
