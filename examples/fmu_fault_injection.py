@@ -26,10 +26,13 @@ from fmpy import extract, simulate_fmu  # noqa: E402
 from fuelsim import api  # noqa: E402
 from fuelsim.faults.catalogue import get_fault  # noqa: E402
 from fuelsim.model.inputs import REFERENCE_THROTTLE, SAMPLE_TIME_S, motor_ramp_rad_s, time_grid_s  # noqa: E402
+from fuelsim.model.circuit import SIGNAL_NAMES, SIGNAL_UNITS  # noqa: E402
 from fuelsim.model.parameters import DEFAULTS  # noqa: E402
+from fuelsim.plots import display  # noqa: E402
 
 ONSET_S = 18.0
-SHOWN = (("p_Pump", 1e-5, "bar"), ("p_FMU", 1e-5, "bar"), ("Flow_Engine1", 1e3, "L/s"), ("Flow_Bypass", 1e3, "L/s"))
+UNITS = dict(zip(SIGNAL_NAMES, SIGNAL_UNITS, strict=True))
+SHOWN = ("p_Pump", "p_FMU", "Flow_Engine1", "Flow_Bypass")  # in the units of `fuelsim plot` (MPa, L/min)
 
 
 def simulate(folder: Path, fault_parameters: dict[str, float] | None) -> np.ndarray:
@@ -51,7 +54,7 @@ def simulate(folder: Path, fault_parameters: dict[str, float] | None) -> np.ndar
     return simulate_fmu(
         str(folder),  # an extracted FMU: FMPy leaves no folder of its own behind
         input=inputs,
-        output=[name for name, _, _ in SHOWN],
+        output=list(SHOWN),
         stop_time=30.0,
         output_interval=SAMPLE_TIME_S,
         step_finished=step_finished,
@@ -72,14 +75,15 @@ def main() -> None:
 
     row = int(np.flatnonzero(np.isclose(healthy["time"], 25.0))[0])
     print(f"fault {fault.name} ({fault.change}) switched on at {ONSET_S:g} s; plateau at 25 s:")
-    for name, scale, unit in SHOWN:
-        h, f = healthy[name][row] * scale, faulty[name][row] * scale
-        print(f"{name:14s} healthy {h:10.5g} {unit:4s} faulty {f:10.5g} {unit:4s} ({(f - h) / h:+.1%})")
+    for name in SHOWN:
+        (h, f), unit = display([healthy[name][row], faulty[name][row]], UNITS[name])
+        print(f"{name:14s} healthy {h:10.5g} {unit:5s} faulty {f:10.5g} {unit:5s} ({(f - h) / h:+.1%})")
 
     figure, axes = plt.subplots(len(SHOWN), 1, sharex=True, figsize=(8, 9))
-    for axis, (name, scale, unit) in zip(axes, SHOWN, strict=True):
-        axis.plot(healthy["time"], healthy[name] * scale, color="C0", label="healthy")
-        axis.plot(faulty["time"], faulty[name] * scale, color="C3", linestyle="--", label=f"{fault.name} from 18 s")
+    for axis, name in zip(axes, SHOWN, strict=True):
+        (shown_h, unit), (shown_f, _) = display(healthy[name], UNITS[name]), display(faulty[name], UNITS[name])
+        axis.plot(healthy["time"], shown_h, color="C0", label="healthy")
+        axis.plot(faulty["time"], shown_f, color="C3", linestyle="--", label=f"{fault.name} from 18 s")
         axis.axvline(ONSET_S, color="0.5", linewidth=0.8)
         axis.set_ylabel(f"{name} [{unit}]")
     axes[0].legend(loc="lower right")

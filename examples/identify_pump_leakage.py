@@ -5,12 +5,16 @@
 A pump-leakage run is simulated with the default sensor model (test-bench accuracies), then
 pump_eta_vol, injector_area and chamber_pressure are fitted to its logged signals with the inputs
 rebuilt from the log, as `fuelsim identify` does. Prints the estimates with their standard errors
-next to the truth, and plots measured and fitted pump flow and pump pressure.
+next to the truth, and plots measured and fitted pump flow and pump pressure (in the units of
+`fuelsim plot`), each with its residual in units of the sensor's standard deviation below it: a
+good fit leaves residuals that scatter around 0 within about +-2 with no structure in time.
 """
 
 from __future__ import annotations
 
 import argparse
+
+import numpy as np
 
 import matplotlib
 
@@ -22,6 +26,7 @@ from fuelsim.inference.identify import WeightedRun, identify  # noqa: E402
 from fuelsim.inference.measurements import from_signals  # noqa: E402
 from fuelsim.model.inputs import NoiseMode  # noqa: E402
 from fuelsim.model.sensors import default_sensor_model  # noqa: E402
+from fuelsim.plots import display  # noqa: E402
 from fuelsim.pipeline.runs import plan_run, simulate_run  # noqa: E402
 from fuelsim.solver.backends import get_solver  # noqa: E402
 from fuelsim.solver.base import options_for  # noqa: E402
@@ -51,21 +56,28 @@ def main() -> None:
 
     model = WeightedRun(measurement, solver, NAMES, {})
     fitted = model.model_signals([result.estimates[n] for n in NAMES])
-    t = measurement.time_s
-    figure, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-    for axis, name, scale, unit in ((axes[0], "Flow_Pump", 1e3, "L/s"), (axes[1], "p_Pump", 1e-5, "bar")):
-        j = measurement.signal_names.index(name)
+    t = measurement.time_s[model.rows]
+    units = dict(zip(solver.model.signal_names, solver.model.signal_units, strict=True))
+    figure, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 9), gridspec_kw={"height_ratios": [3, 1.4, 3, 1.4]})
+    for (axis, below), name in zip((axes[:2], axes[2:]), ("Flow_Pump", "p_Pump"), strict=True):
         k = model.signals.index(name)
-        axis.plot(t, measurement.signals[:, j] * scale, ".", markersize=1, color="0.6", label="measured (noisy)")
-        axis.plot(t, fitted[:, k] * scale, color="C0", label="fitted model")
+        measured, unit = display(model.measured[:, k], units[name])
+        axis.plot(t, measured, ".", markersize=1, color="0.6", label="measured (noisy)")
+        axis.plot(t, display(fitted[:, k], units[name])[0], color="C0", label="fitted model")
         axis.set_ylabel(f"{name} [{unit}]")
         axis.legend(loc="lower right")
-    axes[1].set_xlabel("t [s]")
+        residual = (fitted[:, k] - model.measured[:, k]) / model.std[:, k]
+        below.plot(t, residual, ".", markersize=1, color="C3")
+        below.axhline(0.0, color="0.3", linewidth=0.8)
+        below.set_ylabel("(model - measured)\n/ sensor std")
+        below.set_ylim(-5, 5)
+        print(f"{name:10s} residual mean {residual.mean():+.3f}, rms {np.sqrt(np.mean(residual**2)):.3f} sensor std")
+    axes[-1].set_xlabel("t [s]")
     eta, truth = result.estimates["pump_eta_vol"], plan.parameters["pump_eta_vol"]
     axes[0].set_title(f"pump leakage: eta_vol = {eta:.4f} (truth {truth:.4f})")
     figure.tight_layout()
     figure.savefig(args.out, dpi=100)
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}: fitted and measured Flow_Pump and p_Pump, each with its residual panel")
 
 
 if __name__ == "__main__":

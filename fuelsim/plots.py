@@ -29,15 +29,31 @@ from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.files import atomic_output, check_output_file, output_path
 from fuelsim.io.reader import Dataset
 
-__all__ = ["COMPARE_FIGSIZE", "COMPARE_SIGNALS", "RUN_FIGSIZE", "compare", "default_compare_runs", "plot_run"]
+__all__ = [
+    "COMPARE_FIGSIZE",
+    "COMPARE_SIGNALS",
+    "DISPLAY_UNITS",
+    "RUN_FIGSIZE",
+    "compare",
+    "compare_figure",
+    "default_compare_runs",
+    "display",
+    "plot_run",
+    "run_figure",
+]
 
 RUN_FIGSIZE = (10.0, 12.0)  # inches; the PNG is RUN_FIGSIZE * dpi pixels
 COMPARE_FIGSIZE = (14.0, 11.0)
 COMPARE_SIGNALS = ("p_Pump", "p_FMU", "p_Combustion", "Flow_Pump", "Flow_Engine1", "Flow_Bypass")
 DPI_RANGE = (10, 1000)
 
-# Display conversion per stored unit: (factor, displayed unit). Other units are shown as stored.
-_DISPLAY_UNITS = {"Pa": (1e-6, "MPa"), "m^3/s": (6e4, "L/min"), "rad/s": (1.0, "rad/s"), "m": (1.0, "m")}
+# Display conversion per stored unit: (factor, displayed unit), for every figure of fuelsim and its
+# examples (`display`). Other units are shown as stored.
+DISPLAY_UNITS = {"Pa": (1e-6, "MPa"), "m^3/s": (6e4, "L/min"), "rad/s": (1.0, "rad/s"), "m": (1.0, "m")}
+RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)  # the speed panel's second axis: RPM_Motor is logged in rad/s
+# Line styles where two signals coincide: the pump flow equals the engine flow while the bypass and
+# the PRV are shut, so it is drawn wide underneath and the engine flow dashed on top.
+_STYLES = {"Flow_Pump": {"lw": 2.8, "alpha": 0.75}, "Flow_Engine1": {"lw": 1.1, "ls": (0, (5, 2))}}
 # Colours of the reference benchmark's figure: flows and pressures.
 _COLOURS = {
     "Flow_Pump": "#ff7f0e",  # orange
@@ -59,7 +75,7 @@ _RUN_PANELS = (
     ("a", "flows", "flow", ("Flow_Pump", "Flow_Engine1", "Flow_Bypass"), 3.0),
     ("b", "pressures (relative to the boost node)", "pressure", ("p_Pump", "p_FMU", "p_Shut", "p_Combustion"), 3.0),
     ("c", "PRV flow", "flow", ("Flow_PRV",), 1.6),
-    ("d", "motor speed", "speed", ("RPM_Motor",), 1.6),
+    ("d", "motor speed (RPM_Motor is logged in rad/s)", "speed", ("RPM_Motor",), 1.6),
     ("e", "throttle signal (as logged)", "throttle", ("Signal_Throttle",), 1.6),
 )
 _QUANTITY = {"MPa": "pressure", "L/min": "flow"}
@@ -81,6 +97,8 @@ class _Runs:
     health: np.ndarray  # (len(runs), 7)
     components: list[str]
     faulty: np.ndarray | None = None  # (len(runs), N) any fault acting per sample: v2 files only
+    draws: dict[str, list[float]] | None = None  # the per-run random draws of the selected runs
+    seeds: list[int] | None = None
 
 
 def _check_dpi(dpi) -> float:
@@ -127,7 +145,16 @@ def _read_runs(path: Path, runs, names: Sequence[str]) -> _Runs:
             health=np.array([ds.health[r] for r in runs], dtype=bool).reshape(len(runs), -1),
             components=list(ds.components),
             faulty=np.array([ds.faulty_samples(r) for r in runs]) if ds.schema_version == 2 else None,
+            draws={name: [float(v) for v in ds.params[name].iloc[list(runs)]] for name in _drawn(ds)},
+            seeds=[int(s) for s in ds.seeds[list(runs)]],
         )
+
+
+def _drawn(ds: Dataset) -> list[str]:
+    """The parameters a dataset draws per run (the reference's three), as far as /params holds them."""
+    from fuelsim.model.randomisation import REFERENCE_DRAWS
+
+    return [d.parameter for d in REFERENCE_DRAWS if d.parameter in ds.params.columns]
 
 
 def _check_runs(runs) -> list:
@@ -150,9 +177,11 @@ def _fault_ids(path: Path) -> np.ndarray:
         return np.array(ds.fault_ids)
 
 
-def _display(values: np.ndarray, unit: str) -> tuple[np.ndarray, str]:
-    factor, shown = _DISPLAY_UNITS.get(unit, (1.0, unit))
-    return values * factor, shown
+def display(values, unit: str) -> tuple[np.ndarray, str]:
+    """`values` in stored unit `unit` converted for display, and the displayed unit: pressures in
+    MPa, flows in L/min, speeds in rad/s (DISPLAY_UNITS). Every fuelsim figure and example uses it."""
+    factor, shown = DISPLAY_UNITS.get(unit, (1.0, unit))
+    return np.asarray(values) * factor, shown
 
 
 def _phases(time: np.ndarray, uid2: Sequence[str]) -> list[tuple[str, float, float]]:
@@ -221,21 +250,33 @@ def _save(fig: Figure, out: Path, dpi: float) -> Path:
 
 
 def plot_run(path: str | os.PathLike, run: int, out: str | os.PathLike | None = None, dpi: float = 100) -> Path:
-    """Write the figure set of run `run` of dataset `path` as one PNG and return its path.
+    """Write the figure set of run `run` of dataset `path` (`run_figure`) as one PNG and return its path.
 
-    Panels, over time [s] with the UID2 phases (slow1, accelerating, fast, decelerating, slow2) shaded
-    and named: (a) Flow_Pump, Flow_Engine1, Flow_Bypass [L/min]; (b) p_Pump, p_FMU, p_Shut,
-    p_Combustion [MPa, relative to the boost node]; (c) Flow_PRV [L/min]; (d) RPM_Motor [rad/s];
-    (e) Signal_Throttle [m]. The title names the file, run, fault and health vector.
     The default `out` is `<dataset stem>_run<run>.png` beside the dataset; an existing file is
     replaced. The image is RUN_FIGSIZE * dpi pixels.
     """
     path = Path(path)
     dpi = _check_dpi(dpi)
+    with Dataset(path) as ds:
+        run = _check_run(run, ds.n_runs, path)
+    out = _check_out(out, path.with_name(f"{path.stem}_run{run}.png"))
+    return _save(run_figure(path, run), out, dpi)
+
+
+def run_figure(path: str | os.PathLike, run: int) -> Figure:
+    """The figure set of run `run` of dataset `path`, as a matplotlib Figure (Agg canvas).
+
+    Panels, over time [s] with the UID2 phases (slow1, accelerating, fast, decelerating, slow2) shaded
+    and named: (a) Flow_Pump, Flow_Engine1, Flow_Bypass [L/min] (the pump flow wide underneath the
+    dashed engine flow, which it equals while bypass and PRV are shut); (b) p_Pump, p_FMU, p_Shut,
+    p_Combustion [MPa, relative to the boost node]; (c) Flow_PRV [L/min]; (d) RPM_Motor [rad/s, and
+    rev/min on the right axis]; (e) Signal_Throttle [m]. The title names the file, run, fault and
+    health vector; a v2 file's faulty samples are shaded red.
+    """
+    path = Path(path)
     names = [n for *_, signals, _ in _RUN_PANELS for n in signals]
     data = _read_runs(path, [run], names)
     run = data.runs[0]
-    out = _check_out(out, path.with_name(f"{path.stem}_run{run}.png"))
 
     fig = _new_figure(RUN_FIGSIZE)
     ratios = [0.35] + [h for *_, h in _RUN_PANELS]
@@ -249,13 +290,18 @@ def plot_run(path: str | os.PathLike, run: int, out: str | os.PathLike | None = 
                             color="#d62728", alpha=0.12, lw=0, zorder=0.5)  # fmt: skip
         shown_units = []
         for name in signals:
-            y, unit = _display(data.signals[name][0], data.units[name])
+            y, unit = display(data.signals[name][0], data.units[name])
             shown_units.append(unit)
-            ax.plot(data.time, y, color=_COLOURS.get(name), lw=1.1, label=name)
+            style = {"lw": 1.1, **_STYLES.get(name, {})}
+            ax.plot(data.time, y, color=_COLOURS.get(name), label=name, **style)
         ax.set_title(f"({letter}) {title}", loc="left", fontsize=10)
         ax.set_ylabel(f"{quantity} [{', '.join(dict.fromkeys(shown_units))}]")
+        if quantity == "speed":
+            rpm = ax.secondary_yaxis("right", functions=(lambda w: w * RPM_PER_RAD_S, lambda n: n / RPM_PER_RAD_S))
+            rpm.set_ylabel("[rev/min]")
         ax.grid(True, color="#cccccc", lw=0.5, alpha=0.7)
-        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8.5, frameon=False)
+        right = 1.1 if quantity == "speed" else 1.005  # clear of the rev/min axis
+        ax.legend(loc="upper left", bbox_to_anchor=(right, 1.0), fontsize=8.5, frameon=False)
     axes[-1].set_xlabel("time [s]")
     axes[-1].set_xlim(data.time[0], data.time[-1])
     fault = f"fault {data.fault_names[0]} (id {data.fault_ids[0]})"
@@ -265,7 +311,7 @@ def plot_run(path: str | os.PathLike, run: int, out: str | os.PathLike | None = 
         health += f"; fault acting (red) in {data.faulty[0].mean():.0%} of the samples"
     fig.suptitle(f"{heading}\n{health}", fontsize=11)
     _fit_phase_names(fig, strips)
-    return _save(fig, out, dpi)
+    return fig
 
 
 def default_compare_runs(path_a: str | os.PathLike, path_b: str | os.PathLike) -> tuple[int, int]:
@@ -307,6 +353,16 @@ def compare(
     """
     path_a, path_b = Path(path_a), Path(path_b)
     dpi = _check_dpi(dpi)
+    figure = compare_figure(path_a, path_b, runs)
+    out = _check_out(out, path_a.with_name(f"{path_a.stem}_vs_{path_b.stem}.png"))
+    return _save(figure, out, dpi)
+
+
+def compare_figure(path_a: str | os.PathLike, path_b: str | os.PathLike, runs: Sequence[int] | None = None) -> Figure:
+    """The figure of `compare` as a matplotlib Figure (Agg canvas). Its note names each run's random
+    draws and seed: B - A holds the fault and also the runs' own draws (pump efficiency, injector
+    area, chamber pressure, motor noise) unless they are the same."""
+    path_a, path_b = Path(path_a), Path(path_b)
     if runs is None:
         runs_a, runs_b = default_compare_runs(path_a, path_b)
         runs_a, runs_b = [runs_a], [runs_b]
@@ -320,8 +376,7 @@ def compare(
         )
     if not np.array_equal(a.time, b.time):
         raise ParameterError(f"{path_a.name} and {path_b.name} have different time grids (same length, other times)")
-    out = _check_out(out, path_a.with_name(f"{path_a.stem}_vs_{path_b.stem}.png"))
-    return _save(_compare_figure(a, b), out, dpi)
+    return _compare_figure(a, b)
 
 
 def _compare_panels(fig: Figure, grid, column: int, signals: Sequence[str], a: _Runs, b: _Runs, phases, strip):
@@ -331,8 +386,8 @@ def _compare_panels(fig: Figure, grid, column: int, signals: Sequence[str], a: _
     for k, name in enumerate(signals):
         top = fig.add_subplot(grid[1 + 2 * k, column], sharex=strip)
         diff = fig.add_subplot(grid[2 + 2 * k, column], sharex=strip)
-        ya, unit = _display(a.signals[name], a.units[name])
-        yb, _ = _display(b.signals[name], b.units[name])
+        ya, unit = display(a.signals[name], a.units[name])
+        yb, _ = display(b.signals[name], b.units[name])
         for ax in (top, diff):
             _shade(ax, phases)
             ax.grid(True, color="#cccccc", lw=0.5, alpha=0.7)
@@ -352,6 +407,21 @@ def _compare_panels(fig: Figure, grid, column: int, signals: Sequence[str], a: _
     return handles
 
 
+def _draws_note(a: _Runs, b: _Runs) -> str:
+    """What B - A holds besides the fault: the runs' own random draws, named (or that they agree)."""
+    same = a.draws == b.draws and a.seeds == b.seeds
+    if same:
+        return "both with the same random draws and seeds: B - A is the fault's effect alone"
+
+    def values(data: _Runs) -> str:
+        return ", ".join(f"{name} {'/'.join(f'{v:.4g}' for v in vs)}" for name, vs in (data.draws or {}).items())
+
+    return (
+        "B - A holds the fault and the runs' own random draws and motor noise (other run seeds):\n"
+        f"A: {values(a)};  B: {values(b)}"
+    )
+
+
 def _compare_figure(a: _Runs, b: _Runs) -> Figure:
     """The figure of `compare`: pressures left, flows right, phase strips on top, legend below."""
     fig = _new_figure(COMPARE_FIGSIZE)
@@ -369,6 +439,9 @@ def _compare_figure(a: _Runs, b: _Runs) -> Figure:
     label_b = f"B: {b.path.name}, {_runs_text(b.runs)} ({_faults_text(b)})"
     fig.legend(handles, [label_a, label_b], loc="outside lower center", ncols=2, frameon=False, fontsize=9)
     mean_note = "mean over the selected runs" if len(a.runs) > 1 or len(b.runs) > 1 else "one run each"
-    fig.suptitle(f"{b.path.name} (B) against {a.path.name} (A); difference panels B - A, {mean_note}", fontsize=11)
+    fig.suptitle(
+        f"{b.path.name} (B) against {a.path.name} (A); difference panels B - A, {mean_note}\n{_draws_note(a, b)}",
+        fontsize=10,
+    )
     _fit_phase_names(fig, strips)
     return fig

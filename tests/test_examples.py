@@ -23,6 +23,10 @@ def test_identify_pump_leakage(tmp_path):
     truth, estimate, error = (float(v) for v in eta.groups())
     assert abs(estimate - truth) < 0.005 and abs(estimate - truth) < 4 * error
     assert (tmp_path / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "each with its residual panel" in out  # the fit could not be judged without them (issue 25)
+    for name in ("Flow_Pump", "p_Pump"):
+        mean, rms = (float(v) for v in re.search(rf"^{name}\s+residual mean (\S+), rms (\S+)", out, re.M).groups())
+        assert abs(mean) < 0.2 and 0.8 < rms < 1.5  # a good fit leaves the sensors' own noise
 
 
 def test_gradient_check(tmp_path):

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
 import struct
 import subprocess
 import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -15,6 +17,7 @@ from matplotlib.image import imread
 from fuelsim import api, plots
 from fuelsim.errors import OutputError, ParameterError, SchemaError
 from fuelsim.faults.catalogue import get_fault
+from fuelsim.io.reader import Dataset
 from fuelsim.io import schema as v1
 from fuelsim.io.reader import read_dataset
 
@@ -216,3 +219,44 @@ def test_plotting_leaves_pyplot_alone(fault_path, tmp_path):
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
     assert png_size(tmp_path / "p.png") == (200, 240)
+
+
+# --- issue 25: what the figures showed wrongly ----------------------------------------------------
+
+
+def test_coinciding_flows_stay_visible(fault_path):
+    """Flow_Pump equals Flow_Engine1 while bypass and PRV are shut: drawn alike, it vanished under it."""
+    figure = plots.run_figure(fault_path, 0)
+    flows = next(ax for ax in figure.axes if ax.get_title(loc="left").startswith("(a)"))
+    lines = {line.get_label().split(" ")[0]: line for line in flows.get_lines()}
+    pump, engine = lines["Flow_Pump"], lines["Flow_Engine1"]
+    close = np.abs(pump.get_ydata() - engine.get_ydata()) < 0.01 * np.ptp(pump.get_ydata())
+    assert close.mean() > 0.1  # they coincide on part of the run
+    assert pump.get_linewidth() >= 2 * engine.get_linewidth() and engine.get_linestyle() != "-"
+    assert pump.get_zorder() <= engine.get_zorder()  # the wide line underneath
+
+
+def test_the_speed_axis_says_rad_s_and_rev_min(fault_path):
+    figure = plots.run_figure(fault_path, 0)
+    speed = next(ax for ax in figure.axes if ax.get_title(loc="left").startswith("(d)"))
+    assert speed.get_ylabel() == "speed [rad/s]" and "logged in rad/s" in speed.get_title(loc="left")
+    assert [line.get_label() for line in speed.get_lines()] == ["RPM_Motor"]
+    (rpm,) = speed.child_axes
+    assert rpm.get_ylabel() == "[rev/min]"
+
+
+def test_compare_says_that_the_differences_hold_the_runs_draws(healthy_path, fault_path):
+    text = plots.compare_figure(healthy_path, fault_path).texts[0].get_text()
+    assert "B - A holds the fault and the runs' own random draws" in text
+    with Dataset(fault_path) as ds:
+        assert f"pump_eta_vol {ds.params['pump_eta_vol'].iloc[1]:.4g}" in text
+    same = plots.compare_figure(fault_path, fault_path, runs=[1]).texts[0].get_text()
+    assert "same random draws and seeds: B - A is the fault's effect alone" in same
+
+
+def test_the_examples_show_the_figures_units():
+    """The figures use MPa and L/min; the examples drew bar and L/s: each now calls plots.display."""
+    root = Path(__file__).resolve().parents[1] / "examples"
+    for example in ("identify_pump_leakage.py", "fmu_fault_injection.py"):
+        text = (root / example).read_text()
+        assert "display(" in text and not re.search(r"\"(bar|L/s)\"", text), example
