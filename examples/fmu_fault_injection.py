@@ -25,8 +25,8 @@ from fmpy import extract, simulate_fmu  # noqa: E402
 
 from fuelsim import api  # noqa: E402
 from fuelsim.faults.catalogue import get_fault  # noqa: E402
-from fuelsim.model.inputs import REFERENCE_THROTTLE, SAMPLE_TIME_S, motor_ramp_rad_s, time_grid_s  # noqa: E402
 from fuelsim.model.circuit import SIGNAL_NAMES, SIGNAL_UNITS  # noqa: E402
+from fuelsim.model.inputs import REFERENCE_THROTTLE, SAMPLE_TIME_S, motor_ramp_rad_s, time_grid_s  # noqa: E402
 from fuelsim.model.parameters import DEFAULTS  # noqa: E402
 from fuelsim.plots import display  # noqa: E402
 

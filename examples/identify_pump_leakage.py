@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -26,8 +25,8 @@ from fuelsim.inference.identify import WeightedRun, identify  # noqa: E402
 from fuelsim.inference.measurements import from_signals  # noqa: E402
 from fuelsim.model.inputs import NoiseMode  # noqa: E402
 from fuelsim.model.sensors import default_sensor_model  # noqa: E402
-from fuelsim.plots import display  # noqa: E402
 from fuelsim.pipeline.runs import plan_run, simulate_run  # noqa: E402
+from fuelsim.plots import display  # noqa: E402
 from fuelsim.solver.backends import get_solver  # noqa: E402
 from fuelsim.solver.base import options_for  # noqa: E402
 

@@ -17,9 +17,8 @@ from matplotlib.image import imread
 from fuelsim import api, plots
 from fuelsim.errors import OutputError, ParameterError, SchemaError
 from fuelsim.faults.catalogue import get_fault
-from fuelsim.io.reader import Dataset
 from fuelsim.io import schema as v1
-from fuelsim.io.reader import read_dataset
+from fuelsim.io.reader import Dataset, read_dataset
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
