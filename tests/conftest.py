@@ -93,8 +93,21 @@ def small_suite(tmp_path_factory):
 
 @pytest.fixture
 def without_torch(monkeypatch):
-    """PyTorch hidden, as on an install without the fuelsim[ml] extra: `import torch` fails."""
-    monkeypatch.setitem(sys.modules, "torch", None)
+    """PyTorch hidden, as on an install without the fuelsim[ml] extra: `import torch` fails.
+
+    A finder that refuses it, not `sys.modules["torch"] = None`: SciPy's array-API helpers take any
+    "torch" in sys.modules for the module and fail on None."""
+    import importlib.abc
+
+    class NoTorch(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "torch" or name.startswith("torch."):
+                raise ModuleNotFoundError(f"No module named {name!r} (hidden by the test)", name=name)
+            return None
+
+    for name in [n for n in sys.modules if n == "torch" or n.startswith("torch.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setattr(sys, "meta_path", [NoTorch(), *sys.meta_path])
 
 
 def read_stored(path) -> dict:

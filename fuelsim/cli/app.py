@@ -215,13 +215,14 @@ def print_table(headers, rows) -> None:
         typer.echo("  ".join(str(c).ljust(w) for c, w in zip(line, widths, strict=True)).rstrip())
 
 
-def summary(what: str, detail: str, files, started: float) -> None:
-    """The closing line of a command that wrote files: what, its size and the elapsed time."""
+def summary(what: str, detail: str, files, started: float, err: bool = False) -> None:
+    """The closing line of a command that wrote files: what, its size and the elapsed time (on
+    stderr with `err`, when stdout carries JSON)."""
     import os
     import time
 
     size = sum(os.path.getsize(f) for f in files)
-    typer.echo(f"{what} ({detail}, {size_text(size)}, {time.perf_counter() - started:.1f} s)")
+    typer.echo(f"{what} ({detail}, {size_text(size)}, {time.perf_counter() - started:.1f} s)", err=err)
 
 
 def size_text(n_bytes: int) -> str:

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, err, progress_bar
+from fuelsim.cli.app import app, cli_errors, err, plural, progress_bar, summary, warn
 
 
 def _finite(value):
@@ -66,7 +66,11 @@ def evaluate(
 
     Recorded splits, thresholds from healthy validation runs only, balanced tests, Composite F1
     next to the all-positive and random baselines and the paper's numbers. The RNN-VAE and
-    SOM-VAE need the extra fuelsim[ml] (PyTorch); without it, all leaves them out and says so."""
+    SOM-VAE need the extra fuelsim[ml] (PyTorch); without it, all leaves them out and says so.
+    The report goes to stdout, or with --out to the file (and its ROC figure beside it), closing
+    with a line that names them."""
+    import time
+
     from fuelsim.checks import check_int
     from fuelsim.evaluation.baselines import DETECTORS
     from fuelsim.evaluation.ml import split_available
@@ -75,13 +79,14 @@ def evaluate(
         discretize_markdown,
         discretize_suite,
         evaluate_suite,
-        markdown,
         roc_figure,
-        skipped_markdown,
+        small_suite_warning,
+        suite_markdown,
     )
     from fuelsim.files import atomic_output, check_output_file, output_path
 
     check_int("--seeds", seeds, 1, 100)
+    started = time.perf_counter()
     # the output is checked before any work (an evaluation takes minutes)
     target = None if out is None else check_output_file(output_path(out), overwrite)
     figure = None if target is None or discretize else check_output_file(target.with_suffix(".roc.png"), overwrite)
@@ -96,7 +101,9 @@ def evaluate(
             names, skipped = split_available(DETECTORS, list(DETECTORS)) if detector == "all" else ([detector], {})
             log = lambda t: err.log(t) if err.is_terminal else None  # noqa: E731
             reports = [evaluate_suite(data, name, settings, progress=log, training=training) for name in names]
-            text = "\n".join(markdown(r) for r in reports) + skipped_markdown(skipped)
+            text = suite_markdown(reports, skipped)
+            if warning := small_suite_warning(reports[0]):
+                warn(warning)
     if target is not None:
         if figure is not None:
             with atomic_output(figure) as tmp:
@@ -106,5 +113,9 @@ def evaluate(
             Path(tmp).write_text(text, encoding="utf-8")
     if as_json:
         typer.echo(json.dumps({"reports": _finite(reports), "skipped": skipped}, indent=1))
-    else:
+    elif target is None:
         typer.echo(text)
+    if target is not None:
+        files = [target] if figure is None else [target, figure]
+        what = plural(len(reports[0].get("rows", [])), "row") if discretize else plural(len(reports), "detector")
+        summary(f"wrote {' and '.join(map(str, files))}", what, files, started, err=as_json)  # stdout: the JSON

@@ -281,8 +281,55 @@ def evaluate_suite(
     }  # fmt: skip
 
 
-def markdown(report: dict) -> str:
-    """The report as a Markdown table, the paper's numbers beside the measured ones."""
+# Below this many healthy test runs (and as many faulty runs per fault) the run-level metrics move in
+# coarse steps (1 / n): the report and the CLI warn.
+SMALL_TEST_RUNS = 20
+
+
+def test_counts(report: dict) -> dict[str, int]:
+    """Runs per seed in the report's healthy splits (train, validation, test; the same for every
+    seed) and the faulty test runs per fault (as many as the healthy test runs: balanced)."""
+    split = next(iter(report["healthy_splits"].values()))
+    counts = {key: len(split[key]) for key in ("train", "validation", "test")}
+    first = next(iter(report["faults"].values()))["runs"][0]
+    return {**counts, "faulty": len(first["faulty_runs"])}
+
+
+def small_suite_warning(report: dict) -> str | None:
+    """A warning when the test holds too few runs for its run-level metrics to mean much, else None."""
+    counts = test_counts(report)
+    if counts["test"] >= SMALL_TEST_RUNS:
+        return None
+    step = 1 / max(counts["test"], 1)
+    return (
+        f"only {counts['test']} healthy and {counts['faulty']} faulty test runs per fault: run-level AUROC and TPR "
+        f"move in steps of {step:.2g}; a suite of 100 runs per dataset or more (the paper: 1000) gives meaningful numbers"
+    )
+
+
+def counts_markdown(report: dict) -> str:
+    """One line: how many runs the report fitted, thresholded and tested on."""
+    c = test_counts(report)
+    return (
+        f"Runs per seed: fitted on {c['train']} healthy training runs, threshold from {c['validation']} healthy "
+        f"validation runs, tested per fault on {c['test']} healthy and {c['faulty']} faulty runs (balanced)."
+    )
+
+
+def suite_markdown(reports: list[dict], skipped: dict[str, str]) -> str:
+    """Every detector's table, then the run counts, any small-suite warning, the models left out and
+    the paper's source, once."""
+    lines = [markdown(r, paper_note=False) for r in reports]
+    lines += [counts_markdown(reports[0]), ""]
+    if warning := small_suite_warning(reports[0]):
+        lines += [f"Warning: {warning}.", ""]
+    lines += [skipped_markdown(skipped), f"Paper: {reports[0]['paper_source']}.", ""]
+    return "\n".join(lines)
+
+
+def markdown(report: dict, paper_note: bool = True) -> str:
+    """The report as a Markdown table, the paper's numbers beside the measured ones (and the paper's
+    source below it, unless `paper_note` is False: `suite_markdown` gives it once for all tables)."""
     lines = [
         f"# {report['detector']}: window {report['settings']['window']}, stride {report['settings']['stride']}, "
         f"alpha {report['settings']['alpha']}, seeds {report['settings']['seeds']}",
@@ -307,7 +354,7 @@ def markdown(report: dict) -> str:
                                             "auroc", "tpr_at_1pct_far", "detection_delay_s"))
             + " |"
         )  # fmt: skip
-    lines += ["", f"Paper: {report['paper_source']}.", ""]
+    lines += ["", f"Paper: {report['paper_source']}.", ""] if paper_note else [""]
     return "\n".join(lines)
 
 
@@ -428,29 +475,43 @@ def roc_curve(negatives, positives) -> tuple[np.ndarray, np.ndarray]:
     return np.array(fpr), np.array(tpr)
 
 
-def roc_figure(reports: list[dict], path: str | os.PathLike) -> None:
-    """Run-level ROC curves of the first seed, one panel per fault, one curve per detector (PNG)."""
-    import matplotlib
+# Curves of several detectors often coincide (a perfect detector's is the top-left corner): each
+# detector gets its own dash pattern and a width that shrinks with its rank, so the ones drawn
+# later stay visible on top of the earlier ones.
+_ROC_DASHES = ("-", (0, (5, 2)), (0, (1, 1.5)), (0, (6, 2, 1, 2)), (0, (3, 3)), (0, (8, 2, 1, 2, 1, 2)))
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def roc_figure(reports: list[dict], path: str | os.PathLike | None = None):
+    """Run-level ROC curves of the first seed, one panel per fault, one curve per detector, each
+    panel with its legend (the detectors' AUROC there); written as a PNG to `path` when given.
+    Returns the matplotlib Figure (Agg canvas)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     faults = list(reports[0]["faults"])
     columns = 3
     rows = -(-len(faults) // columns)
-    figure, axes = plt.subplots(rows, columns, figsize=(4 * columns, 3.6 * rows), squeeze=False)
+    figure = Figure(figsize=(4 * columns, 3.6 * rows), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(rows, columns, squeeze=False)
     for axis, fault in zip(axes.ravel(), faults, strict=False):
-        for report in reports:
+        for k, report in enumerate(reports):
             first = report["faults"][fault]["runs"][0]["run_scores"]
             fpr, tpr = roc_curve(first["healthy"], first["faulty"])
-            axis.plot(fpr, tpr, drawstyle="steps-post", label=report["detector"])
+            auc = m.auroc(np.r_[np.zeros(len(first["healthy"])), np.ones(len(first["faulty"]))],
+                          np.r_[first["healthy"], first["faulty"]])  # fmt: skip
+            width = max(3.2 - 0.5 * k, 0.9)
+            axis.plot(fpr, tpr, drawstyle="steps-post", ls=_ROC_DASHES[k % len(_ROC_DASHES)], lw=width,
+                      label=f"{report['detector']} (AUROC {auc:.2f})", zorder=2 + k)  # fmt: skip
         axis.plot([0, 1], [0, 1], color="0.7", linewidth=0.8)
+        axis.set_xlim(-0.02, 1.02)
+        axis.set_ylim(-0.02, 1.04)
         axis.set_title(fault, fontsize=10)
         axis.set_xlabel("run false-alarm rate")
         axis.set_ylabel("run detection rate")
+        axis.legend(fontsize=7, loc="lower right")
     for axis in axes.ravel()[len(faults) :]:
         axis.axis("off")
-    axes.ravel()[0].legend(fontsize=8, loc="lower right")
-    figure.tight_layout()
-    figure.savefig(path, dpi=90, format="png")
-    plt.close(figure)
+    if path is not None:
+        figure.savefig(path, dpi=90, format="png")
+    return figure

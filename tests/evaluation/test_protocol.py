@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -131,3 +132,34 @@ def test_a_scenario_dataset_is_scored_from_each_faults_onset(suite, tmp_path):
     assert late["all_positive_f1"] < early["all_positive_f1"] - 0.05
     assert early["detection_delay_s"] == 0.0 and 0.0 <= late["detection_delay_s"] < 1.0  # from 15 s, not from 0
     assert late["precision"] > 0.9
+
+
+# --- issue 25: what the report did not say ---------------------------------------------------------
+
+
+def test_with_out_the_report_goes_to_the_file_with_its_counts_and_a_closing_line(suite, tmp_path):
+    out = tmp_path / "report.md"
+    result = runner.invoke(app, ["evaluate", "--data", str(suite), "--detector", "pca_spe", "--seeds", "1",
+                                 "--out", str(out)])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert re.fullmatch(r"wrote \S+report\.md and \S+report\.roc\.png \(1 detector, [0-9.]+ kB, [0-9.]+ s\)\n",
+                        result.stdout), result.stdout  # fmt: skip
+    assert "warning: only 3 healthy and 3 faulty test runs per fault" in result.stderr  # 15 runs a dataset
+    text = out.read_text()
+    assert "tested per fault on 3 healthy and 3 faulty runs (balanced)" in text
+    assert "fitted on 9 healthy training runs, threshold from 3 healthy validation runs" in text
+    assert "Warning: only 3 healthy and 3 faulty test runs per fault" in text
+
+
+def test_several_detectors_name_the_paper_once_and_each_roc_panel_has_its_legend(suite):
+    from fuelsim.evaluation.protocol import roc_figure, suite_markdown
+
+    reports = [evaluate_suite(suite, name, Settings(seeds=(0,))) for name in ("pca_spe", "phase_mahalanobis")]
+    assert suite_markdown(reports, {}).count("Paper: ") == 1
+    figure = roc_figure(reports)
+    panels = [axis for axis in figure.axes if axis.get_title()]
+    assert len(panels) == len(reports[0]["faults"]) and all(axis.get_legend() is not None for axis in panels)
+    for axis in panels:  # coinciding curves (a perfect detector's corner) stay apart by style
+        first, second = axis.get_lines()[:2]
+        assert (first.get_linestyle(), first.get_linewidth()) != (second.get_linestyle(), second.get_linewidth())
+        assert "AUROC" in axis.get_legend().get_texts()[0].get_text()
