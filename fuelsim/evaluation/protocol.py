@@ -303,7 +303,7 @@ def small_suite_warning(report: dict) -> str | None:
     step = 1 / max(counts["test"], 1)
     return (
         f"only {counts['test']} healthy and {counts['faulty']} faulty test runs per fault: run-level AUROC and TPR "
-        f"move in steps of {step:.2g}; a suite of 100 runs per dataset or more (the paper: 1000) gives meaningful numbers"
+        f"move in steps of {step:.2g}; 100 runs per dataset or more (the paper: 1000) give meaningful numbers"
     )
 
 
