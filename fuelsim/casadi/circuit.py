@@ -54,6 +54,7 @@ class CircuitDae:
     solve: ca.Function  # the solver's consistent solve (z_guess, [x; u; p]) -> z
 
     def as_dict(self) -> dict[str, ca.SX]:
+        """The DAE as `casadi.integrator` takes it: x, z, u, p, ode, alg."""
         return {"x": self.x, "z": self.z, "u": self.u, "p": self.p, "ode": self.ode, "alg": self.alg}
 
     def consistent(self, x, u, p=None, z_guess=None) -> np.ndarray:

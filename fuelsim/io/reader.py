@@ -135,11 +135,13 @@ class Dataset:
     # -- file handling -------------------------------------------------------------------------------
 
     def close(self) -> None:
+        """Close the file (the `with` block does it); a closed dataset reads nothing more."""
         if self._file.id.valid:
             self._file.close()
 
     @property
     def closed(self) -> bool:
+        """Whether the file is closed."""
         return not self._file.id.valid
 
     def __enter__(self) -> Dataset:
@@ -215,6 +217,7 @@ class Dataset:
 
     @property
     def signal_units(self) -> dict[str, str]:
+        """Each signal's unit, by name, in the order of `signal_names` (Pa, m^3/s, rad/s, m)."""
         return dict(zip(self.signal_names, self._signal_units, strict=True))
 
     @functools.cached_property

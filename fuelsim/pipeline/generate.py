@@ -68,6 +68,7 @@ class DatasetRequest:
 
     @property
     def n_samples(self) -> int:
+        """Samples per run: 6001 (30 s at 200 Hz), or the mission's."""
         return inp.N_SAMPLES if self.mission is None else self.mission.n_samples
 
     @property
@@ -82,6 +83,7 @@ class DatasetRequest:
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
+        """The columns of the dataset's /params: the parameters drawn or set per run."""
         if self.labelled:
             return scenario_parameter_names(self.scenario, self.fixed)
         return recorded_parameter_names(self.fault, self.fixed)
@@ -123,6 +125,7 @@ class Execution:
 
 
 def default_output_path(fault: Fault | str) -> Path:
+    """Where `fuelsim run` writes without --out: data/FAULT.h5."""
     return Path("data") / f"{fault if isinstance(fault, str) else fault.name}.h5"
 
 

@@ -86,9 +86,11 @@ class Suite:
 
     @property
     def targets(self) -> list[Path]:
+        """The ten dataset files of the suite, in the catalogue's order."""
         return [self.folder / f"{f.name}.h5" for f in FAULTS]
 
     def requests(self) -> list[DatasetRequest]:
+        """The request of each dataset: its fault, the suite's runs and the dataset's own seed."""
         return [
             DatasetRequest(
                 fault=f, runs=self.runs, seed=dataset_seed(self.seed, f), healthy_runs=healthy_runs(f, self.runs)

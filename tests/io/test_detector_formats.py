@@ -19,6 +19,7 @@ from fuelsim.io.detectors import METADATA_NAME, export_detector_format
 
 ROOT = Path(__file__).resolve().parents[2]
 FORMATS_PYTHON = ROOT / ".venv-formats" / "bin" / "python"
+FORMATS_INSTALLED = ROOT / ".venv-formats" / ".installed"  # make test writes it once the install succeeded
 ONSET = '[[faults]]\ncomponent = "pump"\nkind = "leakage"\nmagnitude = 0.1\nonset = 12.0\n'
 
 
@@ -108,7 +109,7 @@ def test_the_cli_selects_runs_and_refuses_stitch_for_csv(v1, tmp_path):
 
 
 def _read_with(fmt: str, folder: Path) -> dict:
-    if not FORMATS_PYTHON.is_file():
+    if not FORMATS_INSTALLED.is_file():
         log = ROOT / ".venv-formats" / "install.log"
         pytest.skip(f"TSB-AD and TimeEval are not installed in .venv-formats (make test installs them; see {log})")
     done = subprocess.run([str(FORMATS_PYTHON), str(Path(__file__).with_name("read_with_benchmarks.py")), fmt,
