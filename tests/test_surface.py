@@ -150,47 +150,57 @@ def test_gradient_check_help_tells_the_cost_of_idas():
     assert "about a second per parameter" not in text and "20 s per parameter" in text
 
 
+# What a fresh process loads from the compile cache for an FMU, a tangent sweep, a varying run with
+# its tangents (diagnose --kinds) and a fuelsim.casadi block: every library path, printed as JSON.
+_LOADING = """
+import json, sys, tempfile
+import fuelsim.casadi as fc
+import fuelsim.fmu.build
+from fuelsim import api
+from fuelsim.solver import compiler
+from fuelsim.solver.backends import get_solver
+from fuelsim.solver.base import options_for
+
+loaded, original = [], compiler.cached_library
+
+def recording(*args, **kwargs):
+    library, hit, seconds = original(*args, **kwargs)
+    loaded.append(str(library))
+    return library, hit, seconds
+
+compiler.cached_library = fuelsim.fmu.build.cached_library = recording
+api.fmu(tempfile.mkdtemp() + "/a.fmu", fault="pump_leakage")
+api.run_sensitivities(["pump_eta_vol"])
+get_solver(options_for("trapezoid")).prepare_sensitivities(2, varying=True)
+block = fc.block_function(["pump_eta_vol"], start_s=0.0, duration_s=1.0)
+block(block.x0_nominal, block.theta0)
+print(json.dumps(sorted(set(loaded))))
+"""
+
+
 def test_cache_info_calls_every_library_this_fuelsim_loads_used(tmp_path, monkeypatch):
     """The FMU, the tangent sweeps, the varying run of faults with an onset (diagnose --kinds) and
     fuelsim.casadi's runs were "stale" for `cache info` and deleted by `cache clear --stale`."""
+    import json
     import shutil
 
-    import fuelsim.casadi as fc
-    import fuelsim.fmu.build
     from fuelsim import api
-    from fuelsim.solver import compiler
-    from fuelsim.solver.backends import get_solver
-    from fuelsim.solver.base import options_for
 
-    loaded = []
-    original = compiler.cached_library
-
-    def recording(*args, **kwargs):
-        library, hit, seconds = original(*args, **kwargs)
-        loaded.append(library)
-        return library, hit, seconds
-
-    monkeypatch.setattr(compiler, "cached_library", recording)
-    monkeypatch.setattr(fuelsim.fmu.build, "cached_library", recording)
-    api.fmu(tmp_path / "a.fmu", fault="pump_leakage")
-    api.run_sensitivities(["pump_eta_vol"])
-    solver = get_solver(options_for("trapezoid"))
-    solver.prepare_sensitivities(2, varying=True)  # the varying run and its tangents (diagnose --kinds)
-    block = fc.block_function(["pump_eta_vol"], start_s=0.0, duration_s=1.0)
-    block(block.x0_nominal, block.theta0)
-    monkeypatch.undo()
+    done = subprocess.run([sys.executable, "-c", _LOADING], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    loaded = {Path(p) for p in json.loads(done.stdout.strip().splitlines()[-1])}
     families = {path.stem.rpartition("-")[0] for path in loaded}
     assert {"fmu_fuelsim_circuit", "fuelsim_run_201", "trapezoid_run_varying_robust"} <= families, families
     assert any(f.startswith("fuelsim_tangent_varying") for f in families), families
 
     used = {entry.path for entry, in_use in api.cache_info()["entries"] if in_use}
-    assert set(loaded) <= used, sorted(p.name for p in set(loaded) - used)
+    assert loaded <= used, sorted(p.name for p in loaded - used)
     # `cache clear --stale` in a copy of them keeps them all and removes only what is stale
     monkeypatch.setenv("FUELSIM_CACHE_DIR", str(tmp_path / "cache"))
     (tmp_path / "cache").mkdir()
-    for path in set(loaded):
+    for path in loaded:
         shutil.copy2(path, tmp_path / "cache" / path.name)
     (tmp_path / "cache" / "fuelsim_run_201-00000000000000000000.so").write_bytes(b"old")
     result = invoke("cache", "clear", "--stale")
     assert result.output.startswith("removed 1 library"), result.output
-    assert sorted(p.name for p in (tmp_path / "cache").glob("*.so")) == sorted(p.name for p in set(loaded))
+    assert sorted(p.name for p in (tmp_path / "cache").glob("*.so")) == sorted(p.name for p in loaded)

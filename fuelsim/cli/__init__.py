@@ -15,7 +15,11 @@ from fuelsim.cli.app import Stopped, app, parse_assignments
 __all__ = ["app", "main", "parse_assignments"]
 
 
+_terminated: list[int] = []  # SIGTERM received (typer turns a KeyboardInterrupt outside a command into 130)
+
+
 def _terminate(signum, frame) -> None:
+    _terminated.append(signum)
     raise Stopped(signum)  # like Ctrl-C: the cleanup of whatever runs (temporary files) happens
 
 
@@ -39,6 +43,9 @@ def main() -> None:
         typer.echo(f"error: {' '.join(exc.format_message().split())}{where}", err=True)
         code = getattr(exc, "exit_code", 2)
     code = code if isinstance(code, int) else 0
+    if code == 130 and _terminated:  # SIGTERM while typer parsed the options: it made it a silent 130
+        typer.echo("error: terminated; nothing was written", err=True)
+        code = 128 + _terminated[0]
     # The command is over (its files complete or cleaned up). The interpreter's teardown resets
     # Python-level handlers to the default, and a Ctrl-C in it would kill the process (exit -2)
     # whatever the result; ignored signals stay ignored.

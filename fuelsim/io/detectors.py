@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fuelsim.errors import OutputError, ParameterError
-from fuelsim.files import missing_input, output_path
+from fuelsim.files import missing_input
 from fuelsim.io.reader import Dataset
 
 FORMATS = ("tsb-ad", "timeeval")
@@ -53,13 +53,6 @@ def _segments(labels: np.ndarray) -> list[int]:
     padded = np.r_[0, labels.astype(np.int8), 0]
     edges = np.flatnonzero(np.diff(padded))
     return (edges[1::2] - edges[::2]).tolist()
-
-
-def _write_csv(path: Path, header: list[str], columns: list[np.ndarray], formats: list[str]) -> None:
-    rows = np.column_stack(columns)
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write(",".join(header) + "\n")
-        np.savetxt(fh, rows, fmt=formats, delimiter=",")
 
 
 @contextlib.contextmanager
@@ -105,51 +98,51 @@ def export_detector_format(
     progress: Progress = None,
 ) -> Path:
     """Write runs `runs` (default all) of dataset `path` into folder `out` in the layout of `fmt`
-    ("tsb-ad" or "timeeval"): a series per run, or one stitched series with `stitch`. Returns `out`."""
+    ("tsb-ad" or "timeeval"): a series per run, or one stitched series with `stitch`. Returns `out`.
+
+    One run is in memory at a time (a stitched series is written run after run)."""
     if fmt not in FORMATS:
         raise ParameterError(f"format {fmt!r} is not one of: {', '.join(FORMATS)}")
     if problem := missing_input(path):
         raise ParameterError(problem)
-    path, target = Path(path), output_path(out)
+    path, target = Path(path), Path(os.fspath(out))  # a folder: `--out name/` is fine
     with Dataset(path) as ds:
         selected = list(range(ds.n_runs)) if runs is None else [int(r) for r in runs]
         if not selected:
             raise ParameterError(f"the selection holds no run; valid runs are 0 to {ds.n_runs - 1}")
         names, name = list(ds.signal_names), _series_name(path)
-        series: list[dict] = []  # per written series: file, rows, labels summary
-        listing: list[dict] = []  # per run: where it is
+        labels = {r: np.asarray(ds.faulty_samples(r), dtype=bool) for r in selected}  # small: 1 byte a sample
+        listing, row = [], 0
+        for r in selected:
+            faulty = np.flatnonzero(labels[r])
+            offset = row if stitch else 0
+            listing.append({
+                "run": r,
+                "fault_id": int(ds.fault_ids[r]),
+                "fault_name": str(ds.fault_names[r]),
+                "first_row": offset,
+                "n_rows": int(len(labels[r])),
+                "first_faulty_row": None if not faulty.size else int(faulty[0]) + offset,
+            })  # fmt: skip
+            row += len(labels[r])
+        groups = [selected] if stitch else [[r] for r in selected]
+        series = []
         with _atomic_folder(target, overwrite) as folder:
             if fmt == "timeeval":
                 (folder / name).mkdir()
-            parts: list[tuple[np.ndarray, np.ndarray]] = []
-            row = 0
-            for k, r in enumerate(selected):
-                signals, labels = ds.run_signals(r), ds.faulty_samples(r)
-                faulty = np.flatnonzero(labels)
-                entry = {
-                    "run": r,
-                    "fault_id": int(ds.fault_ids[r]),
-                    "fault_name": str(ds.fault_names[r]),
-                    "first_row": row if stitch else 0,
-                    "n_rows": int(len(labels)),
-                    "first_faulty_row": None if not faulty.size else int(faulty[0]) + (row if stitch else 0),
-                }
-                if stitch:
-                    parts.append((signals, labels))
-                    row += len(labels)
-                else:
-                    entry["file"] = _write_series(folder, fmt, name, k + 1, f"run{r:05d}", names, signals, labels)
-                    series.append({**_summary(labels, signals), "file": entry["file"], "runs": [r]})
-                listing.append(entry)
-                if progress is not None:
-                    progress(1)
-            if stitch:
-                signals = np.concatenate([p[0] for p in parts])
-                labels = np.concatenate([p[1] for p in parts])
-                file = _write_series(folder, fmt, name, 1, "runs", names, signals, labels)
+            for k, group in enumerate(groups):
+                truth = np.concatenate([labels[r] for r in group])
+                file = _series_file(fmt, name, k + 1, "runs" if stitch else f"run{group[0]:05d}", truth)
+                with open(folder / file, "w", encoding="utf-8", newline="") as fh:
+                    writer = _SeriesWriter(fh, fmt, names)
+                    for r in group:
+                        writer.append(ds.run_signals(r), labels[r])
+                        if progress is not None:
+                            progress(1)
+                series.append({**writer.summary(truth), "file": file})
                 for entry in listing:
-                    entry["file"] = file
-                series.append({**_summary(labels, signals), "file": file, "runs": selected})
+                    if entry["run"] in group:
+                        entry["file"] = file
             if fmt == "timeeval":
                 _write_timeeval_index(folder, name, series, len(names))
             metadata = {
@@ -168,32 +161,54 @@ def export_detector_format(
     return target
 
 
-def _summary(labels: np.ndarray, signals: np.ndarray) -> dict:
-    segments = _segments(labels)
-    faulty = np.flatnonzero(labels)
-    return {
-        "length": int(len(labels)),
-        "contamination": float(labels.mean()),
-        "segments": segments,
-        "first": int(faulty[0]) if faulty.size else int(len(labels)),
-        "mean": float(np.mean(signals)),
-        "std": float(np.std(signals)),
-    }
-
-
-def _write_series(folder: Path, fmt: str, name: str, index: int, series: str, names: list[str], signals, labels) -> str:
-    """One series' CSV in the layout of `fmt`; returns its path relative to `folder`."""
-    flags = labels.astype(np.int64)
+def _series_file(fmt: str, name: str, index: int, series: str, truth: np.ndarray) -> str:
+    """The series' file name inside the folder, in the convention of `fmt`."""
     if fmt == "tsb-ad":
-        first = int(np.argmax(labels)) if labels.any() else len(labels)
-        file = f"{index:03d}_{name}_id_{index}_{TSB_DOMAIN}_tr_{first}_1st_{first}.csv"
-        _write_csv(folder / file, [*names, "Label"], [signals, flags], [NUMBER_FORMAT] * len(names) + ["%d"])
-        return file
-    file = f"{name}/{series}.test.csv"
-    timestamp = np.arange(len(labels), dtype=np.int64)
-    header = ["timestamp", *names, "is_anomaly"]
-    _write_csv(folder / file, header, [timestamp, signals, flags], ["%d", *[NUMBER_FORMAT] * len(names), "%d"])
-    return file
+        first = int(np.argmax(truth)) if truth.any() else len(truth)  # also the anomaly-free prefix
+        return f"{index:03d}_{name}_id_{index}_{TSB_DOMAIN}_tr_{first}_1st_{first}.csv"
+    return f"{name}/{series}.test.csv"
+
+
+class _SeriesWriter:
+    """One series' CSV, written run after run: TSB-AD's signals and Label, or TimeEval's timestamp
+    (the row index), signals and is_anomaly. Keeps the sums for TimeEval's mean and stddev."""
+
+    def __init__(self, fh, fmt: str, names: list[str]):
+        self.fmt, self.n_signals = fmt, len(names)
+        self.rows, self.total, self.squares, self.count = 0, 0.0, 0.0, 0
+        header = [*names, "Label"] if fmt == "tsb-ad" else ["timestamp", *names, "is_anomaly"]
+        self.formats = [NUMBER_FORMAT] * len(names) + ["%d"]
+        if fmt != "tsb-ad":
+            self.formats = ["%d", *self.formats]
+        self.fh = fh
+        fh.write(",".join(header) + "\n")
+
+    def append(self, signals: np.ndarray, labels: np.ndarray) -> None:
+        values = np.asarray(signals, dtype=np.float64)
+        self.total += float(values.sum())
+        self.squares += float((values**2).sum())
+        self.count += values.size
+        columns = [values, labels.astype(np.int64)]
+        if self.fmt != "tsb-ad":
+            columns.insert(0, np.arange(self.rows, self.rows + len(values), dtype=np.int64))
+        _write_rows(self.fh, columns, self.formats)
+        self.rows += len(values)
+
+    def summary(self, truth: np.ndarray) -> dict:
+        mean = self.total / self.count
+        faulty = np.flatnonzero(truth)
+        return {
+            "length": int(len(truth)),
+            "contamination": float(truth.mean()),
+            "segments": _segments(truth),
+            "first": int(faulty[0]) if faulty.size else int(len(truth)),
+            "mean": mean,
+            "std": float(np.sqrt(max(self.squares / self.count - mean**2, 0.0))),
+        }
+
+
+def _write_rows(fh, columns: list[np.ndarray], formats: list[str]) -> None:
+    np.savetxt(fh, np.column_stack(columns), fmt=formats, delimiter=",")
 
 
 # TimeEval's index (timeeval.datasets.DatasetManager reads it; the columns of its DatasetRecord)

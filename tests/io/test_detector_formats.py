@@ -84,8 +84,8 @@ def test_the_folder_appears_only_when_complete_and_is_never_clobbered(v1, tmp_pa
             raise OSError(28, "No space left on device")
         return original(*args)
 
-    original = detectors._write_csv
-    monkeypatch.setattr(detectors, "_write_csv", fail_on_second)
+    original = detectors._write_rows
+    monkeypatch.setattr(detectors, "_write_rows", fail_on_second)
     with pytest.raises(OutputError, match="No space left"):
         export_detector_format(v1, target, "tsb-ad")
     assert list(tmp_path.iterdir()) == []
@@ -101,8 +101,9 @@ def test_the_folder_appears_only_when_complete_and_is_never_clobbered(v1, tmp_pa
 
 
 def test_the_cli_selects_runs_and_refuses_stitch_for_csv(v1, tmp_path):
-    result = CliRunner().invoke(app, ["export", str(v1), "--format", "tsb-ad", "--run-range", "1:3",
-                                      "--out", str(tmp_path / "t")])  # fmt: skip
+    result = CliRunner().invoke(
+        app, ["export", str(v1), "--format", "tsb-ad", "--run-range", "1:3", "--out", f"{tmp_path / 't'}/"]
+    )  # fmt: skip  (a folder, as the README writes it)
     assert result.exit_code == 0 and "(2 runs, tsb-ad," in result.output, result.output
     result = CliRunner().invoke(app, ["export", str(v1), "--stitch", "--out", str(tmp_path / "x.csv")])
     assert result.exit_code == 2 and "--stitch is for tsb-ad and timeeval" in result.output

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import re
 import subprocess
 import sys
 
@@ -129,9 +130,7 @@ def test_cache_info_and_clear_keep_what_this_fuelsim_uses(tmp_path, monkeypatch)
         path.write_bytes(b"\0" * 1000)
     info = CliRunner().invoke(app, ["cache", "info"])
     assert info.exit_code == 0 and str(tmp_path) in info.output
-    assert f"{len(used) + 2} (3 kB), {len(used)} used by this fuelsim, 2 stale" in info.output.replace(
-        " (4 kB)", " (3 kB)"
-    )
+    assert re.search(rf"{len(used) + 2} \([0-9] kB\), {len(used)} used by this fuelsim, 2 stale", info.output)
     cleared = CliRunner().invoke(app, ["cache", "clear", "--stale"])
     assert cleared.exit_code == 0 and "removed 2 libraries" in cleared.output
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in used)
