@@ -154,7 +154,8 @@ def test_with_out_the_report_goes_to_the_file_with_its_counts_and_a_closing_line
 def test_several_detectors_name_the_paper_once_and_each_roc_panel_has_its_legend(suite):
     from fuelsim.evaluation.protocol import roc_figure, suite_markdown
 
-    reports = [evaluate_suite(suite, name, Settings(seeds=(0,))) for name in ("pca_spe", "phase_mahalanobis")]
+    report = evaluate_suite(suite, "pca_spe", Settings(seeds=(0,)))
+    reports = [report, {**report, "detector": "twin"}]  # a second detector with the very same curves
     assert suite_markdown(reports, {}).count("Paper: ") == 1
     figure = roc_figure(reports)
     panels = [axis for axis in figure.axes if axis.get_title()]

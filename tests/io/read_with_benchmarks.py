@@ -1,6 +1,6 @@
 """Run inside .venv-formats: load fuelsim exports with TSB-AD's and TimeEval's own code, print JSON.
 
-    python read_with_benchmarks.py tsb-ad FOLDER | timeeval FOLDER
+    python read_with_benchmarks.py tsb-ad|timeeval FOLDER...     (a JSON object per folder, a line each)
 
 TSB-AD: each CSV read as TSB-AD's benchmark script reads it (every column but the last a feature,
 `Label` the truth, the training length from the file name), and its IForest detector run on it with
@@ -65,4 +65,5 @@ def timeeval(folder: Path) -> dict:
 
 if __name__ == "__main__":
     reader = {"tsb-ad": tsb_ad, "timeeval": timeeval}[sys.argv[1]]
-    print(json.dumps(reader(Path(sys.argv[2]))))
+    for folder in sys.argv[2:]:
+        print(json.dumps(reader(Path(folder))))

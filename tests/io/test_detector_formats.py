@@ -109,19 +109,19 @@ def test_the_cli_selects_runs_and_refuses_stitch_for_csv(v1, tmp_path):
     assert result.exit_code == 2 and "--stitch is for tsb-ad and timeeval" in result.output
 
 
-def _read_with(fmt: str, folder: Path) -> dict:
+def _read_with(fmt: str, *folders: Path) -> list[dict]:
     if not FORMATS_INSTALLED.is_file():
         log = ROOT / ".venv-formats" / "install.log"
         pytest.skip(f"TSB-AD and TimeEval are not installed in .venv-formats (make test installs them; see {log})")
     done = subprocess.run([str(FORMATS_PYTHON), str(Path(__file__).with_name("read_with_benchmarks.py")), fmt,
-                           str(folder)], capture_output=True, text=True, timeout=600)  # fmt: skip
+                           *map(str, folders)], capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return [json.loads(line) for line in done.stdout.strip().splitlines()[-len(folders) :]]
 
 
 def test_tsb_ad_reads_an_exported_run_and_runs_its_detector(v2, tmp_path):
     out = export_detector_format(v2, tmp_path / "tsb", "tsb-ad", runs=[0])
-    ((name, read),) = _read_with("tsb-ad", out).items()
+    ((name, read),) = _read_with("tsb-ad", out)[0].items()
     truth = _truth(v2, [0])[0]
     assert read["shape"] == [6001, 13] and read["features"] == list(fuelsim.load(v2).signal_names)
     assert read["labels"] == truth.tolist() and read["train"] == int(np.argmax(truth))
@@ -129,9 +129,9 @@ def test_tsb_ad_reads_an_exported_run_and_runs_its_detector(v2, tmp_path):
 
 
 def test_timeeval_reads_exported_runs_and_their_labels(v1, v2, tmp_path):
-    for path, stitch in ((v1, True), (v2, False)):
-        out = export_detector_format(path, tmp_path / path.stem, "timeeval", stitch=stitch)
-        read = _read_with("timeeval", out)
+    cases = ((v1, True), (v2, False))
+    folders = [export_detector_format(path, tmp_path / path.stem, "timeeval", stitch=stitch) for path, stitch in cases]
+    for (path, stitch), read in zip(cases, _read_with("timeeval", *folders), strict=True):
         truth = [np.concatenate(_truth(path))] if stitch else _truth(path)
         assert len(read) == len(truth)
         for series, labels in zip(read.values(), truth, strict=True):
