@@ -156,6 +156,7 @@ _LOADING = """
 import json, sys, tempfile
 import fuelsim.casadi as fc
 import fuelsim.fmu.build
+import fuelsim.solver.trapezoid
 from fuelsim import api
 from fuelsim.solver import compiler
 from fuelsim.solver.backends import get_solver
@@ -168,7 +169,9 @@ def recording(*args, **kwargs):
     loaded.append(str(library))
     return library, hit, seconds
 
-compiler.cached_library = fuelsim.fmu.build.cached_library = recording
+for module in [m for name, m in sys.modules.items() if name.startswith("fuelsim")]:
+    if getattr(module, "cached_library", None) is original:  # every module that builds libraries with it
+        module.cached_library = recording
 api.fmu(tempfile.mkdtemp() + "/a.fmu", fault="pump_leakage")
 api.run_sensitivities(["pump_eta_vol"])
 get_solver(options_for("trapezoid")).prepare_sensitivities(2, varying=True)

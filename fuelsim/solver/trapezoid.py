@@ -22,7 +22,7 @@ import numpy as np
 from fuelsim.errors import NewtonError, ParameterError, SolverError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S, InputTrajectory
-from fuelsim.solver import base
+from fuelsim.solver import base, loops
 from fuelsim.solver.base import (
     NEWTON_ABSTOL,
     Capabilities,
@@ -36,7 +36,7 @@ from fuelsim.solver.base import (
     register,
     split_samples,
 )
-from fuelsim.solver.compiler import KERNEL_FLAGS, compile_cached, compile_function, library_path
+from fuelsim.solver.compiler import compile_cached, compile_function, library_path
 from fuelsim.solver.differentiable import RUN_LIBRARY, run_library
 from fuelsim.solver.sensitivities import TANGENT_LIBRARY, Tangents, tangent_library
 from fuelsim.solver.step import (
@@ -138,11 +138,9 @@ class TrapezoidSolver(Solver):
         for name in names:
             if tangent := TANGENT_LIBRARY.fullmatch(name):
                 width, n = int(tangent["width"]), int(tangent["n_samples"])
-                paths.append(library_path(*tangent_library(model, width, n, bool(tangent["varying"])), KERNEL_FLAGS))
+                paths.append(loops.library_path(*tangent_library(model, width, n, bool(tangent["varying"]))))
             elif run := RUN_LIBRARY.fullmatch(name):
-                paths.append(
-                    library_path(*run_library(model, int(run["n_samples"]), bool(run["varying"])), KERNEL_FLAGS)
-                )
+                paths.append(loops.library_path(*run_library(model, int(run["n_samples"]), bool(run["varying"]))))
         return [p for p in paths if p is not None]
 
     @classmethod
