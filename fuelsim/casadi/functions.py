@@ -96,6 +96,7 @@ class RunFunction(CheckedFunction):
         self.time_s = time_grid_s(samples)
 
     def checked(self, args: list) -> list:
+        """theta (and a varying run's schedule P) checked: finite, named, each within its range."""
         args = [_check_theta(self.names, args[0]), *args[1:]]
         if self.schedule is not None:
             if len(args) < 2:
@@ -203,6 +204,7 @@ class BlockFunction(CheckedFunction):
         self.time_s = start_s + time_grid_s(data.n_samples)
 
     def checked(self, args: list) -> list:
+        """x0 (positive volumes) and theta checked: finite, named, each within its range."""
         if len(args) < 2:
             raise ParameterError("a block function takes x0 and theta")
         x0 = checked_vector("x0", args[0], REFERENCE.x.numel())
@@ -301,6 +303,7 @@ class ResidualFunction(CheckedFunction):
         self.signals, self.rows, self.inputs = signals, rows, input_frame(inputs)
 
     def checked(self, args: list) -> list:
+        """theta checked: finite, named, each within its range."""
         return [_check_theta(self.names, args[0]), *args[1:]]
 
 
