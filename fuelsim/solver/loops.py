@@ -21,6 +21,7 @@ from pathlib import Path
 import casadi as ca
 
 from fuelsim.solver.compiler import KERNEL_FLAGS, cached_library, find_compiler, write_c_source
+from fuelsim.solver.compiler import library_path as _library_path
 
 
 @dataclass(frozen=True)
@@ -143,9 +144,19 @@ def compiled(
     if compiler is None:
         return None
 
-    key = [*material, Path(__file__).read_text(encoding="utf-8")]
+    key = _key(material)
     path, _, _ = cached_library(name, key, lambda folder: write_sources(*build(), folder), compiler, KERNEL_FLAGS)
     return {n: ca.external(n, str(path), (options or {}).get(n, {})) for n in load}
+
+
+def _key(material: Sequence[str | bytes]) -> list[str | bytes]:
+    return [*material, Path(__file__).read_text(encoding="utf-8")]
+
+
+def library_path(name: str, material: Sequence[str | bytes]) -> Path | None:
+    """Where `compiled(name, material, ...)` keeps its library, built or not (None without a
+    compiler): what `fuelsim cache info` calls used."""
+    return _library_path(name, _key(material), KERNEL_FLAGS)
 
 
 def own_work(layout: dict[str, int]) -> tuple[str, int]:

@@ -21,6 +21,7 @@ run in chunks of the compiled widths (`chunks`), each width compiled once and ca
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import dataclass
 
@@ -289,14 +290,8 @@ def tangent_kernels(
             "directions": parametric_directions_map(model, width, n_samples),
             "parametric": parametric_map(model, n_samples),
         }
-    name = tangent_name(width, n_samples, varying)
     if compile:
-        material = [
-            *run_key_material(model, sys.modules[__name__], loops),
-            f"width={width}",
-            f"n={n_samples}",
-            f"{varying=}",
-        ]
+        name, material = tangent_library(model, width, n_samples, varying)
         built = loops.compiled(
             name,
             material,
@@ -306,6 +301,16 @@ def tangent_kernels(
         if built is not None:
             return {"tangent": built[name], **{key: built[f.name()] for key, f in maps.items()}}
     return {"tangent": tangent_function(model, width, n_samples, varying), **maps}
+
+
+# The names of the tangent sweeps' cached libraries (`tangent_library`), for `fuelsim cache info`.
+TANGENT_LIBRARY = re.compile(r"fuelsim_tangent(?P<varying>_varying)?(?P<width>[0-9]+)_(?P<n_samples>[0-9]+)")
+
+
+def tangent_library(model: Model, width: int, n_samples: int = N_SAMPLES, varying: bool = False) -> tuple[str, list]:
+    """(name, key material) of the cached library of `tangent_kernels(model, width, n_samples, varying)`."""
+    material = [*run_key_material(model, sys.modules[__name__], loops), f"width={width}", f"n={n_samples}"]
+    return tangent_name(width, n_samples, varying), [*material, f"{varying=}"]
 
 
 class Tangents:
