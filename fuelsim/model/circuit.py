@@ -87,8 +87,10 @@ def _drive_states(b: ModelBuilder, v: dict[str, ca.SX]) -> None:
     """With the drive (docs/model.md#electric-drive) the speed input is the loop's command and the pump turns at the
     rotor's speed, a state, as does the PI loop's integral term."""
     v["speed_command"] = v["speed"]
-    v["speed"] = b.state("shaft_speed", "rad/s", "pump shaft and rotor speed", "13.3")
-    v["integral_current"] = b.state("speed_loop_integral", "A", "the speed loop's integral term, k_i int e dt", "13.3")
+    v["speed"] = b.state("shaft_speed", "rad/s", "pump shaft and rotor speed", "13.3", fast=True)
+    v["integral_current"] = b.state(
+        "speed_loop_integral", "A", "the speed loop's integral term, k_i int e dt", "13.3", fast=True
+    )
 
 
 def _drive(b: ModelBuilder, v: dict[str, ca.SX], prm: Mapping[str, ca.SX]) -> None:

@@ -114,6 +114,7 @@ class Model:
     signals: ca.Function
     quantities: Mapping[str, ca.Function]
     initial_state: ca.Function
+    fast_states: tuple[str, ...] = ()  # states that move within one grid step (`ModelBuilder.state`)
 
     def names(self, role: str) -> tuple[str, ...]:
         """Names of the entries of `role` (state, algebraic, input, equation, output), in vector order."""
@@ -188,6 +189,7 @@ class ModelBuilder:
         self._health: tuple[str, ...] = ()
         self._quantities: dict[str, dict[str, ca.SX]] = {}
         self._symbols: dict[str, list[ca.SX]] = {"state": [], "algebraic": [], "input": []}
+        self._fast: list[str] = []
 
     # -- variables ------------------------------------------------------------------------------
 
@@ -204,8 +206,14 @@ class ModelBuilder:
         self._symbols[role].append(entry.symbol)
         return entry.symbol * scale if scale != 1.0 else entry.symbol
 
-    def state(self, name: str, unit: str, description: str, section: str = "", scale: float = 1.0) -> ca.SX:
-        """Declare a differential state; returns its SI expression."""
+    def state(
+        self, name: str, unit: str, description: str, section: str = "", scale: float = 1.0, fast: bool = False
+    ) -> ca.SX:
+        """Declare a differential state; returns its SI expression. `fast`: it moves noticeably within
+        one 5 ms step (a time constant of seconds, not days), so the trapezoid predicts its motion
+        (docs/model.md#numerical-method)."""
+        if fast:
+            self._fast.append(name)
         return self._variable("state", name, unit, description, scale, section)
 
     def algebraic(self, name: str, unit: str, description: str, section: str = "", scale: float = 1.0) -> ca.SX:
@@ -383,6 +391,7 @@ class ModelBuilder:
             signals=function("signals", [y], ["y"]),
             quantities=MappingProxyType(quantities),
             initial_state=initial_state,
+            fast_states=tuple(self._fast),
         )
 
 

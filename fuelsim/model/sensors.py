@@ -130,14 +130,19 @@ class SensorModel:
         """The logged samples of one run: the sensors' dynamics, noise from the run's sensor
         generator (held with the reading where a sensor updates slower than the log), then
         quantisation."""
+        if self.has_dynamics:
+            signals = self.respond(signal_names, signals)
+        if not any(s.std or s.relative for s in self.sensors):  # no noise (a response, a resolution): no draws
+            return self._quantised(signal_names, signals if self.has_dynamics else np.array(signals, dtype=float))
         rng = np.random.default_rng([int(run_seed), SENSOR_STREAM])
         normals = rng.standard_normal(signals.shape)
         if self.has_dynamics:
-            signals = self.respond(signal_names, signals)
             for dynamics, columns in self._dynamics_groups(signal_names).items():
                 if dynamics.update_period_s > 0:
                     normals[:, columns] = normals[dynamics.hold_rows(len(signals))][:, columns]
-        noisy = signals + self.std(signal_names, signals) * normals
+        return self._quantised(signal_names, signals + self.std(signal_names, signals) * normals)
+
+    def _quantised(self, signal_names: Sequence[str], noisy: np.ndarray) -> np.ndarray:
         for j, quantum in enumerate(self.resolution(signal_names)):
             if quantum > 0:
                 noisy[:, j] = np.round(noisy[:, j] / quantum) * quantum

@@ -119,12 +119,21 @@ def step_functions(model: Model, newton_name: str = "robust", variable_step: boo
     trap, g, f1e, y1e, gnorm, parametric = r.trap, r.g, r.f1, r.y1, r.gnorm, r.parametric
     v, q = r.v, r.q  # the unknowns, and what changes between intervals
     jac_v, jac_u = ca.jacobian(trap, v), ca.jacobian(trap, u1)
-    predictor = ca.solve(jac_v, jac_u)  # P: v moves by -P du when the input does
+    fast = [model.index("state", name) for name in model.fast_states]
+    # P: v moves by -P du when the input does; with fast states also D = Jv^-1 [E; 0] (E selects them).
+    solved = ca.solve(jac_v, ca.horzcat(jac_u, _selection(nx + nz, fast))) if fast else ca.solve(jac_v, jac_u)
+    predictor = solved[:, :nu]
     # The x-row of the Jacobians holds f's derivatives: d(x-row)/dv = [1 0 ...] - dt/2 f_v, d/du1 = -dt/2 f_u.
     f_v, f_u = -2 / dt * (jac_v[:nx, :] - ca.DM.eye(nx + nz)[:nx, :]), -2 / dt * jac_u[:nx, :]
-    jump_term = ca.mtimes(f_u - ca.mtimes(f_v, predictor), jump)  # total df/du along the network
+    jump_gain = f_u - ca.mtimes(f_v, predictor)  # total df/du along the network
+    jump_term = ca.mtimes(jump_gain, jump)
     trap_c = ca.substitute(trap, c, jump_term)
-    step = ca.Function("trapezoid_step", [v, q, jump, e], ca.cse([v - ca.solve(jac_v, trap_c), predictor, jump_term]))
+    # What the next interval's guess needs (`_predicted`): P, and with fast states [P, D, D M] with M
+    # the fast rows of the jump gain.
+    carried = predictor
+    if fast:
+        carried = ca.horzcat(predictor, solved[:, nu:], ca.mtimes(solved[:, nu:], jump_gain[fast, :]))
+    step = ca.Function("trapezoid_step", [v, q, jump, e], ca.cse([v - ca.solve(jac_v, trap_c), carried, jump_term]))
     # At an iterate: converged?, and the derivative, signals and residual max|g| of the sample.
     check = ca.Function("trapezoid_check", [v, q, c, e], ca.cse([ca.norm_inf(trap) <= NEWTON_ABSTOL, f1e, y1e, gnorm]))
     equations = ca.Function("trapezoid", [v, ca.vertcat(q, c, e)], [trap])
@@ -134,25 +143,64 @@ def step_functions(model: Model, newton_name: str = "robust", variable_step: boo
         ca.Function("consistent", [z1, ca.vertcat(x1, u1, e)], [g]), NEWTON_ABSTOL, CONSISTENCY_MAX_ITER
     )
 
-    # One interval: predict v from the last sample's P and the input change, solve, return the sample
-    # and the new state [v; f; u; P] (x moves by dt f, which the first Newton step takes exactly).
-    nv = nx + nz
-    state = ca.MX.sym("state", nv + nx + nu + nv * nu)
-    uk, em = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", e.numel())
+    # One interval: predict v from the last sample (`_predicted`), solve, return the sample and the new
+    # state [v; f; u; carried; e; r] (x moves by dt f, which the first Newton step takes exactly): e the
+    # parameter terms the sample was solved with, r the correction Newton made to its guess where they
+    # had changed. Parameters that drift (a fuel temperature mission, an incipient fault) move the
+    # network by about as much again at the next sample, so its guess adds r where they change again:
+    # without it nearly every such sample took a second Newton step. Where they do not change (every
+    # constant run), the guess is the plain prediction, bit for bit.
+    nv, width, ne = nx + nz, carried.size2(), e.numel()
+    state = ca.MX.sym("state", nv + nx + nu + nv * width + ne + nv)
+    uk, em = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne)
     dt_in = [ca.MX.sym("dt")] if variable_step else []
-    v_k, f_k = state[:nv], state[nv : nv + nx]
-    u_k, p_k = state[nv + nx : nv + nx + nu], ca.reshape(state[nv + nx + nu :], nv, nu)
-    v_guess = v_k - ca.mtimes(p_k, uk[:nu] - u_k)
+    v_k, f_k, u_k = state[:nv], state[nv : nv + nx], state[nv + nx : nv + nx + nu]
+    at = nv + nx + nu + nv * width
+    p_k, e_k, r_k = ca.reshape(state[nv + nx + nu : at], nv, width), state[at : at + ne], state[at + ne :]
+    moved = ca.norm_inf(em - e_k) > 0
+    v_plain = _predicted(v_k, f_k, u_k, p_k, uk, fast, dt_in[0] if variable_step else dt)
+    # (if_else without short-circuit: CasADi's short-circuit form would evaluate a branch's whole graph
+    # again, the Newton solve included, as a function of the interval's inputs)
+    v_guess = v_plain + ca.if_else(moved, r_k, ca.DM.zeros(nv))
     v_next, p_next, f_next, y_next, r_next, steps = solve(
         v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu], *dt_in), uk[nu:], ca.DM.zeros(nx), em
     )
+    correction = ca.if_else(moved, v_next - v_plain, ca.DM.zeros(nv))
     interval = ca.Function(
         "interval",
         [state, uk, em, *dt_in],
-        [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next)), v_next, y_next, ca.vertcat(r_next, steps)],
+        [
+            ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next), em, correction),
+            v_next,
+            y_next,
+            ca.vertcat(r_next, steps),
+        ],
     )
     sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
     return StepFunctions(parametric, first, sample, interval)
+
+
+def _selection(n: int, rows: list[int]) -> ca.DM:
+    """The n x len(rows) matrix whose column i is the unit vector of rows[i]."""
+    out = ca.DM.zeros(n, len(rows))
+    for i, row in enumerate(rows):
+        out[row, i] = 1.0
+    return out
+
+
+def _predicted(v_k, f_k, u_k, carried, uk, fast: list[int], dt):
+    """The next sample's first Newton guess (docs/model.md#numerical-method): v_k - P du, the network
+    following the input's change; for the model's fast states also the linearly implicit step of their
+    motion, D (dt f_k + dt/2 M jump) (a rotor turning with its speed loop moves in 5 ms by more than a
+    converged Newton step's first iterate tolerates). Slow states (the tank, with a time constant of
+    days) are taken as held, as the reference always did: the first Newton step moves them exactly."""
+    nu = u_k.numel()
+    guess = v_k - ca.mtimes(carried[:, :nu], uk[:nu] - u_k)
+    if not fast:
+        return guess
+    nf = len(fast)
+    drift = ca.mtimes(carried[:, nu : nu + nf], dt * f_k[fast])
+    return guess + drift + ca.mtimes(carried[:, nu + nf :], dt / 2 * uk[nu:])
 
 
 def trapezoid_run_function(
@@ -185,7 +233,7 @@ def trapezoid_run_function(
     u_first = u_all[:nu, 0]
     z_first = fns.first(xz0[nx:], ca.vertcat(xz0[:nx], u_first, ev))
     f_first, y_first, r_first = fns.sample(xz0[:nx], z_first, u_first, ev)
-    start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros((nx + nz) * nu))
+    start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(fns.interval.size1_in(0) - 2 * nx - nz - nu))
     _, samples, y, r = chained(start, u_all[:, 1:], e_rest)
     return ca.Function(
         f"trapezoid_run_{'varying_' if varying else ''}{newton_name}",
@@ -213,7 +261,12 @@ VARYING_RUN_NAME = "trapezoid_run_varying_robust"
 def run_key_material(model: Model, *modules) -> list[str]:
     """What determines a compiled function built from the step: the model's functions, the code that
     builds the step (this module, newton, base) and `modules`, which build the rest."""
-    return [model.dae.serialize(), model.signals.serialize(), source_of(sys.modules[__name__], newton, base, *modules)]
+    return [
+        model.dae.serialize(),
+        model.signals.serialize(),
+        f"fast_states={model.fast_states}",
+        source_of(sys.modules[__name__], newton, base, *modules),
+    ]
 
 
 def stiffness_function(model: Model, n_points: int, varying: bool = False) -> ca.Function:

@@ -239,6 +239,8 @@ def _cached_run_library_into(cache):
 
     TrapezoidSolver(REFERENCE, TrapezoidOptions())  # built in the usual cache if it was not yet
     for library in TrapezoidSolver.cached_libraries(REFERENCE, TrapezoidOptions()):
+        if not library.exists():  # the varying run's, where no run of this cache needed it yet
+            continue
         for path in (library, compiler.digest_path(library)):
             (cache / path.name).write_bytes(path.read_bytes())
     return cache / TrapezoidSolver.cached_libraries(REFERENCE, TrapezoidOptions())[0].name
