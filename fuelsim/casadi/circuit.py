@@ -14,7 +14,7 @@ import pandas as pd
 from fuelsim.checks import check_choice, check_int
 from fuelsim.errors import ParameterError, SolverError
 from fuelsim.faults.catalogue import get_fault
-from fuelsim.model.circuit import REFERENCE
+from fuelsim.model.circuit import REFERENCE, Physics, build_circuit
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import SAMPLE_TIME_S, InputTrajectory, NoiseMode, time_grid_s
 from fuelsim.model.parameters import BY_NAME, ParameterSet, lookup
@@ -99,17 +99,40 @@ def checked_vector(name: str, value, size: int) -> np.ndarray:
     return array
 
 
-def dae(fault: str | int = "healthy", fixed: Mapping[str, float] | None = None) -> CircuitDae:
-    """The circuit's DAE and its signals as CasADi symbols and expressions (`CircuitDae`)."""
+def checked_physics(physics) -> Physics:
+    """The optional physics parts asked for (docs/model.md#optional-physics): part names, or one
+    comma-separated string of them; () is the reference model. ParameterError for others."""
+    if isinstance(physics, Physics):
+        return physics
+    if isinstance(physics, str):
+        physics = [part.strip() for part in physics.split(",") if part.strip()]
+    try:
+        parts = tuple(physics)
+    except TypeError:
+        raise ParameterError(f"physics must name parts (temperature, cavitation, drive), got {physics!r}") from None
+    return Physics.of(parts)
+
+
+def model_of(physics) -> Model:
+    """The circuit with the `physics` parts on (`checked_physics`); the reference without."""
+    return build_circuit(physics=checked_physics(physics))
+
+
+def dae(
+    fault: str | int = "healthy", fixed: Mapping[str, float] | None = None, physics: Sequence[str] = ()
+) -> CircuitDae:
+    """The circuit's DAE and its signals as CasADi symbols and expressions (`CircuitDae`), with the
+    optional `physics` parts on (e.g. `("temperature", "drive")`; docs/model.md#optional-physics):
+    their states, parameters and logged signals join the reference's."""
     the_fault = get_fault(fault)
     values = {**the_fault.parameters, **check_fixed(fixed or {})}
-    model = REFERENCE
+    model = model_of(physics)
     role_names = {"x": "state", "z": "algebraic", "u": "input", "alg": "equation", "y": "output"}
     names = {key: model.names(role) for key, role in role_names.items()} | {"p": model.parameter_names}
     units = {key: model.units(role) for key, role in role_names.items()}
     units["p"] = tuple(BY_NAME[n].unit for n in model.parameter_names)
     (y,) = model.signals.call([model.x, model.z, model.u, model.p])
-    p0 = np.array(ParameterSet(values).model_vector())
+    p0 = np.array(ParameterSet(values).vector(model.parameter_names))
     solve = consistent_pressures(model, "robust")
     return CircuitDae(model.x, model.z, model.u, model.p, model.ode, model.alg, y, names, units, p0, model, solve)
 
@@ -125,20 +148,27 @@ def checked_mission(mission) -> Mission | None:
     raise ParameterError(f"mission must be a fuelsim.pipeline.runs.Mission or a mapping, got {type(mission).__name__}")
 
 
-def run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, mission) -> RunPlan:
-    """The plan of run `run` of a dataset with `seed`: of `fault`, or of a scenario file's faults."""
+def run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, mission, physics=()) -> RunPlan:
+    """The plan of run `run` of a dataset with `seed`: of `fault`, or of a scenario file's faults;
+    with the `physics` parts on (a scenario's own [physics] table where it has one)."""
+    parts = checked_physics(physics)
     seed, run = check_int("seed", seed, 0, MAX_SEED), check_int("run", run, 0, 10**9)
     healthy_runs = check_int("healthy_runs", healthy_runs, 0, 10**9)
     noise = NoiseMode(check_choice("noise", noise, [m.value for m in NoiseMode]))
     fixed, mission = check_fixed(fixed or {}), checked_mission(mission)
     if scenario is None:
-        return plan_run(run, seed, get_fault(fault), healthy_runs, fixed, noise, mission=mission)
+        return plan_run(run, seed, get_fault(fault), healthy_runs, fixed, noise, mission=mission, physics=parts)
     from fuelsim.pipeline.labelled import plan_labelled_run
     from fuelsim.pipeline.scenario import load_scenario
 
     if fault not in ("healthy", 0):
         raise ParameterError(f"give a fault or a scenario, not both (fault {fault!r}, scenario {scenario})")
     the_scenario = load_scenario(scenario)
+    if parts.parts and parts != the_scenario.physics:
+        raise ParameterError(
+            f"physics {', '.join(parts.parts)}: the scenario {scenario} has the physics "
+            f"{', '.join(the_scenario.physics_parts) or 'none'} (its [physics] table); leave physics out"
+        )
     if mission is None and not the_scenario.reference_mission:
         mission = the_scenario.mission()
     return plan_labelled_run(the_scenario, run, seed, healthy_runs, fixed, noise, mission=mission).plan
@@ -153,13 +183,15 @@ def inputs(
     healthy_runs: int = 0,
     noise: str = "independent",
     fixed: Mapping[str, float] | None = None,
+    physics: Sequence[str] = (),
 ) -> pd.DataFrame:
     """Run `run` of a dataset of `fault` (or `scenario`) with `seed` (the first `healthy_runs`
     runs healthy), as `fuelsim run` simulates it: per sample (index t [s]) the inputs just after it
     and their slopes over the interval to the next, in the columns `INPUT_COLUMNS`. `mission`: a
     `Mission` or a mapping {"throttle": "reference" | "random" | {"times_s": [...], "values": [...]},
-    "speed": "reference" | "random", "duration_s": ...}."""
-    plan = run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, mission)
+    "speed": "reference" | "random", "duration_s": ..., "temperature": ...} (a temperature needs the
+    `physics` part "temperature")."""
+    plan = run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, mission, physics)
     return input_frame(run_inputs(plan))
 
 
@@ -198,8 +230,9 @@ def checked_inputs(frame) -> InputTrajectory:
     return InputTrajectory(*arrays)
 
 
-def checked_names(params: Sequence[str]) -> tuple[str, ...]:
-    """`params` checked: model parameters of the registry, each once (the inputs' own are not)."""
+def checked_names(params: Sequence[str], model: Model = REFERENCE) -> tuple[str, ...]:
+    """`params` checked: parameters of `model`'s p, each once (the inputs' own are not, nor a
+    physics part's that is off)."""
     if isinstance(params, str):
         params = [params]
     names = tuple(params)
@@ -208,7 +241,12 @@ def checked_names(params: Sequence[str]) -> tuple[str, ...]:
     for name in names:
         if not isinstance(name, str):
             raise ParameterError(f"params: {name!r} is not a parameter name")
-        if lookup(name).role != "model":
+        entry = lookup(name)
+        if entry.role == "physics" and name not in model.parameter_names:
+            raise ParameterError(
+                f"{name} is a parameter of the {entry.part} part of the physics; turn it on (physics=)"
+            )
+        if entry.role not in ("model", "physics"):
             raise ParameterError(f"{name} shapes the inputs, not the circuit; it has no derivative here")
     repeated = [n for n in names if names.count(n) > 1]
     if repeated:

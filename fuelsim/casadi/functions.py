@@ -14,7 +14,8 @@ from fuelsim.casadi.circuit import checked_inputs, checked_names, checked_vector
 from fuelsim.casadi.graph import Graph, RunData, embedded, with_custom_jacobian
 from fuelsim.errors import ParameterError, SolverError
 from fuelsim.faults.timeline import SignalTransform
-from fuelsim.model.circuit import REFERENCE
+from fuelsim.model.circuit import REFERENCE, build_circuit
+from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import SAMPLE_TIME_S, InputTrajectory, time_grid_s
 from fuelsim.model.parameters import lookup
 from fuelsim.pipeline.runs import Mission, check_fixed, run_inputs
@@ -30,15 +31,15 @@ def _check_theta(names: Sequence[str], value) -> np.ndarray:
     return theta
 
 
-def _check_schedule(names: Sequence[str], value, n_samples: int) -> np.ndarray:
+def _check_schedule(names: Sequence[str], value, n_samples: int, model: Model) -> np.ndarray:
     """A numeric schedule (n_samples x n_p) checked: finite, each column within its registry range."""
-    n_p = REFERENCE.p.numel()
+    n_p = model.p.numel()
     schedule = np.asarray(value, dtype=float)
     if schedule.shape != (n_samples, n_p):
         raise ParameterError(
             f"the schedule has shape {schedule.shape}, expected ({n_samples}, {n_p}): samples x parameters"
         )
-    for i, name in enumerate(REFERENCE.parameter_names):
+    for i, name in enumerate(model.parameter_names):
         if name in names:
             continue
         column = schedule[:, i]
@@ -78,21 +79,23 @@ class RunFunction(CheckedFunction):
     """A run as a `casadi.Function` theta -> y (varying: (theta, P) -> y), built by `run_function`.
 
     theta: the named parameters `names` in SI units; y: n_samples x 13 in the /signals layout
-    (`signal_names`, `signal_units`), exact (no measurement noise) with the run's sensor faults
-    applied. P (varying): the parameters at every sample, n_samples x n_p in `parameter_names`
-    order (`schedule` is the run's own), whose columns `names` theta replaces. A call with numbers
-    checks them against the registry first (ParameterError) and reports a run that does not
-    converge as SolverError; symbolic calls build CasADi graphs as any Function does."""
+    (`signal_names`, `signal_units`; with `physics` parts on, their signals after the 13), exact
+    (no measurement noise) with the run's sensor faults applied. P (varying): the parameters at
+    every sample, n_samples x n_p in `parameter_names` order (`schedule` is the run's own), whose
+    columns `names` theta replaces. A call with numbers checks them against the registry first
+    (ParameterError) and reports a run that does not converge as SolverError; symbolic calls build
+    CasADi graphs as any Function does."""
 
-    def __init__(self, function: ca.Function, data: RunData, samples: int):
+    def __init__(self, function: ca.Function, data: RunData, samples: int, physics: tuple[str, ...] = ()):
         super().__init__(function)
         self.names = data.names
         self.theta0 = data.theta0
         self.p = data.p.copy()
         self.schedule = None if data.schedule is None else data.schedule.copy()
         self.inputs = input_frame(_from_samples(data.u))
-        self.parameter_names = REFERENCE.parameter_names
-        self.signal_names, self.signal_units = REFERENCE.signal_names, REFERENCE.signal_units
+        self.model, self.physics = data.model, physics
+        self.parameter_names = data.model.parameter_names
+        self.signal_names, self.signal_units = data.model.signal_names, data.model.signal_units
         self.time_s = time_grid_s(samples)
 
     def checked(self, args: list) -> list:
@@ -101,7 +104,7 @@ class RunFunction(CheckedFunction):
         if self.schedule is not None:
             if len(args) < 2:
                 raise ParameterError("a varying run function takes theta and the schedule P (its .schedule)")
-            args[1] = _check_schedule(self.names, args[1], len(self.time_s))
+            args[1] = _check_schedule(self.names, args[1], len(self.time_s), self.model)
         return args
 
 
@@ -130,6 +133,7 @@ def run_function(
     healthy_runs: int = 0,
     noise: str = "independent",
     mission: Mission | Mapping | None = None,
+    physics: Sequence[str] = (),
 ) -> RunFunction:
     """Run `run` of a dataset of `fault` (or `scenario`) with `seed`, as a compiled, differentiable
     `casadi.Function` of the parameters `params` (a `RunFunction`).
@@ -143,17 +147,21 @@ def run_function(
     IPOPT's `hessian_approximation = "limited-memory"`, or Gauss-Newton). `inputs` (a frame of
     `inputs()`) replaces the run's inputs; runs of other lengths than 30 s are chained from 30 s
     blocks as `fuelsim run` chains them. `varying` adds the per-sample parameters P as a second input
-    (a fault with an onset: the run's own schedule is `.schedule`)."""
-    names = checked_names(params)
-    plan = run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, mission)
+    (a fault with an onset, a fuel-temperature mission: the run's own schedule is `.schedule`).
+    `physics`: the optional parts on (docs/model.md#optional-physics), e.g. `("temperature", "drive")`,
+    whose parameters `params` may name and whose signals y logs after the 13 (a scenario's own
+    [physics] table sets them for its runs)."""
+    plan = run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, mission, physics)
+    model = build_circuit(physics=plan.physics)
+    names = checked_names(params, model)
     trajectory = run_inputs(plan) if inputs is None else checked_inputs(inputs)
-    p = np.array(plan.parameters.model_vector())
+    p = np.array(plan.parameters.vector(model.parameter_names))
     schedule = None
     if varying:
         schedule = plan.schedule()
         n = len(trajectory.throttle)
         schedule = np.tile(p, (n, 1)) if schedule is None or len(schedule) != n else schedule
-        varied = [n for i, n in enumerate(REFERENCE.parameter_names) if np.ptp(schedule[:, i]) > 0 and n in names]
+        varied = [n for i, n in enumerate(model.parameter_names) if np.ptp(schedule[:, i]) > 0 and n in names]
         if varied:
             raise ParameterError(
                 f"{varied[0]} changes during the run (a fault's schedule); fit it through P, not theta"
@@ -161,32 +169,34 @@ def run_function(
         p = schedule[0].copy()
     elif plan.schedule() is not None and inputs is None:
         raise ParameterError(f"run {run}'s parameters change during the run (a fault with an onset); use varying=True")
-    data = RunData(names, p, trajectory.at_samples(), plan.timeline.signal_transforms(int(plan.seed)), schedule)
-    return _run_function(data)
+    transforms = plan.timeline.signal_transforms(int(plan.seed))
+    data = RunData(names, p, trajectory.at_samples(), transforms, schedule, model)
+    return _run_function(data, plan.physics.parts)
 
 
-def _run_function(data: RunData) -> RunFunction:
+def _run_function(data: RunData, physics: tuple[str, ...] = ()) -> RunFunction:
+    n_p = data.model.p.numel()
     graph = Graph(data)
     theta = ca.MX.sym("theta", len(data.names))
     if data.schedule is None:
         p = embedded(theta, data.index, data.p)
         symbols = [theta]
     else:
-        P = ca.MX.sym("P", data.n_samples, REFERENCE.p.numel())
+        P = ca.MX.sym("P", data.n_samples, n_p)
         rows = [
             ca.repmat(theta[data.index.index(i)], 1, data.n_samples) if i in data.index else P[:, i].T
-            for i in range(REFERENCE.p.numel())
+            for i in range(n_p)
         ]
         p = ca.vertcat(*rows)
         symbols = [theta, P]
-    x0 = REFERENCE.initial_state(p[:, 0])
+    x0 = data.model.initial_state(p[:, 0])
     inner = with_custom_jacobian("fuelsim_run_theta", graph, symbols, p, x0)
     y, _ = inner.call(symbols)
     names = [s.name() for s in symbols]
     # inlined into the graphs it is called in, so that their derivatives reach the run's node, whose
     # nominal samples v they need, instead of a copy of the run inside this wrapper's derivative
     outer = ca.Function("fuelsim_run", symbols, [y], names, ["y"], {"always_inline": True})
-    return RunFunction(outer, data, data.n_samples)
+    return RunFunction(outer, data, data.n_samples, physics)
 
 
 class BlockFunction(CheckedFunction):
@@ -199,17 +209,17 @@ class BlockFunction(CheckedFunction):
     def __init__(self, function: ca.Function, data: RunData, start_s: float, x0: np.ndarray, x_end: np.ndarray):
         super().__init__(function)
         self.names, self.theta0, self.start_s = data.names, data.theta0, start_s
-        self.x0_nominal, self.x_end_nominal = x0, x_end
-        self.signal_names, self.signal_units = REFERENCE.signal_names, REFERENCE.signal_units
+        self.x0_nominal, self.x_end_nominal, self.model = x0, x_end, data.model
+        self.signal_names, self.signal_units = data.model.signal_names, data.model.signal_units
         self.time_s = start_s + time_grid_s(data.n_samples)
 
     def checked(self, args: list) -> list:
-        """x0 (positive volumes) and theta checked: finite, named, each within its range."""
+        """x0 (a positive tank volume) and theta checked: finite, named, each within its range."""
         if len(args) < 2:
             raise ParameterError("a block function takes x0 and theta")
-        x0 = checked_vector("x0", args[0], REFERENCE.x.numel())
-        for i, name in enumerate(REFERENCE.names("state")):
-            if not x0[i] > 0:
+        x0 = checked_vector("x0", args[0], self.model.x.numel())
+        for i, name in enumerate(self.model.names("state")):
+            if name == "tank_volume" and not x0[i] > 0:
                 raise ParameterError(f"x0 {name}={x0[i]:g} must be positive")
         return [x0, _check_theta(self.names, args[1]), *args[2:]]
 
@@ -226,13 +236,16 @@ def block_function(
     scenario: str | os.PathLike | None = None,
     healthy_runs: int = 0,
     noise: str = "independent",
+    physics: Sequence[str] = (),
 ) -> BlockFunction:
     """The samples from `start_s` to `start_s + duration_s` (5 ms apart, both ends included) of run
     `run` of `fault` (as `run_function`), as a compiled, differentiable (x0, theta) -> (y, x_end)
     (`BlockFunction`). Blocks of one length share one compiled library. Runs whose parameters stay
-    constant (a fault from the start); the blocks of a varying run are not offered."""
-    names = checked_names(params)
-    plan = run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, None)
+    constant (a fault from the start); the blocks of a varying run are not offered. With `physics`
+    parts on, x0 is the model's state (the drive's rotor speed and loop integral after the volume)."""
+    plan = run_plan(fault, scenario, seed, run, healthy_runs, fixed, noise, None, physics)
+    model = build_circuit(physics=plan.physics)
+    names = checked_names(params, model)
     if plan.schedule() is not None:
         raise ParameterError(
             f"run {run}'s parameters change during the run; blocks cover runs with constant parameters"
@@ -241,11 +254,11 @@ def block_function(
     u, n_run = trajectory.at_samples(), len(trajectory.throttle)
     first = _sample_index("start_s", start_s, 0, n_run - 2)
     count = _sample_index("duration_s", duration_s, 1, n_run - 1 - first) + 1
-    p = np.array(plan.parameters.model_vector())
-    nominal = _nominal_samples(p, trajectory)
+    p = np.array(plan.parameters.vector(model.parameter_names))
+    nominal = _nominal_samples(p, trajectory, model)
     transforms = tuple(_cut(t, first, count) for t in plan.timeline.signal_transforms(int(plan.seed)))
-    data = RunData(names, p, u[first : first + count], transforms)
-    nx = REFERENCE.x.numel()
+    data = RunData(names, p, u[first : first + count], transforms, None, model)
+    nx = model.x.numel()
     graph = Graph(data, own_length=True, z_guess=nominal[first, nx:])
     x0, theta = ca.MX.sym("x0", nx), ca.MX.sym("theta", len(names))
     pe = embedded(theta, data.index, p)
@@ -281,11 +294,11 @@ def _cut(t: SignalTransform, first: int, count: int) -> SignalTransform:
     return SignalTransform(t.column, t.touched[window], cut(t.factor), cut(t.offset), rows)
 
 
-def _nominal_samples(p: np.ndarray, trajectory: InputTrajectory) -> np.ndarray:
+def _nominal_samples(p: np.ndarray, trajectory: InputTrajectory, model: Model) -> np.ndarray:
     """The run's samples [x; z] (n x nv) at p, simulated by the default back-end."""
-    from fuelsim.solver.backends import get_solver
+    from fuelsim.solver.backends import DEFAULT_OPTIONS, get_solver
 
-    result = get_solver().simulate(p, trajectory)
+    result = get_solver(DEFAULT_OPTIONS, model).simulate(p, trajectory)
     return np.hstack([result.state, result.algebraic])
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from fuelsim.faults.timeline import SignalTransform
 from fuelsim.model.circuit import REFERENCE
+from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES
 from fuelsim.solver.chained import block_inputs
 from fuelsim.solver.chained import blocks as blocks_of
@@ -19,10 +20,15 @@ from fuelsim.solver.differentiable import DifferentiableRun
 from fuelsim.solver.sensitivities import ADJOINT_COST, sweep_cost
 
 
+def compiled_run(n_samples: int, varying: bool, model: Model = REFERENCE) -> DifferentiableRun:
+    """The compiled run of `n_samples` samples of `model` (the reference circuit, or one with physics
+    parts on), built or loaded from the cache once per process."""
+    return _compiled_run(n_samples, varying, model)
+
+
 @functools.lru_cache(maxsize=8)
-def compiled_run(n_samples: int, varying: bool) -> DifferentiableRun:
-    """The compiled run of `n_samples` samples (built, or loaded from the cache, once per process)."""
-    return DifferentiableRun(REFERENCE, n_samples, varying)
+def _compiled_run(n_samples: int, varying: bool, model: Model) -> DifferentiableRun:
+    return DifferentiableRun(model, n_samples, varying)
 
 
 def transformed(y: ca.MX, transforms: Sequence[SignalTransform], derivative: bool = False) -> ca.MX:
@@ -58,10 +64,11 @@ class RunData:
     u: np.ndarray  # (n, 4): the inputs at_samples
     transforms: tuple[SignalTransform, ...] = ()
     schedule: np.ndarray | None = None  # (n, n_p) for a varying run
+    model: Model = REFERENCE  # the circuit (with the optional physics parts on: docs/model.md#optional-physics)
 
     @property
     def index(self) -> list[int]:
-        return [REFERENCE.parameter_names.index(n) for n in self.names]
+        return [self.model.parameter_names.index(n) for n in self.names]
 
     @property
     def theta0(self) -> np.ndarray:
@@ -84,12 +91,13 @@ class Graph:
 
     def __init__(self, data: RunData, own_length: bool = False, z_guess: np.ndarray | None = None):
         self.data = data
-        self.z_guess = ca.DM.zeros(REFERENCE.z.numel()) if z_guess is None else ca.DM(z_guess)
+        self.model = data.model
+        self.z_guess = ca.DM.zeros(self.model.z.numel()) if z_guess is None else ca.DM(z_guess)
         n = data.n_samples
         self.blocks = [(0, n)] if own_length else blocks_of(n)
         self.compiled = n if own_length else N_SAMPLES
         self.varying = data.schedule is not None
-        self.run = compiled_run(self.compiled, self.varying)
+        self.run = compiled_run(self.compiled, self.varying, self.model)
 
     def _inputs(self, start: int, count: int) -> ca.DM:
         u = self.data.u[start : start + count] if count == self.compiled else block_inputs(self.data.u, start, count)
@@ -107,7 +115,7 @@ class Graph:
     def evaluate(self, x0: ca.MX, p: ca.MX) -> tuple[ca.MX, ca.MX]:
         """(y, s): the signals (n_samples x n_signals) and the samples [x; z]' (n_samples x nv) of the
         run from state x0 at p (n_p, or n_p x n for a varying run)."""
-        nx = REFERENCE.x.numel()
+        nx = self.model.x.numel()
         ys, ss, z_guess = [], [], self.z_guess
         for b, (start, count) in enumerate(self.blocks):
             pb = self._padded(p, start, count) if self.varying else p
@@ -122,7 +130,7 @@ class Graph:
         """(d y, d s) along k directions dp (n_p x k, the same at every sample), dx0 (nx x k) from the
         run's nominal samples s (n_samples x nv), each column y or s stacked column by column: each
         block's tangent sweep, the state's direction carried on from block to block."""
-        nx, ny, nv = REFERENCE.x.numel(), REFERENCE.signals.size1_out(0), s.size2()
+        nx, ny, nv = self.model.x.numel(), self.model.signals.size1_out(0), s.size2()
         if len(self.blocks) == 1 and self.blocks[0][1] == self.compiled:  # the common case: the layout as it is
             jy, js = self.run.jacobian_columns(p, s.T, self._inputs(0, self.compiled), dp, dx0)
             return transformed(jy, self.data.transforms, derivative=True), js
