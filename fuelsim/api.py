@@ -427,12 +427,12 @@ def codegen(folder: str | os.PathLike, overwrite: bool = False, with_derivatives
     return export_c_sources(Path(folder), overwrite=overwrite, with_derivatives=with_derivatives, example=example)
 
 
-def fmu(out: str | os.PathLike, fault: str = "healthy", with_sources: bool = False, overwrite: bool = False):
-    """`fuelsim fmu`: the circuit as an FMI 2.0 FMU, Co-Simulation and Model Exchange (a
-    `fuelsim.fmu.build.BuiltFmu`), its parameters starting at `fault`'s values (docs/model.md#fmu)."""
+def fmu(out: str | os.PathLike, fault: str = "healthy", **options):
+    """`fuelsim fmu`: the circuit as an FMI 2.0 FMU, Co-Simulation and Model Exchange (a `BuiltFmu`), its parameters
+    at `fault`'s values; `options` of `build_fmu`: with_sources, overwrite, physics (docs/model.md#fmu)."""
     from fuelsim.fmu.build import build_fmu
 
-    return build_fmu(out, fault=fault, with_sources=with_sources, overwrite=overwrite)
+    return build_fmu(out, fault=fault, **options)
 
 
 def cache_info() -> dict[str, object]:

@@ -280,3 +280,13 @@ def parse_assignments(items: list[str]) -> dict[str, float]:
         except ValueError:
             raise ParameterError(f"--set {name}: {text!r} is not a number") from None
     return values
+
+
+PHYSICS_HELP = (
+    "Optional physics parts on, comma-separated: temperature, cavitation, drive (docs/model.md#optional-physics)."
+)
+
+
+def physics_parts(text: str) -> tuple[str, ...]:
+    """`--physics PARTS` as the part names (checked where the model is built: `Physics.of`)."""
+    return tuple(part.strip() for part in text.split(",") if part.strip())

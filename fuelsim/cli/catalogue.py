@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from fuelsim.cli.app import app, cli_errors, print_table
+from fuelsim.cli.app import PHYSICS_HELP, app, cli_errors, physics_parts, print_table
 
 
 @app.command()
@@ -77,13 +77,7 @@ def topology(
     fmt: str = typer.Option("json", "--format", help="json (the system description) or dot (Graphviz)."),
     out: str | None = typer.Option(None, "--out", metavar="PATH", help="Write to this file instead of stdout."),
     overwrite: bool = typer.Option(False, help="Replace an existing output file."),
-    physics: str = typer.Option(
-        "",
-        "--physics",
-        metavar="PARTS",
-        help="Optional physics parts on, comma-separated: temperature, cavitation, drive "
-        "(docs/model.md#optional-physics).",
-    ),  # fmt: skip
+    physics: str = typer.Option("", "--physics", metavar="PARTS", help=PHYSICS_HELP),
 ) -> None:
     """The circuit as a system description for model-based diagnosis (docs/model.md#topology-command).
 
@@ -91,7 +85,7 @@ def topology(
     as an expression of named variables."""
     from fuelsim import api
 
-    text = api.topology(fmt, out, overwrite, tuple(p.strip() for p in physics.split(",") if p.strip()))
+    text = api.topology(fmt, out, overwrite, physics_parts(physics))
     if out is None:
         typer.echo(text.rstrip("\n"))
     else:

@@ -41,7 +41,7 @@ from fuelsim.fmu.description import (
     reference_rest,
     variables,
 )
-from fuelsim.model.circuit import build_circuit
+from fuelsim.model.circuit import Physics, build_circuit
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import SAMPLE_TIME_S
 from fuelsim.solver.base import NEWTON_ABSTOL
@@ -72,6 +72,7 @@ class BuiltFmu:
     compile_seconds: float  # 0 when the library came from the cache
     cache_hit: bool
     library_bytes: int
+    physics: tuple[str, ...] = ()  # the optional physics parts on (docs/model.md#optional-physics)
 
 
 def model_functions(model: Model) -> list[ca.Function]:
@@ -123,8 +124,8 @@ def config_header(model: Model, listed: tuple[Variable, ...], guid: str) -> str:
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_()]*", v.name):
             raise ValueError(f"variable name {v.name!r} is not a C identifier (or der() of one)")
         first.setdefault(v.causality, vr)
-    inputs = [v for v in listed if v.causality == "input"]
-    parameters = [v for v in listed if v.causality == "parameter"]
+    inputs = listed[first["input"] : first["input"] + model.u.numel()]  # the model's inputs u
+    parameters = listed[first["parameter"] :]  # p, with any parameter taken as an input at its place
     states = model.names("state")
     # the locals in the wrapper's order: the states, their derivatives, the unknowns, the residual
     layout = [*states, *(f"der({n})" for n in states), *model.names("algebraic"), RESIDUAL_NAME]
@@ -170,12 +171,17 @@ def config_header(model: Model, listed: tuple[Variable, ...], guid: str) -> str:
         _c_array("double", "fs_parameter_start", [_c_number(v.start) for v in parameters]),
         _c_array("double", "fs_parameter_min", [_c_number(v.lower) for v in parameters]),
         _c_array("double", "fs_parameter_max", [_c_number(v.upper) for v in parameters]),
-        _c_array("int", "fs_parameter_tunable", ["1" if v.variability == "tunable" else "0" for v in parameters]),
+        _c_array("int", "fs_parameter_tunable", [_settable(v) for v in parameters]),
         _c_array("double", "fs_reference_u", [_c_number(v) for v in u_rest]),
         _c_array("double", "fs_reference_p", [_c_number(v) for v in p_rest]),
         _c_array("double", "fs_state_nominal", [_c_number(v) for v in state_nominals(model, p_rest)]),
     ]
     return "".join(lines)
+
+
+def _settable(v: Variable) -> str:
+    """When the wrapper takes a value of an entry of p: 0 fixed, 1 tunable, 2 an input (at any time)."""
+    return "2" if v.causality == "input" else "1" if v.variability == "tunable" else "0"
 
 
 def state_nominals(model: Model, p: list[float]) -> list[float]:
@@ -238,9 +244,14 @@ def cached_libraries(model: Model) -> list[Path]:
 
 
 def build_fmu(
-    out: str | os.PathLike, fault: str | int = "healthy", with_sources: bool = False, overwrite: bool = False
+    out: str | os.PathLike,
+    fault: str | int = "healthy",
+    with_sources: bool = False,
+    overwrite: bool = False,
+    physics: tuple[str, ...] = (),
 ) -> BuiltFmu:
-    """Write the FMU of the circuit (Co-Simulation and Model Exchange), its parameters at `fault`'s values, to `out`.
+    """Write the FMU of the circuit (Co-Simulation and Model Exchange), its parameters at `fault`'s values, to `out`,
+    with the optional `physics` parts on (docs/model.md#optional-physics; () is the reference circuit).
 
     OutputError (before any work) for an `out` that exists without `overwrite` or cannot be written;
     FaultError for an unknown fault, ParameterError for one the FMU cannot carry; CompileError
@@ -250,7 +261,7 @@ def build_fmu(
         raise ParameterError(f"--out {out}: an FMU file name ends in .fmu")
     target = check_output_file(out, overwrite)
     the_fault = get_fault(fault)
-    model = build_circuit()
+    model = build_circuit(physics=Physics.of(physics))
     compiler = _check_platform()
     guid, sources = fmu_sources(model, the_fault)
 
@@ -272,4 +283,5 @@ def build_fmu(
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
             archive.writestr(info, content.read_bytes() if isinstance(content, Path) else content)
-    return BuiltFmu(target, guid, the_fault, with_sources, seconds, hit, library.stat().st_size)
+    parts = Physics.of(physics).parts
+    return BuiltFmu(target, guid, the_fault, with_sources, seconds, hit, library.stat().st_size, parts)

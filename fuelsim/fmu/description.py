@@ -7,7 +7,9 @@ algebraic unknowns and the Newton residual (locals), then every model parameter 
 The parameters drawn per run and those any fault changes (the catalogue's presets and the fault
 kinds) are tunable, so that a master can switch a fault on mid-run; the rest are fixed once the FMU
 is initialised. One XML serves both interfaces, Co-Simulation and Model Exchange (the tank volume
-the continuous state).
+the continuous state). With the optional physics parts (docs/model.md#optional-physics) their
+states, signals and parameters join, and the fuel temperature, a parameter of the model, is an
+input of the FMU at its place in p (`PARAMETER_INPUTS`): set at any time, held over a step.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from fuelsim.faults.catalogue import FAULTS, Fault
 from fuelsim.faults.kinds import KINDS
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import DURATION_S, REFERENCE_THROTTLE, SAMPLE_TIME_S
-from fuelsim.model.parameters import BY_NAME, DEFAULTS
+from fuelsim.model.parameters import BY_NAME, DEFAULTS, PHYSICS_PARTS
 from fuelsim.model.randomisation import NORMALS_PER_RUN, REFERENCE_DRAWS
 from fuelsim.solver.step import RESIDUAL_LIMIT
 
@@ -37,6 +39,12 @@ VALID_NAME = "outputs_valid"
 # The motor speed input's range: the registry's motor_speed_max range with this much either side for
 # the motor noise on top (15 standard deviations at the registry's largest noise power).
 SPEED_MARGIN_RAD_S = 500.0
+
+# Model parameters that the FMU takes as inputs (causality input, at their place among the parameters):
+# the fuel temperature of the temperature part, which a mission varies during a run.
+PARAMETER_INPUTS = ("fuel_temperature",)
+# What the speed input is with the drive on: the PI loop's command (docs/model.md#electric-drive).
+SPEED_COMMAND = "speed command of the drive's PI speed loop, noise included (docs/model.md#electric-drive)"
 
 # SI base-unit exponents and factor of every unit the FMU uses (FMI 2.0 UnitDefinitions: value in SI
 # = factor x value). A unit missing here is an error of `unit_definitions`, so a new one is noticed.
@@ -51,10 +59,24 @@ _BASE_UNITS: Mapping[str, tuple[dict[str, int], float]] = {
     "m^3/s": ({"m": 3, "s": -1}, 1.0),
     "m^3/rev": ({"m": 3, "rad": -1}, 1.0 / (2.0 * math.pi)),
     "rad/s": ({"rad": 1, "s": -1}, 1.0),
+    "rad/s^2": ({"rad": 1, "s": -2}, 1.0),
     "kg/m^3": ({"kg": 1, "m": -3}, 1.0),
     "g/s": ({"kg": 1, "s": -1}, 1e-3),
     "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
     "bar": ({"kg": 1, "m": -1, "s": -2}, 1e5),
+    # the optional physics parts' (docs/model.md#optional-physics)
+    "K": ({"K": 1}, 1.0),
+    "A": ({"A": 1}, 1.0),
+    "A/s": ({"A": 1, "s": -1}, 1.0),
+    "A/rad": ({"A": 1, "rad": -1}, 1.0),
+    "A*s/rad": ({"A": 1, "s": 1, "rad": -1}, 1.0),
+    "V": ({"kg": 1, "m": 2, "s": -3, "A": -1}, 1.0),
+    "ohm": ({"kg": 1, "m": 2, "s": -3, "A": -2}, 1.0),
+    "N*m": ({"kg": 1, "m": 2, "s": -2}, 1.0),
+    "N*m/A": ({"kg": 1, "m": 2, "s": -2, "A": -1}, 1.0),
+    "N*m*s/rad": ({"kg": 1, "m": 2, "s": -1, "rad": -1}, 1.0),
+    "kg*m^2": ({"kg": 1, "m": 2}, 1.0),
+    "kg/(m^3*K)": ({"kg": 1, "m": -3, "K": -1}, 1.0),
 }
 
 
@@ -75,6 +97,35 @@ class Variable:
     @property
     def initial(self) -> str | None:
         return {"output": "calculated", "local": "calculated", "parameter": "exact"}.get(self.causality)
+
+
+def parameter_inputs(model: Model) -> tuple[str, ...]:
+    """The model parameters the FMU of `model` takes as inputs (`PARAMETER_INPUTS` that are in p)."""
+    return tuple(n for n in model.parameter_names if n in PARAMETER_INPUTS)
+
+
+def knowns(model: Model) -> tuple[str, ...]:
+    """What an output depends on at a sample: the inputs, the parameters taken as inputs, the states."""
+    return (*model.names("input"), *parameter_inputs(model), *model.names("state"))
+
+
+def physics_parts(model: Model) -> tuple[str, ...]:
+    """The optional physics parts on in `model` (docs/model.md#optional-physics): those whose parameters are in p."""
+    return tuple(part for part in PHYSICS_PARTS if any(BY_NAME[n].part == part for n in model.parameter_names))
+
+
+def _with_parts(model: Model) -> str:
+    parts = physics_parts(model)
+    return f" with the physics {', '.join(parts)} (docs/model.md#optional-physics)" if parts else ""
+
+
+def _states(model: Model) -> str:
+    names = model.names("state")
+    return "the tank volume as the state" if names == ("tank_volume",) else f"the states {', '.join(names)}"
+
+
+def _derivative_unit(unit: str) -> str:
+    return "rad/s^2" if unit == "rad/s" else f"{unit}/s"
 
 
 def _section(text: str, section: str) -> str:
@@ -133,11 +184,12 @@ def variables(model: Model, fault: Fault) -> tuple[Variable, ...]:
     """The FMU's variables in value-reference order (see the module's docstring)."""
     starts, tunable = start_values(model, fault), set(tunable_parameters(model))
     input_start = dict(zip(model.names("input"), reference_rest(model)[0], strict=True))
-    input_range = input_ranges(model)
+    input_range, taken = input_ranges(model), parameter_inputs(model)
+    drive = "shaft_speed" in model.names("state")
     out = [Variable("time", "independent", "continuous", "s", "simulation time")]
     for d in model.declared["input"]:
         lower, upper = input_range[d.name]
-        description = _section(d.description, d.section)
+        description = SPEED_COMMAND if drive and d.name == "motor_speed" else _section(d.description, d.section)
         out.append(Variable(d.name, "input", "continuous", d.unit, description, input_start[d.name], lower, upper))
     for d in model.declared["output"]:
         out.append(Variable(d.name, "output", "continuous", d.unit, _section(d.description, d.section)))
@@ -152,10 +204,12 @@ def variables(model: Model, fault: Fault) -> tuple[Variable, ...]:
             "docs/model.md#fmu)",
         )
     )
-    for d in model.declared["state"]:
+    for d in model.declared["state"]:  # the states, then their derivatives (the wrapper's layout)
         out.append(Variable(d.name, "local", "continuous", d.unit, _section(d.description, d.section)))
-        description = f"time derivative of {d.name}, the Model Exchange state"
-        out.append(Variable(f"der({d.name})", "local", "continuous", f"{d.unit}/s", description, derivative_of=d.name))
+    for d in model.declared["state"]:
+        description = f"time derivative of {d.name}, {'the' if model.x.numel() == 1 else 'a'} Model Exchange state"
+        unit = _derivative_unit(d.unit)
+        out.append(Variable(f"der({d.name})", "local", "continuous", unit, description, derivative_of=d.name))
     for d in model.declared["algebraic"]:
         out.append(Variable(d.name, "local", "continuous", d.unit, _section(d.description, d.section)))
     out.append(
@@ -172,21 +226,26 @@ def variables(model: Model, fault: Fault) -> tuple[Variable, ...]:
         p = BY_NAME[name]
         variability = "tunable" if name in tunable else "fixed"
         description = _section(p.description, p.section)
+        if name in taken:  # an input of the FMU, at its place in p (held over each step)
+            description += "; an input of the FMU, held over each step"
+            out.append(Variable(name, "input", "continuous", p.unit, description, starts[name], p.lower, p.upper))
+            continue
         out.append(Variable(name, "parameter", variability, p.unit, description, starts[name], p.lower, p.upper))
     return tuple(out)
 
 
 def dependencies(model: Model) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
     """Per logged signal and per state derivative, the knowns it depends on at a sample, directly or
-    through the network solved for z, as positions in k = [u; x]: the structural nonzeros of
-    dy/dk - dy/dz (dg/dz)^-1 dg/dk (and the same for f)."""
+    through the network solved for z, as positions in k = [u; the parameters taken as inputs; x]
+    (`knowns`): the structural nonzeros of dy/dk - dy/dz (dg/dz)^-1 dg/dk (and the same for f)."""
     x, z, u, p = model.x, model.z, model.u, model.p
-    knowns = ca.vertcat(u, x)
+    taken = [p[model.parameter_names.index(n)] for n in parameter_inputs(model)]
+    k = ca.vertcat(u, *taken, x)
     y = model.signals(x, z, u, p)
-    solve_z = ca.solve(ca.jacobian(model.alg, z), ca.jacobian(model.alg, knowns))
+    solve_z = ca.solve(ca.jacobian(model.alg, z), ca.jacobian(model.alg, k))
 
     def pattern(expression: ca.SX) -> list[tuple[int, ...]]:
-        total = ca.jacobian(expression, knowns) - ca.mtimes(ca.jacobian(expression, z), solve_z)
+        total = ca.jacobian(expression, k) - ca.mtimes(ca.jacobian(expression, z), solve_z)
         nonzero = np.array(ca.DM(total.sparsity(), 1)) != 0
         return [tuple(int(j) for j in np.flatnonzero(row)) for row in nonzero]
 
@@ -218,9 +277,10 @@ def model_description(model: Model, fault: Fault, guid: str = GUID_PLACEHOLDER, 
             "fmiVersion": "2.0",
             "modelName": model.name,
             "guid": guid,
-            "description": f"fuelsim aircraft fuel pump circuit, parameters of fault {fault.name} "
-            f"({fault.change}); Co-Simulation: the fixed-grid trapezoid of docs/model.md#numerical-method in 5 ms "
-            "sub-steps; Model Exchange: the tank volume as the state, the network solved at every call",
+            "description": f"fuelsim aircraft fuel pump circuit{_with_parts(model)}, parameters of fault "
+            f"{fault.name} ({fault.change}); Co-Simulation: the fixed-grid trapezoid of "
+            "docs/model.md#numerical-method in 5 ms sub-steps; Model Exchange: "
+            f"{_states(model)}, the network solved at every call",
             "generationTool": f"fuelsim {__version__}",
             "variableNamingConvention": "flat",
             "numberOfEventIndicators": "0",
@@ -280,13 +340,13 @@ def model_description(model: Model, fault: Fault, guid: str = GUID_PLACEHOLDER, 
                 real[key] = repr(float(value))
         ET.SubElement(element, "Real", real)
     structure = ET.SubElement(root, "ModelStructure")
-    knowns = [index[name] for name in (*model.names("input"), *model.names("state"))]  # positions in [u; x]
+    known = [index[name] for name in knowns(model)]  # positions in [u; parameters taken as inputs; x]
     signal_depends, derivative_depends = dependencies(model)
 
     def unknown(parent: ET.Element, name: str, depends: tuple[int, ...] | None) -> None:
         attributes = {"index": str(index[name])}
         if depends is not None:  # no attribute: it depends on every known
-            attributes["dependencies"] = " ".join(str(i) for i in sorted(knowns[j] for j in depends))
+            attributes["dependencies"] = " ".join(str(i) for i in sorted(known[j] for j in depends))
         ET.SubElement(parent, "Unknown", attributes)
 
     outputs = ET.SubElement(structure, "Outputs")

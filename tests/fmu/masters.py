@@ -155,7 +155,7 @@ def master(s: Slave, inputs, start=0, stop=None, events=None, save_at=None):
     stop = len(inputs.speed_rad_s) if stop is None else stop
     u = np.column_stack([inputs.speed_rad_s, inputs.throttle])
     slopes = np.column_stack([inputs.speed_slope_rad_s2, inputs.throttle_slope_1_s])
-    y, saved = np.full((stop - start, len(SIGNAL_NAMES)), np.nan), None
+    y, saved = np.full((stop - start, len(s.outputs)), np.nan), None
     for k in range(start, stop):
         s.slave.setReal(s.inputs, list(u[k]))
         s.slave.setRealInputDerivatives(s.inputs, [1, 1], list(slopes[k]))
@@ -375,14 +375,20 @@ def fmpy_like_libcosim(fmu, start: dict[str, float], changes: dict[int, dict[str
 # -- Model Exchange ----------------------------------------------------------------------------------
 
 
-def model_exchange_run(fmu, parameters: dict[str, float], inputs: InputTrajectory, rtol: float = 1e-8):
+def model_exchange_run(
+    fmu, parameters: dict[str, float], inputs: InputTrajectory, rtol: float = 1e-8, outputs=SIGNAL_NAMES, extra=None
+):
     """The Model Exchange FMU integrated by FMPy's CVode, the inputs interpolated at every right-hand
     side call (FMPy's simulate_fmu sets them at communication points only, so CVode's steps beyond a
-    point see them held), sampled on the 5 ms grid."""
-    md, vr = fmu.md, fmu.vr
+    point see them held), sampled on the 5 ms grid; `extra`: further inputs (name -> per sample)."""
+    md, vr, extra = fmu.md, fmu.vr, extra or {}
     n = len(inputs.speed_rad_s)
-    signals = np.zeros(n, dtype=[("time", float), ("motor_speed", float), ("throttle", float)])
+    signals = np.zeros(
+        n, dtype=[("time", float), ("motor_speed", float), ("throttle", float)] + [(k, float) for k in extra]
+    )
     signals["time"], signals["motor_speed"], signals["throttle"] = time_grid_s(n), inputs.speed_rad_s, inputs.throttle
+    for name, values in extra.items():
+        signals[name] = values
     model = FMU2Model(
         guid=md.guid, unzipDirectory=fmu.unzipped, modelIdentifier=md.modelExchange.modelIdentifier, instanceName="me"
     )
@@ -416,7 +422,7 @@ def model_exchange_run(fmu, parameters: dict[str, float], inputs: InputTrajector
             relativeTolerance=rtol,
             maxNumSteps=100000,
         )
-        outputs = [vr[name] for name in SIGNAL_NAMES]
+        outputs = [vr[name] for name in outputs]
         y = [model.getReal(outputs)]
         for k in range(1, n):
             _, _, reached = solver.step((k - 1) * SAMPLE_TIME_S, k * SAMPLE_TIME_S)

@@ -31,6 +31,10 @@
  * it at the state, inputs and parameters set, from the last solution (the same continuation where
  * Newton alone does not converge).
  *
+ * A model parameter the FMU takes as an input (the fuel temperature of the optional temperature part,
+ * docs/model.md#optional-physics; fs_parameter_tunable 2) can be set at any time, in any mode, and acts
+ * as a tunable parameter does: from the sample at the time it is set, held over each step.
+ *
  * A sample that cannot be solved (residual above the limit or not finite) is refused: fmi2Error with
  * a message, the instance keeps its last good sample (after a failed initialisation the reference at
  * rest), outputs_valid reads 0 and outputs never carry NaN.
@@ -57,6 +61,7 @@
 #define FS_NV (FS_NX + FS_NZ)
 #define FS_STATE_U (FS_NV + FS_NX) /* offset of u in S */
 #define FS_NPOINT (FS_NX + FS_NU + FS_NP) /* a point of a continuation: [x; u; p] */
+#define FS_PARAMETER_INPUT 2 /* fs_parameter_tunable: 0 fixed, 1 tunable, 2 an input of the FMU (any time) */
 
 typedef enum {
     MODE_INSTANTIATED,
@@ -397,6 +402,12 @@ static fmi2Status check_one(Instance* c, fmi2ValueReference vr, double value) {
     }
     if (vr >= FS_VR_PARAMETER && vr < FS_VR_PARAMETER + FS_NP) {
         k = (int)(vr - FS_VR_PARAMETER);
+        if (fs_parameter_tunable[k] == FS_PARAMETER_INPUT) { /* an input of the FMU: at any time */
+            if (!isfinite(value) || value < fs_parameter_min[k] || value > fs_parameter_max[k])
+                return refuse(c, "input %s = %.17g is not finite or out of its range [%g, %g]", name, value,
+                              fs_parameter_min[k], fs_parameter_max[k]);
+            return fmi2OK;
+        }
         if (!fs_parameter_tunable[k] && c->d.mode != MODE_INSTANTIATED && c->d.mode != MODE_INITIALIZATION)
             return refuse(c, "parameter %s is fixed: set it before fmi2ExitInitializationMode (t = %g s)", name,
                           c->d.time);
@@ -409,6 +420,12 @@ static fmi2Status check_one(Instance* c, fmi2ValueReference vr, double value) {
         return fmi2OK;
     }
     return refuse(c, "%s cannot be set: only inputs and parameters can", name);
+}
+
+/* Whether `vr` is a model parameter that the FMU takes as an input (the fuel temperature). */
+static int is_parameter_input(fmi2ValueReference vr) {
+    return vr >= FS_VR_PARAMETER && vr < FS_VR_PARAMETER + FS_NP &&
+           fs_parameter_tunable[vr - FS_VR_PARAMETER] == FS_PARAMETER_INPUT;
 }
 
 /* Set a checked value; a change leaves the sample at the current time to be solved again. */
@@ -737,12 +754,18 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component component, const fmi2ValueR
     if (c->d.mode == MODE_ERROR || c->d.mode == MODE_TERMINATED)
         return refuse(c, "input derivatives after an error or fmi2Terminate");
     for (i = 0; i < nvr; i++) { /* all or nothing */
-        if (vr[i] < FS_VR_INPUT || vr[i] >= FS_VR_INPUT + FS_NU)
+        if ((vr[i] < FS_VR_INPUT || vr[i] >= FS_VR_INPUT + FS_NU) && !is_parameter_input(vr[i]))
             return refuse(c, "value reference %u is not an input", (unsigned)vr[i]);
         if (!isfinite(value[i])) return refuse(c, "an input derivative is not finite");
     }
     for (i = 0; i < nvr; i++) {
-        if (order[i] == 1) {
+        if (is_parameter_input(vr[i])) { /* a parameter of the model: held over the step */
+            if (value[i] != 0.0) {
+                say(c, fmi2Warning, "logStatusWarning", "the derivative of %s is ignored: a parameter of the "
+                    "model, it is held over a step", fs_names[vr[i]]);
+                status = fmi2Warning;
+            }
+        } else if (order[i] == 1) {
             c->d.du[vr[i] - FS_VR_INPUT] = value[i];
         } else {
             say(c, fmi2Warning, "logStatusWarning", "input derivatives of order %d ignored: the inputs are "
