@@ -19,8 +19,12 @@
   as `fuelsim identify` weighs them.
 
 Everything is in SI units; names, units and orders come from the model's declaration and the
-parameter registry. Bad input raises a `fuelsim.errors` error naming it (ParameterError for names,
-shapes and values, FaultError for a fault, SolverError for a run that does not converge).
+parameter registry. `physics=("temperature", "cavitation", "drive")` (any of them) makes each
+function but `residual_function` the model with those optional parts on
+(docs/model.md#optional-physics): their states, parameters and signals join the reference's; the
+default is the reference model. Bad input raises a `fuelsim.errors` error naming it
+(ParameterError for names, shapes and values, FaultError for a fault, SolverError for a run that
+does not converge).
 """
 
 from fuelsim.casadi.circuit import INPUT_COLUMNS, CircuitDae, dae, input_frame, inputs
