@@ -170,3 +170,22 @@ def test_the_command_takes_the_parts_by_name(fmu, tmp_path):
         assert "modelDescription.xml" in archive.namelist()
     bad = CliRunner().invoke(app, ["fmu", "--out", str(tmp_path / "bad.fmu"), "--physics", "sonar"])
     assert bad.exit_code == 2 and "unknown physics part 'sonar'" in bad.output and bad.output.count("\n") == 1
+
+
+def test_the_drive_alone_with_a_faults_start_values(tmp_path):
+    # without the temperature part the FMU has no parameter input; the drive's three states still
+    model = physics_model(("drive",))
+    built = build_fmu(tmp_path / "drive.fmu", fault="pump_leakage", physics=("drive",))
+    fmu = open_fmu(built.path)
+    assert [v.name for v in fmu.md.modelVariables if v.causality == "input"] == ["motor_speed", "throttle"]
+    assert fmu.md.numberOfContinuousStates == 3 and "fuel_temperature" not in fmu.vr
+    assert {v.name: v.start for v in fmu.md.modelVariables}["pump_eta_vol"] == "0.8"  # the fault's centre
+    plan = plan_run(3, 2, get_fault("pump_leakage"), 0, {}, NoiseMode.independent, physics=Physics.of(("drive",)))
+    s = Slave(fmu)
+    s.outputs = [fmu.vr[n] for n in model.signal_names]
+    s.start({k: v for k, v in plan.parameters.items() if k in model.parameter_names})
+    try:
+        y = master(s, run_inputs(plan))
+    finally:
+        s.free()
+    assert np.array_equal(y, simulate_run(plan, get_solver(DEFAULT_OPTIONS, model)))
