@@ -123,6 +123,10 @@ def test_a_fuel_temperature_mission_is_a_varying_run():
     run = fc.run_function(["injector_area"], seed=2, run=1, mission=mission, physics=("temperature",), varying=True)
     column = run.parameter_names.index("fuel_temperature")
     assert np.ptp(run.schedule[:, column]) > 1.0  # the fuel's temperature moves during the run
+    frame = fc.inputs(seed=2, run=1, mission=mission, physics=("temperature",))
+    assert frame[["motor_speed_rad_s", "throttle"]].equals(run.inputs[["motor_speed_rad_s", "throttle"]])
+    with pytest.raises(ParameterError, match="needs the temperature part"):
+        fc.inputs(seed=2, run=1, mission=mission)
     plan = run_plan("healthy", None, 2, 1, 0, None, "independent", mission, ("temperature",))
     expected = simulate_run(plan, get_solver(DEFAULT_OPTIONS, physics_model(("temperature",))))
     y = np.array(run(run.theta0, run.schedule))
