@@ -11,6 +11,10 @@
     with the peak RSS and the CPU time of its whole process tree; the parallel efficiency is its wall
     time over (serial simulate_run time of N runs) / J, which issue 7 bounds by 1.25
 (e) the first-use compile time of the model (empty cache) and a cache hit
+(f) the optional physics parts (docs/model.md#optional-physics): simulate_run with every part on
+    (the fuel temperature as a random mission, cavitation, the drive, a first-order lag, a delay
+    and a 10 ms update on all 13 reference signals), as a ratio to (b)'s plain simulate_run,
+    alternated in one process; issue 22 bounds it by 2
 """
 
 from __future__ import annotations
@@ -140,6 +144,34 @@ def first_compile(cache: Path) -> tuple[float, float]:
     return float(first.stdout.split()[-1]), float(second.stdout.split()[-1])
 
 
+def every_part_ratio(n: int) -> tuple[float, float]:
+    """(plain, every part) median CPU seconds of simulate_run, measured in alternation."""
+    from fuelsim.model.circuit import REFERENCE, Physics
+    from fuelsim.model.sensors import from_table
+    from fuelsim.pipeline.runs import Mission
+
+    every = Physics(temperature=True, cavitation=True, drive=True)
+    lag = {"std": 0.0, "dynamics": {"time_constant_s": 0.01, "delay_samples": 1, "update_period_s": 0.01}}
+    sensors = from_table("bench", {name: lag for name in REFERENCE.signal_names}, REFERENCE.signal_names, "bench")
+    fault = get_fault("pump_leakage")
+    cases = {
+        "plain": (get_solver(TrapezoidOptions()), [plan_run(i, 1, fault, 50, {}, NoiseMode.independent)
+                                                   for i in range(n)]),
+        "every": (get_solver(TrapezoidOptions(), build_circuit(physics=every)),
+                  [plan_run(i, 1, fault, 50, {}, NoiseMode.independent, sensors, physics=every,
+                            mission=Mission(temperature="random")) for i in range(n)]),
+    }  # fmt: skip
+    times: dict[str, list[float]] = {key: [] for key in cases}
+    for solver, todo in cases.values():
+        simulate_run(todo[0], solver)  # compiled and warm
+    for i in range(n):
+        for key, (solver, todo) in cases.items():
+            start = time.process_time()
+            simulate_run(todo[i], solver)
+            times[key].append(time.process_time() - start)
+    return statistics.median(times["plain"]), statistics.median(times["every"])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer runs (about a minute)")
@@ -177,6 +209,9 @@ def main() -> None:
           f"{parallel / (serial_e2e['wall_s'] / jobs):.2f} against `--jobs 1` end to end, "
           f"{parallel / (serial[n]['wall_s'] / jobs):.2f} against serial simulate_run alone")  # fmt: skip
     print(f"(e) first use (compile) {compile_s:.2f} s; a second process has the solver from the cache in {hit_s:.3f} s")
+    plain, every = every_part_ratio(n_fast)
+    print(f"(f) every physics part on (random temperature mission, drive, cavitation, sensor dynamics on 13 signals): "
+          f"{every * 1e3:.1f} ms CPU per run against {plain * 1e3:.1f} ms plain, {every / plain:.2f}x")  # fmt: skip
 
 
 if __name__ == "__main__":
