@@ -69,3 +69,41 @@ def simulate_case_of_run(index):
     plan = plan_run(index, 0, get_fault("healthy"), 0, {}, NoiseMode.independent)
     p, inputs = np.array(plan.parameters.model_vector()), run_inputs(plan)
     return plan, inputs, p, get_solver(IdasOptions(rtol=1e-8, atol=1e-10)).simulate(p, inputs)
+
+
+def _physics_pair(parts, mission=None):
+    """A noisy pump-leak run of the model with `parts`, from the trapezoid and from IDAS at rtol 1e-8."""
+    from fuelsim.faults.catalogue import get_fault
+    from fuelsim.model.circuit import Physics
+    from fuelsim.model.inputs import NoiseMode
+    from fuelsim.pipeline.runs import plan_run, simulate_run
+
+    physics = Physics.of(parts)
+    model = build_circuit(physics=physics)
+    plan = plan_run(0, 1, get_fault("pump_leakage"), 50, {}, NoiseMode.independent, physics=physics, mission=mission)
+    fast = simulate_run(plan, get_solver(TrapezoidOptions(), model))
+    careful = simulate_run(plan, get_solver(IdasOptions(rtol=1e-8, atol=1e-10), model))
+    return model, fast, careful
+
+
+def test_the_static_physics_parts_agree_with_idas_as_the_reference_does():
+    # Temperature (here a random mission, so a varying run with the parameter-drift guess) and
+    # cavitation change only the network's laws: the reference test's 1e-6 holds (measured 1.2e-8).
+    from fuelsim.pipeline.runs import Mission
+
+    _, y, y_ref = _physics_pair(("temperature", "cavitation"), Mission(temperature="random"))
+    floor = 1e-6 * np.abs(y_ref).max(axis=0)
+    assert (np.abs(y - y_ref) / np.maximum(np.abs(y_ref), floor)).max() < 1e-6
+
+
+def test_the_drive_agrees_with_idas_to_the_trapezoids_second_order():
+    # The rotor (J = 1 kg m^2 under a PI loop, a 0.36 s time constant) is a real dynamic state: on
+    # the 5 ms grid the trapezoid's O(dt^2) error of its motor-ramp transient (w'' ~ 1400 rad/s^3)
+    # leaves 1.7e-3 rad/s on the speed that the loop's integral carries to about 15 s, measured
+    # 1.8e-5 of each signal's largest value at most (the quasi-static reference: 1e-7).
+    model, y, y_ref = _physics_pair(("drive",))
+    scale = np.abs(y_ref).max(axis=0)
+    worst = (np.abs(y - y_ref).max(axis=0) / scale).max()
+    assert worst < 1e-4, worst
+    late = slice(int(20 / 0.005), None)  # after the transient has died out the agreement is the reference's
+    assert (np.abs(y[late] - y_ref[late]).max(axis=0) / scale).max() < 1e-6
