@@ -25,43 +25,12 @@ from fuelsim.pipeline.suite import Suite, generate_suite
 from fuelsim.solver.backends import BACKENDS, DEFAULT_SOLVER, options_for
 
 __all__ = [
-    "DEFAULT_SOLVER",
-    "MAX_RUNS",
-    "cache_clear",
-    "cache_info",
-    "DatasetRequest",
-    "Execution",
-    "N_SAMPLES",
-    "Recipe",
-    "RECIPE_OPTIONS",
-    "codegen",
-    "compare",
-    "count_runs",
-    "dataset_info",
-    "default_output_path",
-    "describe_solver",
-    "diagnose_run",
-    "diagnose_runs",
-    "export_dataset",
-    "fault_kind_table",
-    "fmu",
-    "fault_table",
-    "generate_dataset",
-    "generate_suite",
-    "load_scenario",
-    "monitor",
-    "identify_run",
-    "sensor_model",
-    "stream",
-    "Suite",
-    "options_for",
-    "parameter_table",
-    "plot_run",
-    "run_selection",
-    "run_sensitivities",
-    "topology",
-    "validate_dataset",
-]
+    "DEFAULT_SOLVER", "MAX_RUNS", "cache_clear", "cache_info", "DatasetRequest", "Execution", "N_SAMPLES", "Recipe",
+    "RECIPE_OPTIONS", "codegen", "compare", "count_runs", "dataset_info", "default_output_path", "describe_solver",
+    "diagnose_run", "diagnose_runs", "export_dataset", "fault_kind_table", "fmu", "fault_table", "generate_dataset",
+    "generate_suite", "load_scenario", "monitor", "identify_run", "sensor_model", "stream", "Suite", "options_for",
+    "parameter_table", "plot_run", "run_selection", "run_sensitivities", "topology", "validate_dataset"
+]  # fmt: skip
 
 EXPORT_FORMATS = ("csv", "parquet", "tsb-ad", "timeeval")
 
@@ -441,20 +410,25 @@ def cache_info() -> dict[str, object]:
     "Used" is every library the current fuelsim would load: each back-end's (runs, faults with an
     onset, the tangent sweeps of identify and diagnose, fuelsim.casadi's runs of any length), the
     FMU binaries of `fuelsim fmu` and the monitor's point, at the cache keys this model, CasADi and
-    compiler give."""
+    compiler give, for the reference model and, while some library is unaccounted for, each
+    combination of physics parts (docs/model.md#optional-physics)."""
+    from itertools import combinations
+
     from fuelsim.fmu import build
-    from fuelsim.model.circuit import build_circuit
+    from fuelsim.model.parameters import PHYSICS_PARTS
     from fuelsim.monitor import model as online
     from fuelsim.solver import compiler
+    from fuelsim.solver.backends import physics_model
 
-    model = build_circuit()
     entries = compiler.cache_entries()
     names = {entry.path.stem.rpartition("-")[0] for entry in entries}  # NAME-KEY.so
-    current = {p for cls in BACKENDS.values() for p in cls.cached_libraries(model, cls.options_class(), names)}
-    if build.LIBRARY_NAME in names:
-        current.update(build.cached_libraries(model))
-    if online.LIBRARY_NAME in names:
-        current.update(online.cached_libraries(model))
+    current: set = set(online.cached_libraries()) if online.LIBRARY_NAME in names else set()
+    for parts in (c for n in range(len(PHYSICS_PARTS) + 1) for c in combinations(PHYSICS_PARTS, n)):
+        if all(entry.path in current for entry in entries):
+            break
+        model = physics_model(parts)
+        current.update(p for cls in BACKENDS.values() for p in cls.cached_libraries(model, cls.options_class(), names))
+        current.update(build.cached_libraries(model) if build.LIBRARY_NAME in names else ())
     cc = compiler.find_compiler()
     return {
         "folder": compiler.cache_dir(),

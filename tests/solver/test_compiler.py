@@ -142,6 +142,25 @@ def test_cache_info_and_clear_keep_what_this_fuelsim_uses(tmp_path, monkeypatch)
     assert list(tmp_path.iterdir()) == []
 
 
+def test_cache_info_counts_the_libraries_of_a_physics_model_as_used(tmp_path, monkeypatch):
+    # They were "stale" (and `cache clear --stale` deleted them): cache info knew the reference only.
+    from fuelsim import api
+    from fuelsim.solver.backends import physics_model
+    from fuelsim.solver.trapezoid import TrapezoidOptions, TrapezoidSolver
+
+    if compiler.find_compiler() is None:
+        pytest.skip("needs a C compiler (gcc, cc or $CC)")
+    monkeypatch.setenv("FUELSIM_CACHE_DIR", str(tmp_path))
+    used = [
+        *TrapezoidSolver.cached_libraries(physics_model(("drive",)), TrapezoidOptions()),
+        *TrapezoidSolver.cached_libraries(physics_model(("temperature", "cavitation")), TrapezoidOptions()),
+    ]
+    for path in [*used, tmp_path / "trapezoid_run_robust-0123456789abcdef0123.so"]:
+        path.write_bytes(b"\0" * 1000)
+    entries = {entry.path.name: in_use for entry, in_use in api.cache_info()["entries"]}
+    assert entries == {**{p.name: True for p in used}, "trapezoid_run_robust-0123456789abcdef0123.so": False}
+
+
 def test_a_changed_model_never_loads_the_old_library():
     from fuelsim.model.circuit import REFERENCE, build_circuit
     from fuelsim.model.declaration import Sensor
