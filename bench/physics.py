@@ -3,8 +3,8 @@ temperature mission acceptance. Run by hand, prints figures (never part of the t
 
     .venv/bin/python bench/physics.py [--runs 1000] [--cost-runs 40]
 
-(a) cost per run of simulate_run, serial, as ratios to the plain reference run measured in the same
-    invocation: every part off (the reference model), each part on, every part on (the temperature
+(a) cost per run of simulate_run, serial, as ratios to the plain reference run, the two alternated
+    run by run in one process: every part off (the reference model), each part on, every part on (the temperature
     as a constant and as a random mission, the varying run), sensor dynamics on every signal, and
     every part with sensor dynamics on every signal;
 (b) the compiled trapezoid against IDAS (rtol 1e-8) with the parts on: the worst relative
@@ -48,16 +48,22 @@ def plans(n: int, physics: Physics, mission=None, sensors=None):
             for i in range(n)]  # fmt: skip
 
 
-def per_run_s(physics: Physics, n: int, mission=None, sensors=None) -> float:
-    solver = get_solver(options_for("trapezoid"), build_circuit(physics=physics))
-    todo = plans(n, physics, mission, sensors)
-    simulate_run(todo[0], solver)  # compiled (or loaded) and warm
-    times = []
-    for plan in todo:  # CPU time of this process: the machine's other load does not count
-        start = time.process_time()
-        simulate_run(plan, solver)
-        times.append(time.process_time() - start)
-    return statistics.median(times)
+def cost_ratio(physics: Physics, n: int, mission=None, sensors=None) -> tuple[float, float]:
+    """(median CPU s of the plain run, that of `physics`'s runs / the plain run's), the two alternated
+    run by run, so that the machine's changing load falls on both alike."""
+    trapezoid = options_for("trapezoid")
+    cases = [(get_solver(trapezoid, build_circuit()), plans(n, Physics())),
+             (get_solver(trapezoid, build_circuit(physics=physics)), plans(n, physics, mission, sensors))]  # fmt: skip
+    times: list[list[float]] = [[], []]
+    for solver, todo in cases:
+        simulate_run(todo[0], solver)  # compiled (or loaded) and warm
+    for i in range(n):
+        for (solver, todo), spent in zip(cases, times, strict=True):
+            start = time.process_time()  # CPU time of this process: the machine's other load does not count
+            simulate_run(todo[i], solver)
+            spent.append(time.process_time() - start)
+    base = statistics.median(times[0])
+    return base, statistics.median(times[1]) / base
 
 
 def idas_agreement(physics: Physics, mission=None, n: int = 3) -> float:
@@ -96,9 +102,8 @@ def main() -> None:
     parser.add_argument("--cost-runs", type=int, default=40)
     args = parser.parse_args()
     n = args.cost_runs
-    per_run_s(Physics(), n)  # the first measurement of a process runs slow: not the baseline
-    base = per_run_s(Physics(), n)
-    print(f"(a) cost per run, ratio to the plain run ({base * 1e3:.1f} ms), {n} runs each, same process")
+    cost_ratio(Physics(), n)  # the first measurement of a process runs slow: not the baseline
+    print(f"(a) cost per run, ratio to the plain run (in ms), {n} runs each alternated with plain ones")
     sensors = from_table("bench", DYNAMICS, REFERENCE.signal_names, "bench")
     for label, physics, mission_, sensors_ in (
         ("every part off", Physics(), None, None),
@@ -112,7 +117,8 @@ def main() -> None:
         ("every part + sensor dynamics, constant T", ALL, None, sensors),
         ("every part + sensor dynamics, random T mission", ALL, Mission(temperature="random"), sensors),
     ):
-        print(f"  {label:45s} {per_run_s(physics, n, mission_, sensors_) / base:5.2f}x")
+        base, ratio = cost_ratio(physics, n, mission_, sensors_)
+        print(f"  {label:45s} {ratio:5.2f}x  ({base * 1e3:.1f})")
     print("(b) trapezoid vs IDAS (rtol 1e-8), worst relative difference over signals and samples, 3 runs")
     for label, physics, mission_ in (
         ("every part off", Physics(), None),
