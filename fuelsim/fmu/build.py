@@ -77,7 +77,7 @@ class BuiltFmu:
 
 def model_functions(model: Model) -> list[ca.Function]:
     """The functions the wrapper calls, under the names it calls them by (its header comment)."""
-    fns = step_functions(model, "robust", variable_step=True)
+    fns = step_functions(model, "robust", variable_step=True, drift=True)
     consistent, gnorm = continuation_functions(model)
     named = []
     for name, function in (
@@ -118,7 +118,7 @@ def _c_array(kind: str, name: str, values: list[str]) -> str:
 
 def config_header(model: Model, listed: tuple[Variable, ...], guid: str) -> str:
     """The wrapper's configuration: sizes, value-reference layout, variable names and parameter tables."""
-    fns = step_functions(model, "robust", variable_step=True)
+    fns = step_functions(model, "robust", variable_step=True, drift=True)
     first, by_name = {}, {v.name: vr for vr, v in enumerate(listed)}
     for vr, v in enumerate(listed):
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_()]*", v.name):

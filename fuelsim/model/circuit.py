@@ -349,11 +349,22 @@ def _outputs(
 
 def build_circuit(*extensions: Extension, physics: Physics = REFERENCE_PHYSICS) -> Model:
     """The circuit frozen into a `Model` (built once per process), with the `physics` parts on
-    (their parameters appended to p, registry order) and `extensions` applied."""
-    return _build(extensions, physics)
+    (their parameters appended to p, registry order) and `extensions` applied. The models without
+    extensions (the reference and each of the 8 combinations of parts) are kept for the process, so
+    each is one object (models compare by identity); extended ones, the last 8."""
+    return _extended(extensions, physics) if extensions else _with_parts(physics)
+
+
+@functools.cache
+def _with_parts(physics: Physics) -> Model:
+    return _build((), physics)
 
 
 @functools.lru_cache(maxsize=8)
+def _extended(extensions: tuple[Extension, ...], physics: Physics) -> Model:
+    return _build(extensions, physics)
+
+
 def _build(extensions: tuple[Extension, ...], physics: Physics) -> Model:
     names = [p.name for p in MODEL_PARAMETERS + physics_parameters(physics.parts)]
     builder = ModelBuilder("fuel_circuit", names)

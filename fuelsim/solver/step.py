@@ -108,11 +108,15 @@ def trapezoid_residual(model: Model, variable_step: bool = False) -> Residual:
     return Residual(x0, f0, c, x1, z1, u1, jump, e, dt, parametric, trap, g, f1e, y1e, gnorm)
 
 
-def step_functions(model: Model, newton_name: str = "robust", variable_step: bool = False) -> StepFunctions:
+def step_functions(
+    model: Model, newton_name: str = "robust", variable_step: bool = False, drift: bool = False
+) -> StepFunctions:
     """Build the trapezoid's step for `model`, with `newton_name` ("robust" or "plain") as the fallback.
 
     With `variable_step` the interval takes the step length dt as a fourth input (the FMU's sub-steps);
-    otherwise it is the 5 ms grid step, folded into the expressions (the back-end's runs)."""
+    otherwise it is the 5 ms grid step, folded into the expressions (the back-end's runs). With
+    `drift` (the varying runs and the FMU, whose parameters can move between steps) the interval
+    carries what its guess needs where they do (below); a constant run's state stays small."""
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     r = trapezoid_residual(model, variable_step)
     x1, z1, u1, jump, c, e, dt = r.x1, r.z1, r.u1, r.jump, r.c, r.e, r.dt
@@ -144,37 +148,34 @@ def step_functions(model: Model, newton_name: str = "robust", variable_step: boo
     )
 
     # One interval: predict v from the last sample (`_predicted`), solve, return the sample and the new
-    # state [v; f; u; carried; e; r] (x moves by dt f, which the first Newton step takes exactly): e the
-    # parameter terms the sample was solved with, r the correction Newton made to its guess where they
-    # had changed. Parameters that drift (a fuel temperature mission, an incipient fault) move the
-    # network by about as much again at the next sample, so its guess adds r where they change again:
-    # without it nearly every such sample took a second Newton step. Where they do not change (every
-    # constant run), the guess is the plain prediction, bit for bit.
+    # state [v; f; u; carried] (x moves by dt f, which the first Newton step takes exactly) and, with
+    # `drift`, [e; r]: e the parameter terms the sample was solved with, r the correction Newton made
+    # to its guess where they had changed. Parameters that drift (a fuel temperature mission, an
+    # incipient fault) move the network by about as much again at the next sample, so its guess adds
+    # r where they change again: without it nearly every such sample took a second Newton step. Where
+    # they do not change, the guess is the plain prediction.
     nv, width, ne = nx + nz, carried.size2(), e.numel()
-    state = ca.MX.sym("state", nv + nx + nu + nv * width + ne + nv)
+    at = nv + nx + nu + nv * width
+    state = ca.MX.sym("state", at + (ne + nv if drift else 0))
     uk, em = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne)
     dt_in = [ca.MX.sym("dt")] if variable_step else []
     v_k, f_k, u_k = state[:nv], state[nv : nv + nx], state[nv + nx : nv + nx + nu]
-    at = nv + nx + nu + nv * width
-    p_k, e_k, r_k = ca.reshape(state[nv + nx + nu : at], nv, width), state[at : at + ne], state[at + ne :]
-    moved = ca.norm_inf(em - e_k) > 0
-    v_plain = _predicted(v_k, f_k, u_k, p_k, uk, fast, dt_in[0] if variable_step else dt)
-    # (if_else without short-circuit: CasADi's short-circuit form would evaluate a branch's whole graph
-    # again, the Newton solve included, as a function of the interval's inputs)
-    v_guess = v_plain + ca.if_else(moved, r_k, ca.DM.zeros(nv))
+    p_k = ca.reshape(state[nv + nx + nu : at], nv, width)
+    v_guess = v_plain = _predicted(v_k, f_k, u_k, p_k, uk, fast, dt_in[0] if variable_step else dt)
+    if drift:
+        e_k, r_k = state[at : at + ne], state[at + ne :]
+        moved = ca.sumsqr(em - e_k) > 0  # (norm_inf calls fmax per entry: a sixth of a run)
+        # (if_else without short-circuit: CasADi's short-circuit form would evaluate a branch's whole
+        # graph again, the Newton solve included, as a function of the interval's inputs)
+        v_guess = v_plain + ca.if_else(moved, r_k, ca.DM.zeros(nv))
     v_next, p_next, f_next, y_next, r_next, steps = solve(
         v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu], *dt_in), uk[nu:], ca.DM.zeros(nx), em
     )
-    correction = ca.if_else(moved, v_next - v_plain, ca.DM.zeros(nv))
+    carry = [em, ca.if_else(moved, v_next - v_plain, ca.DM.zeros(nv))] if drift else []
     interval = ca.Function(
         "interval",
         [state, uk, em, *dt_in],
-        [
-            ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next), em, correction),
-            v_next,
-            y_next,
-            ca.vertcat(r_next, steps),
-        ],
+        [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next), *carry), v_next, y_next, ca.vertcat(r_next, steps)],
     )
     sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
     return StepFunctions(parametric, first, sample, interval)
@@ -204,13 +205,15 @@ def _predicted(v_k, f_k, u_k, carried, uk, fast: list[int], dt):
 
 
 def trapezoid_run_function(
-    model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES, varying: bool = False
+    model: Model, newton_name: str = "robust", n_samples: int = N_SAMPLES, varying: bool = False, drift: bool = False
 ) -> ca.Function:
     """run(xz0, U, P) -> (samples, y, diagnostics) over `n_samples` grid points, as one CasADi function.
 
     With `varying`, the third input is E (n_e x n_samples): the parameter-only terms of the
     parameters just after each sample (`parametric_map`), so that parameters can change from one
-    interval to the next (a fault with an onset) with the same step as the constant run.
+    interval to the next (a fault with an onset) with the same step as the constant run. With
+    `drift` its guess follows parameters that move at consecutive samples (`step_functions`): the
+    same samples bit for bit wherever no two consecutive samples move.
 
     xz0 = [x(0); z guess]; U = per grid point the inputs just after it and their jump there (one
     column per sample, `InputTrajectory.at_samples`); P = p. Sample 0 is the network solved for z at
@@ -219,7 +222,7 @@ def trapezoid_run_function(
     just before the input's jump (docs/model.md#numerical-method). diagnostics has two rows per sample:
     max|g| of the sample, and the Newton steps it took (`NEWTON_LEVELS` + 1: the fallback solve).
     """
-    fns = step_functions(model, newton_name)
+    fns = step_functions(model, newton_name, drift=drift)
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     chained = fns.interval.mapaccum("intervals", n_samples - 1, [0], [0], {"base": 80})
     xz0, u_all = ca.MX.sym("xz0", nx + nz), ca.MX.sym("U", 2 * nu, n_samples)
@@ -236,7 +239,7 @@ def trapezoid_run_function(
     start = ca.vertcat(xz0[:nx], z_first, f_first, u_first, ca.DM.zeros(fns.interval.size1_in(0) - 2 * nx - nz - nu))
     _, samples, y, r = chained(start, u_all[:, 1:], e_rest)
     return ca.Function(
-        f"trapezoid_run_{'varying_' if varying else ''}{newton_name}",
+        f"trapezoid_run_{'varying_' if varying else ''}{'drift_' if drift else ''}{newton_name}",
         [xz0, u_all, p],
         [
             ca.horzcat(ca.vertcat(xz0[:nx], z_first), samples),
@@ -256,6 +259,7 @@ def parametric_map(model: Model, n_samples: int = N_SAMPLES) -> ca.Function:
 
 RUN_NAME = "trapezoid_run_robust"
 VARYING_RUN_NAME = "trapezoid_run_varying_robust"
+DRIFT_RUN_NAME = "trapezoid_run_varying_drift_robust"
 
 
 def run_key_material(model: Model, *modules) -> list[str]:
@@ -325,8 +329,8 @@ def run_loop(
     Its interface is `trapezoid_run_function`'s, or with `checked` that of fuelsim.casadi's run
     (p, x0, z_guess, U) -> (y, v) (P, the parameters per sample, for a varying run), which fails
     (returns 1) where a sample's Newton solve did not converge or a value is not finite."""
-    name = name or trapezoid_run_function(model, n_samples=2, varying=varying).name()
-    fns = step_functions(model)
+    name = name or trapezoid_run_function(model, n_samples=2, varying=varying, drift=varying).name()
+    fns = step_functions(model, drift=varying)
     first, sample = _renamed(fns.first, f"{name}_first"), _renamed(fns.sample, f"{name}_sample")
     interval, parametric = _renamed(fns.interval, f"{name}_interval"), _renamed(fns.parametric, f"{name}_parametric")
     nx, nz, nu, n_p = model.x.numel(), model.z.numel(), model.u.numel(), model.p.numel()

@@ -42,6 +42,7 @@ from fuelsim.solver.differentiable import RUN_LIBRARY, run_library
 from fuelsim.solver.restarts import Continuation, chained_run, continued_run
 from fuelsim.solver.sensitivities import TANGENT_LIBRARY, Tangents, tangent_library
 from fuelsim.solver.step import (
+    DRIFT_RUN_NAME,
     NEWTON_LEVELS,
     RESIDUAL_LIMIT,
     RUN_NAME,
@@ -55,8 +56,9 @@ from fuelsim.solver.step import (
 
 log = logging.getLogger(__name__)
 
-# The varying run's libraries: the run, its parametric map and its stiffness check, in that order.
-VARYING_LIBRARIES = (VARYING_RUN_NAME, "parametric_map", "stiffness_varying_map")
+# The varying run's libraries: the run, its parametric map and its stiffness check, in that order,
+# and the run whose guess follows moving parameters (`drifts`).
+VARYING_LIBRARIES = (VARYING_RUN_NAME, "parametric_map", "stiffness_varying_map", DRIFT_RUN_NAME)
 # Accept a run only if the state's own dynamics stay slow against the step: |lambda| dt below this bound.
 STIFFNESS_LIMIT = 0.05
 STIFFNESS_EVERY = 50  # |lambda| dt is checked on every 50th sample (it varies slowly)
@@ -235,33 +237,41 @@ class TrapezoidSolver(Solver):
                 schedule = np.repeat(p[None, :], len(u), axis=0)
         functions = self._varying_functions()
         (terms,) = evaluate(functions["parametric"], schedule)
-        return self._run(functions["run"], schedule[0], u, varying=(schedule, terms), xz0=xz0, t0_s=t0_s)[0]
+        return self._run(self._varying_run(schedule), schedule[0], u, varying=(schedule, terms), xz0=xz0, t0_s=t0_s)[0]
 
     def _chained(self, p: np.ndarray, u: np.ndarray, schedule: np.ndarray | None) -> Trajectory:
         """A run of any length as consecutive compiled blocks of N_SAMPLES samples (`chained_run`)."""
         return chained_run(self._block, p, u, schedule, N_SAMPLES)
 
-    def _varying_functions(self) -> dict[str, ca.Function]:
+    def _varying_functions(self, drift: bool = False) -> dict[str, ca.Function]:
         """The run with per-sample parameters, its parametric map and stiffness check, built (compiled
-        and cached, like the run) on first use: most runs never need them."""
-        if self._varying is None:
-            model, n_checked = self.model, len(range(0, N_SAMPLES, STIFFNESS_EVERY))
-            builds = (
-                lambda: trapezoid_run_function(model, varying=True),
-                lambda: parametric_map(model),
-                lambda: stiffness_function(model, n_checked, varying=True),
-            )
-            keys = ("run", "parametric", "stiffness")
-            builders = dict(zip(keys, zip(VARYING_LIBRARIES, builds, strict=True), strict=True))
+        and cached, like the run) on first use: most runs never need them; with `drift` also the run
+        whose guess follows moving parameters ("drift", built on its first use)."""
+        model, n_checked = self.model, len(range(0, N_SAMPLES, STIFFNESS_EVERY))
+        builds = {
+            "run": lambda: trapezoid_run_function(model, varying=True),
+            "parametric": lambda: parametric_map(model),
+            "stiffness": lambda: stiffness_function(model, n_checked, varying=True),
+            "drift": lambda: trapezoid_run_function(model, varying=True, drift=True),
+        }
+        names = dict(zip(builds, VARYING_LIBRARIES, strict=True))
+        self._varying = self._varying or {}
+        for key in [k for k in builds if k not in self._varying and (drift or k != "drift")]:
             if self._compile:
-                material = run_key_material(model)
-                self._varying = {
-                    key: compile_cached(name, [*material, name], build).function
-                    for key, (name, build) in builders.items()
-                }
+                material = [*run_key_material(model), names[key]]
+                self._varying[key] = compile_cached(names[key], material, builds[key]).function
             else:
-                self._varying = {key: build() for key, (_, build) in builders.items()}
+                self._varying[key] = builds[key]()
         return self._varying
+
+    def _varying_run(self, schedule: np.ndarray) -> ca.Function:
+        """The varying run for `schedule`: the drifting one where two consecutive samples' parameters
+        both change (a ramp, a temperature mission: about one Newton step a sample where the plain
+        guess takes two), else the plain one, which gives the same samples bit for bit there."""
+        moving = (schedule[1:] != schedule[:-1]).any(axis=1)
+        moving[0] = True  # the first interval counts as moved (its state starts with no terms)
+        drifts = bool((moving[1:] & moving[:-1]).any())
+        return self._varying_functions(drift=drifts)["drift" if drifts else "run"]
 
     def sensitivities(self, p: np.ndarray, inputs: InputTrajectory, seeds: np.ndarray) -> Sensitivities:
         """The run and its signals' derivatives along the columns of `seeds` (any number): the plain
@@ -287,7 +297,8 @@ class TrapezoidSolver(Solver):
             )
         functions = self._varying_functions()
         (terms,) = evaluate(functions["parametric"], schedule)
-        samples, signals, diagnostics = evaluate(functions["run"], initial_guess(self.model, schedule[0]), u, terms)
+        run = self._varying_run(schedule)
+        samples, signals, diagnostics = evaluate(run, initial_guess(self.model, schedule[0]), u, terms)
         residual = diagnostics[:, 0]
         bad = np.flatnonzero(~((residual <= RESIDUAL_LIMIT) & np.isfinite(samples).all(axis=1)))
         if bad.size:

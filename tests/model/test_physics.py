@@ -68,6 +68,20 @@ def test_every_part_off_is_the_reference_model():
         Physics.of(["drives"])
 
 
+def test_every_combination_of_parts_stays_one_model_however_many_are_built():
+    # `fuelsim cache info` builds all 8; the cache held 8 models of any kind, so the reference was
+    # evicted and build_circuit() no longer returned REFERENCE (models compare by identity).
+    from itertools import combinations
+
+    from fuelsim.model.parameters import PHYSICS_PARTS
+
+    every = [Physics.of(c) for n in range(4) for c in combinations(PHYSICS_PARTS, n)]
+    first = [build_circuit(physics=physics) for physics in every]
+    for i in range(9):
+        build_circuit(lambda b, i=i: b.quantity("extra", "i", i + 0 * b.prm["gravity"]))
+    assert [build_circuit(physics=physics) for physics in every] == first and build_circuit() is REFERENCE
+
+
 @pytest.fixture(scope="module")
 def cavitation_solver():
     return get_solver(options_for("trapezoid"), build_circuit(physics=Physics(cavitation=True)))

@@ -107,3 +107,24 @@ def test_the_drive_agrees_with_idas_to_the_trapezoids_second_order():
     assert worst < 1e-4, worst
     late = slice(int(20 / 0.005), None)  # after the transient has died out the agreement is the reference's
     assert (np.abs(y[late] - y_ref[late]).max(axis=0) / scale).max() < 1e-6
+
+
+def test_the_drifting_varying_run_is_the_plain_one_unless_parameters_move_and_then_saves_newton_steps():
+    _, inputs, p, _ = simulate_case("pump_leakage", noise="independent", seed=3)
+    solver = get_solver(TrapezoidOptions())
+    functions = solver._varying_functions(drift=True)
+    u, j = inputs.at_samples(), solver.model.parameter_names.index("pump_eta_vol")
+    step, ramp = np.repeat(p[None, :], len(u), axis=0), np.repeat(p[None, :], len(u), axis=0)
+    step[3000:, j] = 0.85  # an abrupt fault: no two consecutive samples move
+    ramp[2000:4001, j] = np.linspace(p[j], 0.85, 2001)  # an incipient one: 2000 of them do
+    ramp[4001:, j] = 0.85
+    runs = {}
+    for name, schedule in (("step", step), ("ramp", ramp)):
+        (terms,) = evaluate(functions["parametric"], schedule)
+        runs[name] = [evaluate(functions[k], initial_guess(solver.model, p), u, terms) for k in ("run", "drift")]
+    (plain, _, d_plain), (drift, _, d_drift) = runs["step"]
+    assert np.array_equal(plain, drift) and np.array_equal(d_plain, d_drift)
+    (plain, _, d_plain), (drift, _, d_drift) = runs["ramp"]
+    assert d_drift[2000:4001, 1].mean() < d_plain[2000:4001, 1].mean() - 0.2  # measured 1.0 against 1.9
+    assert (d_drift[:, 0] <= RESIDUAL_LIMIT).all() and np.allclose(drift, plain, rtol=1e-8, atol=1e-12)
+    assert np.array_equal(drift[:2000], plain[:2000])  # before the ramp: bit for bit
