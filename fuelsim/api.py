@@ -107,9 +107,9 @@ def measurement(path, run: int, sensor_noise: str | None = None):
     return load_measurement(path, run, _sensors_override(sensor_noise))
 
 
-def _differentiable(solver: str, varying: bool = False):
-    """The options and solver of back-end `solver`, which must give sensitivities (of runs with
-    per-sample parameters too, if `varying`: diagnose --kinds); ParameterError naming it if not."""
+def _differentiable(solver: str, varying: bool = False, model=None):
+    """The options and solver of back-end `solver` (for `model`: a log's, with its physics parts), which must give
+    sensitivities (of runs with per-sample parameters too, if `varying`: diagnose --kinds); ParameterError if not."""
     from fuelsim.solver.backends import get_solver
 
     options = options_for(solver)
@@ -121,7 +121,7 @@ def _differentiable(solver: str, varying: bool = False):
         raise ParameterError(
             f"--kinds needs the sensitivities of a run whose parameters vary ({have}); solver {solver} has none"
         )
-    return options, get_solver(options)
+    return options, get_solver(options, model)
 
 
 def run_sensitivities(
@@ -175,7 +175,7 @@ def identify_run(
 
     check_int("--max-iterations", max_iterations, 1, 1000)
     logged = measurement(path, run, sensor_noise)
-    _, the_solver = _differentiable(solver)
+    _, the_solver = _differentiable(solver, model=logged.model)
     window = (t_from_s, t_to_s)
     return identify(logged, the_solver, params, start, fixed, signals, window, max_iterations=max_iterations)
 
@@ -192,7 +192,7 @@ def diagnose_run(
     from fuelsim.inference.diagnose import diagnose
 
     logged = measurement(path, run, sensor_noise)
-    _, the_solver = _differentiable(solver, varying=kinds)
+    _, the_solver = _differentiable(solver, varying=kinds, model=logged.model)
     return diagnose(logged, the_solver, kinds=kinds)
 
 

@@ -94,9 +94,11 @@ def identify(
                 [[n, *(f"{v:+.3f}" for v in row)] for n, row in zip(result.names, result.correlation, strict=True)],
             )
         typer.echo("residual RMS")
-        from fuelsim.model.circuit import REFERENCE
+        from fuelsim.model.parameters import PHYSICS_PARTS
+        from fuelsim.solver.backends import physics_model
 
-        signal_units = dict(zip(REFERENCE.signal_names, REFERENCE.signal_units, strict=True))
+        every = physics_model(PHYSICS_PARTS)  # the reference's signals and every part's
+        signal_units = dict(zip(every.signal_names, every.signal_units, strict=True))
         print_table(
             ["signal", "rms", "unit"], [[s, _number(v), signal_units[s]] for s, v in result.residual_rms.items()]
         )

@@ -100,7 +100,8 @@ def motor_noise_log_likelihood(measurement: Measurement, noise_power: float) -> 
     """
     defaults = ParameterSet({k: v for k, v in measurement.true_parameters.items() if k == "noise_start"})
     j = REFERENCE.index("output", "RPM_Motor")
-    deviation = measurement.signals[:, j] - measurement.speed_command
+    logged = measurement.signals[:, j] if measurement.logged_command is None else measurement.logged_command
+    deviation = logged - measurement.speed_command  # with the drive: the loop's command, rebuilt
     fast = int(round(inp.NOISE_FAST_PERIOD_S / inp.SAMPLE_TIME_S))
     slow = int(round(inp.NOISE_SLOW_PERIOD_S / inp.SAMPLE_TIME_S))
     first = int(math.ceil(defaults["noise_start"] / inp.NOISE_SLOW_PERIOD_S - 1e-9)) * slow

@@ -60,7 +60,7 @@ from fuelsim.inference.catalogue_fit import (  # noqa: F401
     prior_of,
     theta_priors,
 )
-from fuelsim.inference.hypotheses import BY_KEY, CIRCUIT_KINDS, Term, kind_terms
+from fuelsim.inference.hypotheses import BY_KEY, Term, circuit_kinds, kind_terms
 from fuelsim.inference.kind_search import search_kinds, search_pairs, second_pass
 from fuelsim.inference.measurements import Measurement
 from fuelsim.inference.readings import MISMATCH, exact_readings
@@ -68,8 +68,16 @@ from fuelsim.model.parameters import BY_NAME
 from fuelsim.solver.base import Solver
 
 DROP_MISMATCH = MISMATCH  # nats against a hypothesis per exact reading it does not explain (and back)
-# the kinds a diagnosis fits (the stuck and dropped readings are recognised from the log itself)
-KIND_TERMS = kind_terms(CIRCUIT_KINDS) + kind_terms([BY_KEY[k] for k in ("sensor.bias", "sensor.gain", "sensor.drift")])
+
+
+def kinds_of(parts: Sequence[str] = ()) -> tuple[Term, ...]:
+    """The kinds a diagnosis of a run logged with the physics `parts` fits (the stuck and dropped
+    readings are recognised from the log itself): the circuit kinds of its model, the sensor kinds."""
+    sensors = [BY_KEY[k] for k in ("sensor.bias", "sensor.gain", "sensor.drift")]
+    return kind_terms(circuit_kinds(tuple(parts))) + kind_terms(sensors)
+
+
+KIND_TERMS = kinds_of()  # the reference model's
 
 
 @dataclass(frozen=True)
@@ -140,10 +148,10 @@ def diagnose(
     jobs: int = 1,
 ) -> Diagnosis:
     """Rank `hypotheses` (the catalogue) for `measurement` by posterior probability, and with `kinds`
-    (True: every kind, `KIND_TERMS`) the fault kinds too, each with its magnitude and timing fitted,
+    (True: every kind of the run's model, `kinds_of`) the fault kinds too, each with its magnitude and timing fitted,
     with `pairs` two faults at once where one leaves the data unexplained (module docstring);
     `jobs` worker processes for the fits."""
-    kinds = KIND_TERMS if kinds is True else tuple(kinds or ())
+    kinds = kinds_of(measurement.physics) if kinds is True else tuple(kinds or ())
     with_kinds = bool(kinds)
     dropped = measurement.dropped_signals()
     readings = exact_readings(measurement)

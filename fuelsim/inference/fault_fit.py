@@ -109,7 +109,7 @@ class HypothesisRun(WeightedRun):
         return self.base.with_values(**nuisances)
 
     def parameter_vector(self, values: Sequence[float]) -> np.ndarray:
-        return np.array(self.parameters_at(values).model_vector())
+        return np.array(self.parameters_at(values).vector(self.solver.model.parameter_names))
 
     def term_values(self, values: Sequence[float], i: int) -> dict[str, float]:
         return {what: float(v) for (j, what), v in zip(self.layout, values[self.n_nuisances :], strict=True) if j == i}
@@ -140,7 +140,8 @@ class HypothesisRun(WeightedRun):
             specs = self.specs(values, without, force)
         except ParameterError as exc:
             raise SolverError(str(exc)) from None
-        return FaultTimeline(HEALTHY, FROM_START, parameters, parameters, specs, self.measurement.n_samples)
+        names = self.solver.model.parameter_names
+        return FaultTimeline(HEALTHY, FROM_START, parameters, parameters, specs, self.measurement.n_samples, names)
 
     def logged(self, values: Sequence[float], without: int | None = None, force: int | None = None) -> np.ndarray:
         """The model's logged signals (n_samples x 13): the circuit's run, then the sensor faults."""
@@ -149,7 +150,7 @@ class HypothesisRun(WeightedRun):
             schedule = timeline.schedule()
         except ParameterError as exc:  # a fault takes a parameter out of its range: a trial that cannot run
             raise SolverError(str(exc)) from None
-        p = np.array(self.parameters_at(values).model_vector()) if schedule is None else schedule[0]
+        p = self.parameter_vector(values) if schedule is None else schedule[0]
         if schedule is not None and np.ptp(schedule, axis=0).max() == 0:
             schedule = None  # constant (a fault from t = 0): the plain run
         signals = self.solver.simulate(p, self.measurement.inputs, schedule).signals
@@ -173,7 +174,7 @@ class HypothesisRun(WeightedRun):
                 schedule, directions = timeline.schedule_with_directions(wrt)
                 result = chained.varying_sensitivities(self.solver, self.measurement.inputs, schedule, directions)
             else:
-                p = np.array(self.parameters_at(values).model_vector())
+                p = self.parameter_vector(values)
                 seeds = np.zeros((p.size, self.n_nuisances))
                 seeds[self._nuisance_index, np.arange(self.n_nuisances)] = 1.0
                 result = chained.sensitivities(self.solver, p, self.measurement.inputs, seeds)

@@ -26,7 +26,7 @@ import numpy as np
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.faults.kinds import KINDS, MAGNITUDELESS, FaultKind
 from fuelsim.faults.profiles import ProfileKind
-from fuelsim.inference.measurements import INPUT_SIGNALS
+from fuelsim.model.circuit import INPUT_SIGNALS
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import SIGNAL_NAMES
 from fuelsim.model.parameters import BY_NAME, Parameter
@@ -44,12 +44,18 @@ MOTOR_KINDS = ("motor.noise", "motor.speed_droop")
 
 
 def circuit_kind(kind: FaultKind) -> bool:
-    """Kinds that change a model parameter of the circuit. The diagnosis fits the reference model, so
-    a physics part's kinds (docs/model.md#optional-physics) are not among them."""
-    return kind.target == "parameter" and BY_NAME[kind.parameter].role == "model" and not kind.part
+    """Kinds that change a parameter of the circuit's DAE (the reference's or a physics part's)."""
+    return kind.target == "parameter" and BY_NAME[kind.parameter].role in ("model", "physics")
 
 
-CIRCUIT_KINDS = tuple(k for k in KINDS if circuit_kind(k))
+def circuit_kinds(parts: Sequence[str] = ()) -> tuple[FaultKind, ...]:
+    """The circuit kinds a run logged with the physics `parts` on is diagnosed with: the reference
+    model's, and those of each part on (`FaultKind.part`: the drive's motor kinds, the inlet
+    strainer's clogging and, with the cavitation, the low boost; docs/model.md#optional-physics)."""
+    return tuple(k for k in KINDS if circuit_kind(k) and (not k.part or k.part in parts))
+
+
+CIRCUIT_KINDS = circuit_kinds()  # the reference model's
 BY_KEY = {k.key: k for k in KINDS}
 
 

@@ -82,12 +82,20 @@ def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def check_fitted(names: Sequence[str]) -> tuple[str, ...]:
-    """Names of model parameters to fit, each once; ParameterError naming a bad one."""
+def check_fitted(names: Sequence[str], model_names: Sequence[str] = ()) -> tuple[str, ...]:
+    """Names of model parameters to fit, each once (a physics part's where `model_names`, the
+    fitted model's p, hold it); ParameterError naming a bad one."""
     if not names:
         raise ParameterError("--params must name at least one parameter")
     for name in names:
         parameter = lookup(name)
+        if parameter.role == "physics":
+            if name not in model_names:
+                raise ParameterError(
+                    f"{name} belongs to the {parameter.part} part of the physics (docs/model.md#optional-physics), "
+                    "which the logged run's model does not have"
+                )
+            continue
         if parameter.role != "model":
             raise ParameterError(
                 f"{name} shapes the inputs, which are rebuilt from the logged RPM_Motor and Signal_Throttle; "
@@ -175,8 +183,13 @@ class WeightedRun:
         counted: np.ndarray | None = None,
     ):
         self.measurement, self.solver, self.names = measurement, solver, tuple(names)
+        if solver.model.signal_names != measurement.signal_names:
+            raise ParameterError(
+                f"{measurement.source} was logged with the physics {measurement.physics or 'none'}; the solver's "
+                "model is another (fuelsim.solver.backends.get_solver(options, measurement.model))"
+            )
         self.coordinates = [Coordinate(BY_NAME[n]) for n in self.names]
-        self.base = ParameterSet(fixed)
+        self.base = ParameterSet({**measurement.rebuilt_parameters, **fixed})  # a constant T_Fuel's temperature
         self.signals = measurement.fitted_signals(signals)
         self.columns = [measurement.signal_names.index(n) for n in self.signals]
         self.rows = measurement.samples(*window_s)
@@ -213,7 +226,7 @@ class WeightedRun:
 
     def parameter_vector(self, values: Sequence[float]) -> np.ndarray:
         overrides = dict(zip(self.names, (float(v) for v in values), strict=True))
-        return np.array(self.base.with_values(**overrides).model_vector())
+        return np.array(self.base.with_values(**overrides).vector(self.solver.model.parameter_names))
 
     def model_signals(self, values: Sequence[float]) -> np.ndarray:
         """The fitted signals of the model at `values` (samples x signals of the fit)."""
@@ -253,11 +266,19 @@ class WeightedRun:
         if not np.any(sigma):
             self.weights = Weights(self.sensor_std)
             return
+        # With the drive the speed input is the loop's command, and its error moves the current at once
+        # but the rotor (a state) hardly: the error moved with alternating signs from one noise block to
+        # the next shows the signals' response to each block's own error (the states average it out),
+        # as the one shift of the quasi-static circuit does.
+        sign = np.ones(len(sigma))
+        if "I_Motor" in self.measurement.signal_names:
+            sign = np.where((self.measurement.speed_group // 2) % 2 == 0, 1.0, -1.0)
         response = {}
         for node, _ in SPEED_NODES:
             if node:
-                moved = dataclasses.replace(inputs, speed_rad_s=inputs.speed_rad_s + node * sigma)
-                response[node] = self.solver.simulate(p, moved, schedule).signals[cells] - nominal[cells]
+                moved = dataclasses.replace(inputs, speed_rad_s=inputs.speed_rad_s + node * sigma * sign)
+                moved_signals = self.solver.simulate(p, moved, schedule).signals[cells]
+                response[node] = (moved_signals - nominal[cells]) * sign[self.rows, None]
         self.evaluations += len(response)
         inner = SPEED_NODES[1][0]
         effect = (response[inner] - response[-inner]) / (2 * inner)  # per unit of the error's std
@@ -307,7 +328,7 @@ def identify(
     parameters at `fixed` or nominal. `std` (samples x fitted signals, or `Weights`) fixes the
     weights, as another fit's, instead of accounting for the speed errors at this fit's own
     first-stage point (`correlated`: as an error shared by the signals, `Weights`)."""
-    names = check_fitted(list(names))
+    names = check_fitted(list(names), solver.model.parameter_names)
     fixed = {k: lookup(k).check(v) for k, v in (fixed or {}).items()}
     clash = sorted(set(fixed) & set(names))
     if clash:

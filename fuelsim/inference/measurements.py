@@ -31,6 +31,8 @@ sensors unless told otherwise (`sensors`; `EXACT` for an exactly logged one).
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -42,8 +44,9 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.files import missing_input
+from fuelsim.inference import physics_inputs as phys
 from fuelsim.model import inputs as inp
-from fuelsim.model.circuit import INPUT_SIGNALS, REFERENCE  # logged inputs: rebuilt into the inputs, never fitted
+from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.parameters import ParameterSet
 from fuelsim.model.sensors import SensorModel, default_sensor_model, from_json
 
@@ -62,9 +65,10 @@ MIN_SAMPLES = 3
 
 @dataclass(frozen=True)
 class Measurement:
-    """A logged run: signals (n_samples, 13) in the model's order and units, the inputs rebuilt from
-    them, the sensor model they were measured with (None: exact), and where they came from; the
-    rebuilt speed's error (std per sample, rad/s, and the group of samples sharing one error)."""
+    """A logged run: signals (n_samples, 13 and the physics parts' own) in the model's order and
+    units, the inputs rebuilt from them, the sensor model they were measured with (None: exact), and
+    where they came from; the rebuilt speed's error (std per sample, rad/s, and the group of samples
+    sharing one error); the physics parts of the model it was logged with (docs/model.md#optional-physics)."""
 
     source: str
     run: int
@@ -78,10 +82,23 @@ class Measurement:
     # log follows, or a recorded mission's) or estimated from the log (a running mean)
     speed_command: np.ndarray = field(repr=False, default=None)
     command_known: bool = False
+    physics: tuple[str, ...] = ()
+    rebuilt_parameters: dict = field(default_factory=dict)  # parameters the log fixes (a constant T_Fuel's)
+    logged_command: np.ndarray = field(repr=False, default=None)  # the speed the motor noise is in (the drive's command)
+
+    @property
+    def model(self):
+        """The circuit of the log: the reference, or with its physics parts on."""
+        return phys.model_of(self.physics)
 
     @property
     def signal_names(self) -> tuple[str, ...]:
-        return REFERENCE.signal_names
+        return self.model.signal_names
+
+    @property
+    def input_signals(self) -> tuple[str, ...]:
+        """The logged signals rebuilt into the inputs, never fitted (with the drive RPM_Motor is a state's)."""
+        return self.model.input_signals
 
     @property
     def n_samples(self) -> int:
@@ -106,13 +123,15 @@ class Measurement:
         kernel = np.ones(_STD_WINDOW) / _STD_WINDOW
         padded = np.pad(self.signals, ((_STD_WINDOW // 2, _STD_WINDOW // 2), (0, 0)), mode="edge")
         smooth = np.column_stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(padded.shape[1])])
-        return np.sqrt(model.std(self.signal_names, smooth) ** 2 + quantum**2 / 12.0)
+        std = np.sqrt(model.std(self.signal_names, smooth) ** 2 + quantum**2 / 12.0)
+        return phys.exact_floor(self.signal_names, smooth, std)
 
     def sensor_std(self, signals: np.ndarray) -> np.ndarray:
         """The sensors' noise standard deviation (n_samples, 13) of exact `signals` (a model's run)."""
         model = self.sensors or default_sensor_model(self.signal_names)
         quantum = model.resolution(self.signal_names)
-        return np.sqrt(model.std(self.signal_names, signals) ** 2 + quantum**2 / 12.0)
+        std = np.sqrt(model.std(self.signal_names, signals) ** 2 + quantum**2 / 12.0)
+        return phys.exact_floor(self.signal_names, signals, std)
 
     def speed_error_std(self) -> np.ndarray:
         """Std of the rebuilt speed's error per sample (rad/s): the speed sensor's, halved in variance
@@ -127,12 +146,12 @@ class Measurement:
         """The signals a fit compares: `names` checked, or every logged signal that is neither an
         input nor dropped."""
         if names is None:
-            skip = set(INPUT_SIGNALS) | set(self.dropped_signals())
+            skip = set(self.input_signals) | set(self.dropped_signals())
             return tuple(n for n in self.signal_names if n not in skip)
         for name in names:
             if name not in self.signal_names:
                 raise ParameterError(f"unknown signal {name!r}; known: {', '.join(self.signal_names)}")
-            if name in INPUT_SIGNALS:
+            if name in self.input_signals:
                 raise ParameterError(f"signal {name} is an input (rebuilt from the log), not fitted")
             if name in self.dropped_signals():
                 raise ParameterError(f"signal {name} is logged as exactly 0 throughout (a dropped sensor); not fitted")
@@ -185,6 +204,7 @@ class RebuiltSpeed:
     group: np.ndarray
     command: np.ndarray  # the command's estimate: the catalogue ramp where the log follows it, else a running mean
     on_ramp: np.ndarray  # bool per sample: the log follows the catalogue ramp
+    logged: np.ndarray | None = None  # the speed as logged, its motor noise in it (the drive's: the command)
 
 
 def rebuild_speed(speed: np.ndarray, sensor_std: np.ndarray | None, prm: Mapping[str, float]) -> RebuiltSpeed:
@@ -248,12 +268,18 @@ def rebuild_speed(speed: np.ndarray, sensor_std: np.ndarray | None, prm: Mapping
 
 
 def rebuild_inputs(
-    signals: np.ndarray, sensors: SensorModel | None = None, recorded: Mapping[str, float] | None = None
+    signals: np.ndarray,
+    sensors: SensorModel | None = None,
+    recorded: Mapping[str, float] | None = None,
+    names: tuple[str, ...] = REFERENCE.signal_names,
+    command: np.ndarray | None = None,
 ) -> tuple[inp.InputTrajectory, RebuiltSpeed]:
     """The run's input trajectory from its logged RPM_Motor and Signal_Throttle (module docstring),
-    and the rebuilt speed with its error."""
+    and the rebuilt speed with its error; with the drive (`names` hold I_Motor) the speed input is
+    the loop's command, rebuilt from the logged current (fuelsim.inference.physics_inputs), and
+    `command` the noise-free one (default: the motor ramp)."""
     prm = input_parameters(recorded)
-    j_speed, j_throttle = (REFERENCE.index("output", n) for n in INPUT_SIGNALS)
+    j_speed, j_throttle = (REFERENCE.index("output", n) for n in ("RPM_Motor", "Signal_Throttle"))
     speed = signals[:, j_speed].astype(float)
     throttle = signals[:, j_throttle] / prm["fmu_position_per_throttle"]
     if not (np.isfinite(speed).all() and np.isfinite(throttle).all()):
@@ -261,18 +287,30 @@ def rebuild_inputs(
     bad = throttle[(throttle < -1e-9) | (throttle > 1 + 1e-9)]
     if bad.size:
         raise SchemaError(f"Signal_Throttle gives a throttle of {bad[0]:g}, out of range [0, 1]")
-    sensor_std = None
+    sensor_std = current_std = None
     if sensors is not None:
-        std = sensors.std(REFERENCE.signal_names, signals)
-        quantum = sensors.resolution(REFERENCE.signal_names)
+        std = sensors.std(names, signals)
+        quantum = sensors.resolution(names)
         sensor_std = np.sqrt(std[:, j_speed] ** 2 + quantum[j_speed] ** 2 / 12.0)
+        if "I_Motor" in names:
+            j = names.index("I_Motor")
+            current_std = np.sqrt(std[:, j] ** 2 + quantum[j] ** 2 / 12.0)
         if np.any(std[:, j_throttle] > 0) or quantum[j_throttle] > 0:
             throttle = _running_median(throttle, 10)  # a noisy throttle reading: its running median
     throttle = np.clip(throttle, 0.0, 1.0)
-    rebuilt = rebuild_speed(speed, sensor_std, prm)
+    if "I_Motor" in names:
+        free = inp.motor_ramp_rad_s(inp.time_grid_s(len(speed)), prm) if command is None else command
+        values, slopes, error, group, logged = phys.drive_command(
+            signals, names, free, recorded or {}, sensor_std, current_std
+        )
+        rebuilt = RebuiltSpeed(values, slopes, error, group, free, np.ones(len(speed), dtype=bool))
+        speed = logged
+    else:
+        rebuilt = rebuild_speed(speed, sensor_std, prm)
     throttle_slope = np.zeros(len(throttle))
     throttle_slope[:-1] = np.diff(throttle) / inp.SAMPLE_TIME_S
-    return inp.InputTrajectory(rebuilt.values, rebuilt.slopes, throttle, throttle_slope), rebuilt
+    trajectory = inp.InputTrajectory(rebuilt.values, rebuilt.slopes, throttle, throttle_slope)
+    return trajectory, dataclasses.replace(rebuilt, logged=speed)
 
 
 def from_signals(
@@ -282,31 +320,38 @@ def from_signals(
     run: int = 0,
     truth=None,
     command: np.ndarray | None = None,
+    physics: tuple[str, ...] = (),
 ) -> Measurement:
-    """A measurement of logged `signals` (n_samples, 13), measured by `sensors` (None or `EXACT`:
-    exact); `command` the run's speed command where it is known (a recorded mission's)."""
+    """A measurement of logged `signals` (n_samples, 13 and the `physics` parts' own), measured by
+    `sensors` (None or `EXACT`: exact); `command` the run's speed command where it is known (a
+    recorded mission's)."""
     signals = np.asarray(signals, dtype=float)
+    physics = tuple(physics)
+    names = phys.model_of(physics).signal_names
     n_max = inp.samples_for(inp.MAX_DURATION_S)
-    if signals.ndim != 2 or signals.shape[1] != len(REFERENCE.signal_names) or not MIN_SAMPLES <= len(signals) <= n_max:
+    if signals.ndim != 2 or signals.shape[1] != len(names) or not MIN_SAMPLES <= len(signals) <= n_max:
         raise SchemaError(
             f"{source}: run {run} has shape {signals.shape}; identify and diagnose fit runs of "
-            f"{MIN_SAMPLES} to {n_max} samples (up to {inp.MAX_DURATION_S:g} s) of the 13 signals"
+            f"{MIN_SAMPLES} to {n_max} samples (up to {inp.MAX_DURATION_S:g} s) of the {len(names)} signals"
         )
     bad = np.argwhere(~np.isfinite(signals))
     if bad.size:  # (a least-squares fit of them would end in a LinAlgError)
         i, j = bad[0]
         raise SchemaError(
-            f"{source}: run {run} has a non-finite value ({signals[i, j]:g}) in {REFERENCE.signal_names[j]} at "
+            f"{source}: run {run} has a non-finite value ({signals[i, j]:g}) in {names[j]} at "
             f"t = {i * inp.SAMPLE_TIME_S:g} s ({len(bad)} such values); identify and diagnose fit finite logs"
         )
     if sensors is not None and not sensors.sensors:
         sensors = None
-    inputs, rebuilt = rebuild_inputs(signals, sensors, truth)
+    inputs, rebuilt = rebuild_inputs(signals, sensors, truth, names, command)
     known = command is not None or bool(rebuilt.on_ramp.all())
     command = rebuilt.command if command is None else np.asarray(command, dtype=float)
+    std = None if sensors is None else sensors.std(names, signals)
+    fixed = phys.rebuilt_parameters(signals, names, std, source, run)
     return Measurement(
-        source, run, signals, inputs, sensors, dict(truth or {}), rebuilt.error_std, rebuilt.group, command, known
-    )
+        source, run, signals, inputs, sensors, dict(truth or {}), rebuilt.error_std, rebuilt.group, command, known,
+        physics, fixed, rebuilt.logged,
+    )  # fmt: skip
 
 
 def recorded_command(mission_json: str | None, seed, recorded: Mapping[str, float], n_samples: int) -> np.ndarray:
@@ -325,16 +370,39 @@ def _from_hdf5(path: Path, run: int) -> Measurement:
     from fuelsim.io.reader import Dataset
 
     with Dataset(path) as ds:
-        if tuple(ds.signal_names) != REFERENCE.signal_names:
+        physics = file_physics(ds.attrs)
+        names = phys.model_of(physics).signal_names
+        if tuple(ds.signal_names) != names:
             raise SchemaError(f"{path}: signals {', '.join(ds.signal_names)} are not the circuit's")
         signals = np.array(ds.run_signals(run))
         text = ds.attrs.get("sensor_noise")
-        sensors = from_json(text, REFERENCE.signal_names) if text else None
+        sensors = from_json(text, names) if text else None
         row = ds.params.iloc[ds.run_index(run)]
         truth = {name: float(value) for name, value in row.items()}
         mission, seed = ds.attrs.get("mission"), ds.seeds[ds.run_index(run)]
     command = recorded_command(mission, seed, truth, len(signals))
-    return from_signals(signals, sensors, str(path), run, truth, command)
+    return from_signals(signals, sensors, str(path), run, truth, command, physics)
+
+
+def dataset_physics(path: str | os.PathLike) -> tuple[str, ...]:
+    """The physics parts of a dataset's runs (none for a CSV, which has the reference's signals)."""
+    if str(path).lower().endswith(".csv"):
+        return ()
+    from fuelsim.io.reader import Dataset
+
+    with Dataset(path) as ds:
+        return file_physics(ds.attrs)
+
+
+def file_physics(attrs) -> tuple[str, ...]:
+    """The physics parts a dataset's runs were made with (its `physics` attribute; none: the reference)."""
+    text = attrs.get("physics")
+    try:
+        parts = tuple(json.loads(text)) if text else ()
+        phys.model_of(parts)
+    except (ValueError, TypeError, ParameterError):
+        raise SchemaError(f"physics attribute is not a list of physics parts: {str(text)[:80]!r}") from None
+    return parts
 
 
 CSV_HEADER = ("t", *REFERENCE.signal_names, "UID1", "UID2")
@@ -412,7 +480,7 @@ def load_measurement(path: str | os.PathLike, run: int, sensors: SensorModel | N
     if sensors is None:
         return measurement
     m = measurement
-    return from_signals(m.signals, sensors, m.source, m.run, m.true_parameters, m.speed_command)
+    return from_signals(m.signals, sensors, m.source, m.run, m.true_parameters, m.speed_command, m.physics)
 
 
 def fault_rows(path: str | os.PathLike, runs: Sequence[int]) -> dict[int, tuple[dict, ...]]:

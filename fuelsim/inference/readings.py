@@ -82,7 +82,7 @@ def _as_reading(kind_key: str, signal: str, samples: np.ndarray) -> Reading:
 def exact_readings(measurement: Measurement) -> tuple[Reading, ...]:
     """The dropouts and stuck sensors of a run's circuit signals (module docstring)."""
     out = []
-    noisy = measurement.sensors.std(REFERENCE.signal_names, measurement.signals) if measurement.sensors else None
+    noisy = measurement.sensors.std(measurement.signal_names, measurement.signals) if measurement.sensors else None
     for signal in SENSOR_SIGNALS:
         j = REFERENCE.index("output", signal)
         x = measurement.signals[:, j]

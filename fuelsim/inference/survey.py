@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from fuelsim.errors import WorkerError
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.inference.diagnose import Diagnosis, diagnose
-from fuelsim.inference.measurements import fault_rows, load_measurement
+from fuelsim.inference.measurements import dataset_physics, fault_rows, load_measurement
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.model.sensors import SensorModel
 from fuelsim.solver.base import Options
@@ -88,28 +88,30 @@ def canonical(label: str) -> str:
     return " + ".join(sorted(label.split(" + ")))
 
 
-def prepare(solver, kinds: bool) -> None:
+def prepare(solver, kinds: bool, parts: tuple[str, ...] = ()) -> None:
     """Compile (or load) the sensitivity widths a diagnosis uses, ahead of the workers."""
-    from fuelsim.inference.hypotheses import CIRCUIT_KINDS
+    from fuelsim.inference.hypotheses import circuit_kinds
 
     solver.prepare_sensitivities(len(REFERENCE_DRAWS))
     if kinds:
-        solver.prepare_sensitivities(len(CIRCUIT_KINDS) + len(REFERENCE_DRAWS))  # the screen's tangents, nuisances
+        # the screen's tangents, nuisances
+        solver.prepare_sensitivities(len(circuit_kinds(parts)) + len(REFERENCE_DRAWS))
         for k in range(4, 9):
             solver.prepare_sensitivities(k, varying=True)  # the kinds' fits, one or two faults
 
 
 @functools.lru_cache(maxsize=2)
-def _solver(options: Options):
-    from fuelsim.solver.backends import get_solver
+def _solver(options: Options, parts: tuple[str, ...] = ()):
+    from fuelsim.solver.backends import get_solver, physics_model
 
-    return get_solver(options)
+    return get_solver(options, physics_model(parts))
 
 
 def diagnose_one(path: str, run: int, options: Options, sensors: SensorModel | None, kinds: bool = False) -> Diagnosis:
-    """One run's diagnosis (in a worker: the solver built once per process, from the cache); with
-    `kinds`, the fault kinds' hypotheses too."""
-    return diagnose(load_measurement(path, run, sensors), _solver(options), kinds=kinds)
+    """One run's diagnosis (in a worker: the solver of the file's model built once per process, from
+    the cache); with `kinds`, the fault kinds' hypotheses too."""
+    measurement = load_measurement(path, run, sensors)
+    return diagnose(measurement, _solver(options, measurement.physics), kinds=kinds)
 
 
 def survey(
@@ -132,8 +134,9 @@ def survey(
     started = time.perf_counter()
     level = logging.getLogger("fuelsim").getEffectiveLevel()
     truth = true_faults(path, runs)
-    solver = _solver(options)
-    prepare(solver, kinds)  # compiled here once; the workers load it from the cache
+    parts = dataset_physics(path)
+    solver = _solver(options, parts)
+    prepare(solver, kinds, parts)  # compiled here once; the workers load it from the cache
     results: list[Diagnosis] = []
     if jobs == 1 or len(runs) == 1:
         for run in runs:
