@@ -26,9 +26,8 @@ import numpy as np
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.faults.kinds import KINDS, MAGNITUDELESS, FaultKind
 from fuelsim.faults.profiles import ProfileKind
-from fuelsim.model.circuit import INPUT_SIGNALS
 from fuelsim.model import inputs as inp
-from fuelsim.model.circuit import SIGNAL_NAMES
+from fuelsim.model.circuit import INPUT_SIGNALS, SIGNAL_NAMES
 from fuelsim.model.parameters import BY_NAME, Parameter
 
 ABRUPT, INCIPIENT, INTERMITTENT = ProfileKind.abrupt, ProfileKind.incipient, ProfileKind.intermittent

@@ -27,10 +27,12 @@ import numpy as np
 from fuelsim.errors import ParameterError
 from fuelsim.inference.least_squares import Coordinate, FitResult, Prior, levenberg_marquardt
 from fuelsim.inference.measurements import Measurement
+from fuelsim.model import inputs as inp
 from fuelsim.model.parameters import BY_NAME, ParameterSet, lookup
 from fuelsim.solver import chained
 from fuelsim.solver.base import Solver
 
+DRIVE_WINDOW_S = 1.0  # the drive's slow speed error: one shared over windows this long (`_drive_weights`)
 COVERAGE_Z = 1.959963984540054  # the 95 % two-sided normal quantile, for the reported intervals
 # The signals' response to the rebuilt speed's error: runs with the speed moved by the nodes of the
 # 5-point Gauss-Hermite rule of its distribution (node in standard deviations, weight), so that a valve
@@ -271,7 +273,8 @@ class WeightedRun:
         # the next shows the signals' response to each block's own error (the states average it out),
         # as the one shift of the quasi-static circuit does.
         sign = np.ones(len(sigma))
-        if "I_Motor" in self.measurement.signal_names:
+        drive = "I_Motor" in self.measurement.signal_names
+        if drive:
             sign = np.where((self.measurement.speed_group // 2) % 2 == 0, 1.0, -1.0)
         response = {}
         for node, _ in SPEED_NODES:
@@ -284,12 +287,33 @@ class WeightedRun:
         effect = (response[inner] - response[-inner]) / (2 * inner)  # per unit of the error's std
         variance = sum(w * response[node] ** 2 for node, w in SPEED_NODES if node)
         beyond = np.maximum(variance - effect**2, 0.0)
-        if correlated:
+        if drive:
+            self.weights = self._drive_weights(p, inputs, schedule, nominal[cells], variance)
+        elif correlated:
             _, group = np.unique(self.measurement.speed_group[self.rows], return_inverse=True)
             std = np.sqrt(self.sensor_std**2 + beyond)
             self.weights = Weights(std, effect / std, group)
         else:
             self.weights = Weights(np.sqrt(self.sensor_std**2 + np.maximum(variance, effect**2)))
+
+    def _drive_weights(self, p, inputs, schedule, nominal: np.ndarray, local: np.ndarray) -> Weights:
+        """With the drive, the rotor follows the rebuilt command's error averaged over its loop's time
+        (a slow error the signals of many samples share; docs/model.md#fit-data): one shared error per
+        `DRIVE_WINDOW_S` window, the window's mean of the per-block errors, its effect the signals'
+        response to a shift of the command by it; the blocks' own errors (`local`) in each entry's variance."""
+        sigma, group = self.measurement.speed_error_std(), self.measurement.speed_group
+        window = np.arange(len(sigma)) // int(round(DRIVE_WINDOW_S / inp.SAMPLE_TIME_S))
+        per_block = np.zeros(len(sigma))
+        np.add.at(per_block, group, sigma**2)  # a block's error variance, counted once
+        first = group == np.arange(len(sigma))
+        slow_var = np.bincount(window, weights=per_block * first) * 4.0 / np.maximum(np.bincount(window), 1) ** 2
+        slow = np.sqrt(slow_var)[window]
+        moved = dataclasses.replace(inputs, speed_rad_s=inputs.speed_rad_s + slow)
+        self.evaluations += 1
+        effect = self.solver.simulate(p, moved, schedule).signals[np.ix_(self.rows, self.columns)] - nominal
+        std = np.sqrt(self.sensor_std**2 + local)
+        _, ids = np.unique(window[self.rows], return_inverse=True)
+        return Weights(std, effect / std, ids)
 
     def log_normaliser(self) -> float:
         """log of the Gaussian likelihood's normalisation over the fitted samples: -log det(cov) / 2 - n/2 log 2 pi."""

@@ -84,7 +84,8 @@ class Measurement:
     command_known: bool = False
     physics: tuple[str, ...] = ()
     rebuilt_parameters: dict = field(default_factory=dict)  # parameters the log fixes (a constant T_Fuel's)
-    logged_command: np.ndarray = field(repr=False, default=None)  # the speed the motor noise is in (the drive's command)
+    # the speed the motor noise is in: RPM_Motor (None), or the drive's command rebuilt
+    logged_command: np.ndarray = field(repr=False, default=None)
 
     @property
     def model(self):
