@@ -1,7 +1,7 @@
 """The benchmark of `fuelsim diagnose`: how well it names what a run holds, and what it costs. Run by hand.
 
     .venv/bin/python bench/diagnose_kinds.py [--healthy 50] [--catalogue 10] [--kinds 20] [--sensor 10]
-        [--intermittent 10] [--pairs 10] [--seeds 4] [--jobs 2] [--seed 0]
+        [--intermittent 10] [--pairs 10] [--physics 12] [--seeds 4] [--jobs 2] [--seed 0]
 
 Every run carries the default sensor noise and independent motor noise on the reference inputs.
 Groups (each count split over `--seeds` seeds):
@@ -11,7 +11,12 @@ Groups (each count split over `--seeds` seeds):
 - kinds: a random circuit kind, abrupt or incipient (duration 2-15 s);
 - sensor: a random sensor kind (bias, gain, drift, stuck, dropout) on a random circuit signal;
 - intermittent: a random circuit or sensor kind, intermittent (period 0.5-5 s, duty 0.2-0.8);
-- pairs: two different circuit kinds, abrupt, at their own onsets.
+- pairs: two different circuit kinds, abrupt, at their own onsets;
+- physics: a physics part's kind in a run logged with its part on (docs/model.md#optional-physics):
+  the drive's motor kinds (winding resistance, demagnetisation, bearing friction), or with the
+  cavitation part the low boost and the inlet strainer's clogging (at 60-90 % of their range, where
+  the pump starves: below it a low boost is the boost pressure kind's other sign), abrupt or
+  incipient; one run in six a healthy drive run.
 
 Onsets in [3, 25] s, magnitudes 15-60 % of the way (in the fit's coordinate) from no fault to the far
 end of the kind's range (a sensor bias 1-5 % of the signal's range, a drift that reaches it over the
@@ -35,13 +40,15 @@ from fuelsim.inference.diagnose import diagnose
 from fuelsim.inference.hypotheses import BY_KEY, CIRCUIT_KINDS, SENSOR_SIGNALS
 from fuelsim.inference.measurements import from_signals
 from fuelsim.inference.screen import toward_far_end
-from fuelsim.model.circuit import REFERENCE
+from fuelsim.model.circuit import REFERENCE, Physics
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.model.sensors import default_sensor_model
 from fuelsim.pipeline.runs import plan_run, simulate_run
-from fuelsim.solver.backends import DEFAULT_OPTIONS, get_solver
+from fuelsim.solver.backends import DEFAULT_OPTIONS, get_solver, physics_model
 
-GROUPS = ("healthy", "catalogue", "kinds", "sensor", "intermittent", "pairs")
+GROUPS = ("healthy", "catalogue", "kinds", "sensor", "intermittent", "pairs", "physics")
+PHYSICS_KINDS = ("motor.winding_resistance", "motor.demagnetisation", "motor.bearing_friction",
+                 "reservoir.low_boost_pressure", "inlet_filter.clogging")  # fmt: skip
 SENSOR_KINDS = ("sensor.bias", "sensor.gain", "sensor.drift", "sensor.stuck", "sensor.dropout")
 _SCALES: dict[str, float] = {}
 
@@ -66,9 +73,24 @@ def _circuit_spec(rng, kind, profile: Profile) -> FaultSpec:
     return FaultSpec(kind, toward_far_end(kind, rng.uniform(0.15, 0.6)), profile)
 
 
+def _physics_draw(rng) -> tuple[tuple[str, ...], tuple[FaultSpec, ...]]:
+    """(the parts on, the run's faults) of one run of the physics group."""
+    if rng.random() < 1 / 6:
+        return ("drive",), ()
+    kind = BY_KEY[PHYSICS_KINDS[rng.integers(len(PHYSICS_KINDS))]]
+    onset = _onset(rng)
+    profile = (
+        Profile("abrupt", onset)
+        if rng.random() < 0.5
+        else Profile("incipient", onset, duration_s=round(rng.uniform(2, 15), 2))
+    )
+    fraction = rng.uniform(0.6, 0.9) if kind.part == "cavitation" else rng.uniform(0.15, 0.6)
+    return (kind.part,), (FaultSpec(kind, toward_far_end(kind, fraction), profile),)
+
+
 def draw(group: str, rng) -> tuple[str | None, tuple[FaultSpec, ...]]:
     """(catalogue fault or None, the run's further faults) of one run of `group`."""
-    if group == "healthy":
+    if group in ("healthy", "physics"):
         return None, ()
     if group == "catalogue":
         return FAULTS[1 + rng.integers(len(FAULTS) - 1)].name, ()
@@ -98,17 +120,22 @@ def _label(spec: FaultSpec) -> str:
 
 
 def one(group: str, index: int, seed: int) -> dict:
-    solver = get_solver(DEFAULT_OPTIONS)
-    sensors = default_sensor_model(REFERENCE.signal_names)
+    rng = np.random.default_rng([seed, index, GROUPS.index(group)])
+    parts, specs = _physics_draw(rng) if group == "physics" else ((), ())
+    model = physics_model(parts)
+    solver = get_solver(DEFAULT_OPTIONS, model)
+    sensors = default_sensor_model(model.signal_names)
     if not _SCALES:
         plan = plan_run(0, 0, HEALTHY, 0, {}, NoiseMode.independent, None)
-        signals = simulate_run(plan, solver)
+        signals = simulate_run(plan, get_solver(DEFAULT_OPTIONS))
         _SCALES.update({n: float(np.abs(signals[:, REFERENCE.index("output", n)]).max()) for n in SENSOR_SIGNALS})
-    rng = np.random.default_rng([seed, index, GROUPS.index(group)])
-    catalogue, specs = draw(group, rng)
+    catalogue, more = draw(group, rng)
+    specs = specs + more
     fault = HEALTHY if catalogue is None else next(f for f in FAULTS if f.name == catalogue)
-    plan = plan_run(index, seed, fault, 0, {}, NoiseMode.independent, sensors, extra=specs)
-    measurement = from_signals(simulate_run(plan, solver), sensors, run=index)
+    plan = plan_run(index, seed, fault, 0, {}, NoiseMode.independent, sensors, extra=specs, physics=Physics.of(parts))
+    signals = simulate_run(plan, solver)
+    command = plan.speed_command_rad_s() if parts else None
+    measurement = from_signals(signals, sensors, "run", index, dict(plan.parameters), command, parts)
     row = {"group": group, "seed": seed, "run": index}
     row["truth"] = catalogue or (" + ".join(sorted(_label(s) for s in specs)) if specs else "healthy")
     row["onsets"] = {_label(s): s.profile.onset_s for s in specs}
@@ -143,7 +170,7 @@ def _scores(rows: list[dict], key: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    counts = {"healthy": 50, "catalogue": 10, "kinds": 20, "sensor": 10, "intermittent": 10, "pairs": 10}
+    counts = {"healthy": 50, "catalogue": 10, "kinds": 20, "sensor": 10, "intermittent": 10, "pairs": 10, "physics": 12}
     for group, n in counts.items():
         parser.add_argument(f"--{group}", type=int, default=n)
     parser.add_argument("--seeds", type=int, default=4)
@@ -154,6 +181,9 @@ def main() -> None:
     from fuelsim.inference.survey import prepare
 
     prepare(solver, True)  # compiled once, before the workers load it
+    if args.physics:
+        for parts in (("drive",), ("cavitation",)):
+            prepare(get_solver(DEFAULT_OPTIONS, physics_model(parts)), True, parts)
     tasks = []
     for group in GROUPS:
         n = getattr(args, group)
