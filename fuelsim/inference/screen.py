@@ -36,6 +36,9 @@ from fuelsim.solver import chained
 from fuelsim.solver.base import Solver
 
 SECANT_FRACTION = 0.3
+# the cavitation part's kinds starve the pump only past the inlet's NPSH margin (docs/model.md#cavitation),
+# beyond the first secant, and then steeply (the filling's S-curve): secants this far out too
+FAR_SECANT_FRACTIONS = (0.6, 0.8, 0.9, 1.0)
 MAX_ONSET_CANDIDATES = 3000  # incipient onsets per scan (every 10 ms of a 30 s run; a long run's strided)
 # a column whose best abrupt step gains less than this (chi^2) is not scanned for ramps and patterns:
 # they cannot gain the diagnosis's minimum either
@@ -202,14 +205,17 @@ def screen_circuit(
     out = []
     for kind in kinds:
         columns = [(lin.tangents[kind.key], kind.neutral)]
-        m_ref = toward_far_end(kind, SECANT_FRACTION)
-        moved = lin.p.copy()
-        for name in kind.parameters:
-            i = names.index(name)
-            moved[i] = kind.law.apply(lin.p[i], m_ref)
-        with contextlib.suppress(SolverError):  # a secant the solver cannot run: the tangent alone
-            faulty = solver.simulate(moved, measurement.inputs).signals[cells]
-            columns.append((problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral), kind.neutral))
+        fractions = (SECANT_FRACTION, *(FAR_SECANT_FRACTIONS if kind.part == "cavitation" else ()))
+        for fraction in fractions:
+            m_ref = toward_far_end(kind, fraction)
+            moved = lin.p.copy()
+            for name in kind.parameters:
+                i = names.index(name)
+                moved[i] = kind.law.apply(lin.p[i], m_ref)
+            with contextlib.suppress(SolverError):  # a secant the solver cannot run: the tangent alone
+                faulty = solver.simulate(moved, measurement.inputs).signals[cells]
+                column = problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral)
+                columns.append((column, kind.neutral))
         best: dict = {}
         for column, origin in columns:
             scan = StepScan.of(lin.r, lin.jn, column, base)
