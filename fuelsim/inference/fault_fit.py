@@ -141,7 +141,8 @@ class HypothesisRun(WeightedRun):
         except ParameterError as exc:
             raise SolverError(str(exc)) from None
         names = self.solver.model.parameter_names
-        return FaultTimeline(HEALTHY, FROM_START, parameters, parameters, specs, self.measurement.n_samples, names)
+        n, varying = self.measurement.n_samples, self.measurement.varying_parameters or None
+        return FaultTimeline(HEALTHY, FROM_START, parameters, parameters, specs, n, names, varying)
 
     def logged(self, values: Sequence[float], without: int | None = None, force: int | None = None) -> np.ndarray:
         """The model's logged signals (n_samples x 13): the circuit's run, then the sensor faults."""
@@ -177,7 +178,7 @@ class HypothesisRun(WeightedRun):
                 p = self.parameter_vector(values)
                 seeds = np.zeros((p.size, self.n_nuisances))
                 seeds[self._nuisance_index, np.arange(self.n_nuisances)] = 1.0
-                result = chained.sensitivities(self.solver, p, self.measurement.inputs, seeds)
+                result = self.sensitivities(p, seeds)
         except ParameterError as exc:
             raise SolverError(str(exc)) from None
         exact = result.trajectory.signals

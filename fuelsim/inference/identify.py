@@ -230,9 +230,32 @@ class WeightedRun:
         overrides = dict(zip(self.names, (float(v) for v in values), strict=True))
         return np.array(self.base.with_values(**overrides).vector(self.solver.model.parameter_names))
 
+    def schedule(self, p: np.ndarray) -> np.ndarray | None:
+        """`p` at every sample with the log's own per-sample parameters (a fuel-temperature mission's
+        logged T_Fuel, docs/model.md#fit-data), or None where the log has none (the plain run)."""
+        varying = self.measurement.varying_parameters
+        if not varying:
+            return None
+        out = np.tile(np.asarray(p, dtype=float), (self.measurement.n_samples, 1))
+        for name, values in varying.items():
+            out[:, self.solver.model.parameter_names.index(name)] = values
+        return out
+
+    def simulate(self, p: np.ndarray, inputs=None):
+        """The run of `p` on the log's inputs (or `inputs`) and per-sample parameters."""
+        return self.solver.simulate(p, inputs or self.measurement.inputs, self.schedule(p))
+
+    def sensitivities(self, p: np.ndarray, seeds: np.ndarray):
+        """The run of `p` and its Jacobian along `seeds` (n_p x k), with the log's per-sample parameters."""
+        schedule = self.schedule(p)
+        if schedule is None:
+            return chained.sensitivities(self.solver, p, self.measurement.inputs, seeds)
+        directions = np.ascontiguousarray(np.broadcast_to(seeds, (len(schedule), *seeds.shape)))
+        return chained.varying_sensitivities(self.solver, self.measurement.inputs, schedule, directions)
+
     def model_signals(self, values: Sequence[float]) -> np.ndarray:
         """The fitted signals of the model at `values` (samples x signals of the fit)."""
-        trajectory = self.solver.simulate(self.parameter_vector(values), self.measurement.inputs)
+        trajectory = self.simulate(self.parameter_vector(values))
         return trajectory.signals[np.ix_(self.rows, self.columns)]
 
     def __call__(self, values: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
@@ -243,7 +266,7 @@ class WeightedRun:
         seeds = np.zeros((p.size, len(self.names)))
         for c, (i, coordinate, value) in enumerate(zip(self._index, self.coordinates, values, strict=True)):
             seeds[i, c] = coordinate.value_per_theta(float(value))
-        result = chained.sensitivities(self.solver, p, self.measurement.inputs, seeds)
+        result = self.sensitivities(p, seeds)
         model = result.trajectory.signals[np.ix_(self.rows, self.columns)]
         jac = self.weighted(result.jacobian[np.ix_(self.rows, self.columns)]) * self.balance[:, None]
         r = self.weighted(model - self.measured) * self.balance
@@ -260,6 +283,7 @@ class WeightedRun:
         sigma = self.speed_error_std
         p, inputs = self.parameter_vector(values), self.measurement.inputs
         cells = np.ix_(self.rows, self.columns)
+        schedule = self.schedule(p) if schedule is None else schedule
         nominal = self.solver.simulate(p, inputs, schedule).signals
         self.evaluations += 1
         # the sensors' relative noise of the model's signals there (not of the noisy log: a signal that

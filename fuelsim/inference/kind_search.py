@@ -208,8 +208,9 @@ def _pair_linearisation(measurement, solver, first: Scored, kinds, nuisances, fi
             schedule, _ = timeline.schedule_with_directions([])
             logged = timeline.apply_to_signals(solver.simulate(schedule[0], measurement.inputs, schedule).signals, 0)
         else:
-            schedule = np.tile(p, (measurement.n_samples, 1))
-            logged = solver.simulate(p, measurement.inputs).signals
+            schedule = problem.schedule(p)
+            schedule = np.tile(p, (measurement.n_samples, 1)) if schedule is None else schedule
+            logged = problem.simulate(p).signals
         if circuit:
             from fuelsim.solver import chained
 

@@ -84,6 +84,7 @@ class Measurement:
     command_known: bool = False
     physics: tuple[str, ...] = ()
     rebuilt_parameters: dict = field(default_factory=dict)  # parameters the log fixes (a constant T_Fuel's)
+    varying_parameters: dict = field(default_factory=dict)  # ... per sample (a temperature mission's T_Fuel)
     # the speed the motor noise is in: RPM_Motor (None), or the drive's command rebuilt
     logged_command: np.ndarray = field(repr=False, default=None)
 
@@ -348,10 +349,10 @@ def from_signals(
     known = command is not None or bool(rebuilt.on_ramp.all())
     command = rebuilt.command if command is None else np.asarray(command, dtype=float)
     std = None if sensors is None else sensors.std(names, signals)
-    fixed = phys.rebuilt_parameters(signals, names, std, source, run)
+    fixed, varying = phys.rebuilt_parameters(signals, names, std)
     return Measurement(
         source, run, signals, inputs, sensors, dict(truth or {}), rebuilt.error_std, rebuilt.group, command, known,
-        physics, fixed, rebuilt.logged,
+        physics, fixed, varying, rebuilt.logged,
     )  # fmt: skip
 
 

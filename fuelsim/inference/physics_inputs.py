@@ -18,8 +18,8 @@ the rebuilt speed's does (docs/model.md#fit-data). Before the motor noise starts
 noise-free one itself.
 
 The fuel temperature is a parameter of the DAE: a constant logged `T_Fuel` is its value for the
-fit. A temperature that moves over the run (a mission) would be a parameter schedule of every fit,
-which the fits do not carry yet (docs/model.md#physics-gaps): refused.
+fit; one that moves over the run (a temperature mission) is its value per sample, a parameter
+schedule every run of the fit carries (`WeightedRun.schedule`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from fuelsim.errors import ParameterError
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import Physics, build_circuit
 from fuelsim.model.declaration import Model
@@ -49,22 +48,23 @@ def model_of(parts: tuple[str, ...]) -> Model:
 
 
 def rebuilt_parameters(
-    signals: np.ndarray, names: Sequence[str], std: np.ndarray | None, source: str, run: int
-) -> dict[str, float]:
-    """The parameters a log fixes for its fits: the fuel temperature of a constant `T_Fuel`
-    (`std` the signals' noise, None: exact); ParameterError for one that moves over the run."""
+    signals: np.ndarray, names: Sequence[str], std: np.ndarray | None
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """The parameters a log fixes for its fits, (constant, per sample): the fuel temperature of its
+    `T_Fuel` (`std` the signals' noise, None: exact), a constant where it is one, else per sample
+    (a noisy reading by its running median over 21 samples)."""
     if "T_Fuel" not in names:
-        return {}
+        return {}, {}
     j = list(names).index("T_Fuel")
-    values = signals[:, j]
+    values = signals[:, j].astype(float)
     mean = float(np.mean(values))
     noise = 0.0 if std is None else float(np.max(std[:, j]))
-    if np.max(np.abs(values - mean)) > TEMPERATURE_TOLERANCE_K + 6.0 * noise:
-        raise ParameterError(
-            f"{source}: run {run} logs a fuel temperature that moves over the run ({np.min(values):.2f} ... "
-            f"{np.max(values):.2f} K); identify and diagnose fit a constant one so far (docs/model.md#physics-gaps)"
-        )
-    return {"fuel_temperature": mean}
+    if np.max(np.abs(values - mean)) <= TEMPERATURE_TOLERANCE_K + 6.0 * noise:
+        return {"fuel_temperature": mean}, {}
+    if noise > 0:
+        padded = np.pad(values, 10, mode="edge")
+        values = np.median(np.lib.stride_tricks.sliding_window_view(padded, 21), axis=1)
+    return {}, {"fuel_temperature": values}
 
 
 def drive_command(

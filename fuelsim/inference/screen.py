@@ -32,7 +32,6 @@ from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.parameters import Parameter
-from fuelsim.solver import chained
 from fuelsim.solver.base import Solver
 
 SECANT_FRACTION = 0.3
@@ -112,7 +111,7 @@ def linearise(
         for name in kind.parameters:
             i = names.index(name)
             seeds[i, c] = kind.law.derivatives(p[i], kind.neutral)[0]
-    result = chained.sensitivities(solver, p, measurement.inputs, seeds)
+    result = problem.sensitivities(p, seeds)
     cells = np.ix_(problem.rows, problem.columns)
     jac = result.jacobian[cells]
     return Linearisation(
@@ -213,7 +212,7 @@ def screen_circuit(
                 i = names.index(name)
                 moved[i] = kind.law.apply(lin.p[i], m_ref)
             with contextlib.suppress(SolverError):  # a secant the solver cannot run: the tangent alone
-                faulty = solver.simulate(moved, measurement.inputs).signals[cells]
+                faulty = problem.simulate(moved).signals[cells]
                 column = problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral)
                 columns.append((column, kind.neutral))
         best: dict = {}
@@ -301,7 +300,7 @@ def screen_catalogue(
             p[names.index(name)] = value
         if not np.array_equal(p, lin.p):
             try:
-                signals = solver.simulate(p, measurement.inputs).signals
+                signals = problem.simulate(p).signals
             except SolverError:
                 break
             r = problem.weighted(signals[np.ix_(problem.rows, problem.columns)] - problem.measured)

@@ -19,7 +19,7 @@ from fuelsim.inference.measurements import from_signals
 from fuelsim.model.circuit import Physics
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.model.sensors import default_sensor_model
-from fuelsim.pipeline.runs import plan_run, run_inputs, simulate_run
+from fuelsim.pipeline.runs import Mission, plan_run, run_inputs, simulate_run
 from fuelsim.solver.backends import DEFAULT_OPTIONS, get_solver, physics_model
 
 DRIVE = ("drive",)
@@ -31,12 +31,12 @@ def drive_solver():
     return get_solver(DEFAULT_OPTIONS, physics_model(DRIVE))
 
 
-def logged(solver, parts, spec=None, sensors=True, index=1, seed=11, fixed=None):
+def logged(solver, parts, spec=None, sensors=True, index=1, seed=11, fixed=None, mission=None):
     """A run of the circuit with `parts`, motor noise on, the default sensors (or exact), `spec` its fault."""
     model = physics_model(parts)
     noise = default_sensor_model(model.signal_names) if sensors else None
     plan = plan_run(index, seed, HEALTHY, 0, fixed or {}, NoiseMode.independent, noise,
-                    extra=() if spec is None else (spec,), physics=Physics.of(parts))  # fmt: skip
+                    extra=() if spec is None else (spec,), mission=mission, physics=Physics.of(parts))  # fmt: skip
     signals = simulate_run(plan, solver)
     truth = dict(plan.parameters)
     return from_signals(signals, noise, "run", index, truth, plan.speed_command_rad_s(), parts), plan
@@ -83,19 +83,20 @@ def test_a_physics_parameter_needs_its_part_in_the_log(tmp_path):
         identify(m, solver, ["motor_resistance"])
 
 
-def test_a_constant_fuel_temperature_is_the_fits_temperature_and_a_moving_one_is_refused():
+@pytest.mark.parametrize("mission", [None, Mission(temperature="random")], ids=["constant", "mission"])
+def test_the_logged_fuel_temperature_is_the_fits_temperature(mission):
     parts = ("temperature",)
     solver = get_solver(DEFAULT_OPTIONS, physics_model(parts))
-    m, plan = logged(solver, parts, fixed={"fuel_temperature": 253.15})
-    assert m.rebuilt_parameters == {"fuel_temperature": pytest.approx(253.15, abs=1e-9)}
+    m, plan = logged(solver, parts, fixed={"fuel_temperature": 253.15}, mission=mission)
     assert "T_Fuel" not in m.fitted_signals()
+    if mission is None:
+        assert m.rebuilt_parameters == {"fuel_temperature": pytest.approx(253.15, abs=1e-9)}
+    else:  # per sample, the run's own schedule
+        np.testing.assert_array_equal(m.varying_parameters["fuel_temperature"], plan.schedule()[:, 47])
+        assert np.ptp(m.varying_parameters["fuel_temperature"]) > 10.0
     fit = identify(m, solver, NUISANCES)
     z = (fit.estimates["pump_eta_vol"] - plan.parameters["pump_eta_vol"]) / fit.std_errors["pump_eta_vol"]
-    assert fit.converged and abs(z) < 3
-    moving = m.signals.copy()
-    moving[:, m.signal_names.index("T_Fuel")] += np.linspace(0.0, 20.0, len(moving))
-    with pytest.raises(ParameterError, match="fuel temperature that moves"):
-        from_signals(moving, None, "run", 0, m.true_parameters, None, parts)
+    assert fit.converged and abs(z) < 3, z
 
 
 @pytest.mark.parametrize(
