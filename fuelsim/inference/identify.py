@@ -32,7 +32,6 @@ from fuelsim.model.parameters import BY_NAME, ParameterSet, lookup
 from fuelsim.solver import chained
 from fuelsim.solver.base import Solver
 
-DRIVE_WINDOW_S = 1.0  # the drive's slow speed error: one shared over windows this long (`_drive_weights`)
 COVERAGE_Z = 1.959963984540054  # the 95 % two-sided normal quantile, for the reported intervals
 # The signals' response to the rebuilt speed's error: runs with the speed moved by the nodes of the
 # 5-point Gauss-Hermite rule of its distribution (node in standard deviations, weight), so that a valve
@@ -323,10 +322,17 @@ class WeightedRun:
     def _drive_weights(self, p, inputs, schedule, nominal: np.ndarray, local: np.ndarray) -> Weights:
         """With the drive, the rotor follows the rebuilt command's error averaged over its loop's time
         (a slow error the signals of many samples share; docs/model.md#fit-data): one shared error per
-        `DRIVE_WINDOW_S` window, the window's mean of the per-block errors, its effect the signals'
-        response to a shift of the command by it; the blocks' own errors (`local`) in each entry's variance."""
+        window of the loop's correlation time, the window's mean of the per-block errors, its effect
+        the signals' response to a shift of the command by it; the blocks' own errors (`local`) in
+        each entry's variance. The window T = 4 zeta / (omega (1 + 4 zeta^2)) is the one whose
+        piecewise-constant error has the rotor's filtered error's variance and low-frequency power
+        (the loop's poles omega^2 = k_i k_t / J, 2 zeta omega = k_p k_t / J: 0.47 s)."""
         sigma, group = self.measurement.speed_error_std(), self.measurement.speed_group
-        window = np.arange(len(sigma)) // int(round(DRIVE_WINDOW_S / inp.SAMPLE_TIME_S))
+        prm = self.base
+        omega = math.sqrt(prm["speed_loop_ki"] * prm["motor_torque_constant"] / prm["rotor_inertia"])
+        zeta = prm["speed_loop_kp"] * prm["motor_torque_constant"] / (2 * prm["rotor_inertia"] * omega)
+        window_s = 4 * zeta / (omega * (1 + 4 * zeta**2))
+        window = np.arange(len(sigma)) // max(int(round(window_s / inp.SAMPLE_TIME_S)), 1)
         per_block = np.zeros(len(sigma))
         np.add.at(per_block, group, sigma**2)  # a block's error variance, counted once
         first = group == np.arange(len(sigma))

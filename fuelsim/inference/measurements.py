@@ -99,8 +99,11 @@ class Measurement:
 
     @property
     def input_signals(self) -> tuple[str, ...]:
-        """The logged signals rebuilt into the inputs, never fitted (with the drive RPM_Motor is a state's)."""
-        return self.model.input_signals
+        """The logged signals rebuilt into the inputs, never fitted: with the drive RPM_Motor is a
+        state's, but the command is rebuilt from it (its residual would say nothing of the command's
+        slow error, which it carries: fuelsim.inference.physics_inputs)."""
+        inputs = self.model.input_signals
+        return ("RPM_Motor", *inputs) if "RPM_Motor" not in inputs else inputs
 
     @property
     def n_samples(self) -> int:

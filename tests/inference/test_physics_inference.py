@@ -55,7 +55,7 @@ def test_the_kinds_of_a_part_are_hypotheses_where_the_log_has_that_part():
 def test_the_drives_command_is_rebuilt_exactly_from_an_exact_log(drive_solver):
     m, plan = logged(drive_solver, DRIVE, sensors=False)
     truth = run_inputs(plan)
-    assert "RPM_Motor" in m.fitted_signals() and m.input_signals == ("Signal_Throttle",)
+    assert "RPM_Motor" not in m.fitted_signals() and "I_Motor" in m.fitted_signals()
     # the loop's command with its motor noise (std about 2 rad/s), from the logged current and rotor
     # speed: to the solver's Newton tolerance (a sensor's noise is 0.5 rad/s)
     np.testing.assert_allclose(m.inputs.speed_rad_s, truth.speed_rad_s, rtol=0, atol=1e-3)
