@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -375,7 +374,7 @@ def _from_hdf5(path: Path, run: int) -> Measurement:
     from fuelsim.io.reader import Dataset
 
     with Dataset(path) as ds:
-        physics = file_physics(ds.attrs)
+        physics = phys.file_physics(ds.attrs)
         names = phys.model_of(physics).signal_names
         if tuple(ds.signal_names) != names:
             raise SchemaError(f"{path}: signals {', '.join(ds.signal_names)} are not the circuit's")
@@ -387,27 +386,6 @@ def _from_hdf5(path: Path, run: int) -> Measurement:
         mission, seed = ds.attrs.get("mission"), ds.seeds[ds.run_index(run)]
     command = recorded_command(mission, seed, truth, len(signals))
     return from_signals(signals, sensors, str(path), run, truth, command, physics)
-
-
-def dataset_physics(path: str | os.PathLike) -> tuple[str, ...]:
-    """The physics parts of a dataset's runs (none for a CSV, which has the reference's signals)."""
-    if str(path).lower().endswith(".csv"):
-        return ()
-    from fuelsim.io.reader import Dataset
-
-    with Dataset(path) as ds:
-        return file_physics(ds.attrs)
-
-
-def file_physics(attrs) -> tuple[str, ...]:
-    """The physics parts a dataset's runs were made with (its `physics` attribute; none: the reference)."""
-    text = attrs.get("physics")
-    try:
-        parts = tuple(json.loads(text)) if text else ()
-        phys.model_of(parts)
-    except (ValueError, TypeError, ParameterError):
-        raise SchemaError(f"physics attribute is not a list of physics parts: {str(text)[:80]!r}") from None
-    return parts
 
 
 CSV_HEADER = ("t", *REFERENCE.signal_names, "UID1", "UID2")

@@ -25,10 +25,13 @@ schedule every run of the fit carries (`WeightedRun.schedule`).
 from __future__ import annotations
 
 import functools
+import json
+import os
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import Physics, build_circuit
 from fuelsim.model.declaration import Model
@@ -127,3 +130,24 @@ def exact_floor(names: Sequence[str], signals: np.ndarray, std: np.ndarray) -> n
             out = out.copy() if out is std else out
             out[:, j] = np.sqrt(absolute**2 + (relative * signals[:, j]) ** 2)
     return out
+
+
+def dataset_physics(path: str | os.PathLike) -> tuple[str, ...]:
+    """The physics parts of a dataset's runs (none for a CSV, which has the reference's signals)."""
+    if str(path).lower().endswith(".csv"):
+        return ()
+    from fuelsim.io.reader import Dataset
+
+    with Dataset(path) as ds:
+        return file_physics(ds.attrs)
+
+
+def file_physics(attrs) -> tuple[str, ...]:
+    """The physics parts a dataset's runs were made with (its `physics` attribute; none: the reference)."""
+    text = attrs.get("physics")
+    try:
+        parts = tuple(json.loads(text)) if text else ()
+        model_of(parts)
+    except (ValueError, TypeError, ParameterError):
+        raise SchemaError(f"physics attribute is not a list of physics parts: {str(text)[:80]!r}") from None
+    return parts

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 from fuelsim.errors import WorkerError
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.inference.diagnose import Diagnosis, diagnose
-from fuelsim.inference.measurements import dataset_physics, fault_rows, load_measurement
+from fuelsim.inference.measurements import fault_rows, load_measurement
+from fuelsim.inference.physics_inputs import dataset_physics
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.model.sensors import SensorModel
 from fuelsim.solver.base import Options

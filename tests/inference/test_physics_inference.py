@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from fuelsim import api
+from fuelsim.cli import app
 from fuelsim.errors import ParameterError
 from fuelsim.faults.catalogue import HEALTHY
 from fuelsim.faults.kinds import FaultSpec, get_kind
@@ -22,6 +24,7 @@ from fuelsim.model.sensors import default_sensor_model
 from fuelsim.pipeline.runs import Mission, plan_run, run_inputs, simulate_run
 from fuelsim.solver.backends import DEFAULT_OPTIONS, get_solver, physics_model
 
+runner = CliRunner()
 DRIVE = ("drive",)
 NUISANCES = ["pump_eta_vol", "injector_area", "chamber_pressure"]
 
@@ -142,6 +145,10 @@ def test_the_api_fits_a_dataset_with_the_model_of_its_parts(tmp_path):
     fit = api.identify_run(data, 0, [*NUISANCES, "motor_torque_constant"])
     assert fit.converged and "I_Motor" in fit.residual_rms and "V_Motor" in fit.residual_rms
     assert fit.estimates["motor_torque_constant"] == pytest.approx(0.8, rel=1e-4)
+    printed = runner.invoke(app, ["identify", str(data), "--run", "0", "--params", "pump_eta_vol,motor_resistance"])
+    assert printed.exit_code == 0, printed.output
+    assert "motor_resistance" in printed.output and "ohm" in printed.output
+    assert any(line.split()[:1] == ["I_Motor"] and line.split()[-1] == "A" for line in printed.output.splitlines())
     diagnosis = api.diagnose_run(data, 1, kinds=True)
     assert diagnosis.best == "motor.demagnetisation"
     assert abs(diagnosis.ranking[0].fitted["onset_s"] - 10.0) <= 0.2
