@@ -27,6 +27,7 @@ import numpy as np
 from fuelsim.errors import ParameterError
 from fuelsim.inference.least_squares import Coordinate, FitResult, Prior, levenberg_marquardt
 from fuelsim.inference.measurements import Measurement
+from fuelsim.model import inputs as inp
 from fuelsim.model.parameters import BY_NAME, ParameterSet, lookup
 from fuelsim.solver import chained
 from fuelsim.solver.base import Solver
@@ -82,12 +83,20 @@ def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def check_fitted(names: Sequence[str]) -> tuple[str, ...]:
-    """Names of model parameters to fit, each once; ParameterError naming a bad one."""
+def check_fitted(names: Sequence[str], model_names: Sequence[str] = ()) -> tuple[str, ...]:
+    """Names of model parameters to fit, each once (a physics part's where `model_names`, the
+    fitted model's p, hold it); ParameterError naming a bad one."""
     if not names:
         raise ParameterError("--params must name at least one parameter")
     for name in names:
         parameter = lookup(name)
+        if parameter.role == "physics":
+            if name not in model_names:
+                raise ParameterError(
+                    f"{name} belongs to the {parameter.part} part of the physics (docs/model.md#optional-physics), "
+                    "which the logged run's model does not have"
+                )
+            continue
         if parameter.role != "model":
             raise ParameterError(
                 f"{name} shapes the inputs, which are rebuilt from the logged RPM_Motor and Signal_Throttle; "
@@ -175,8 +184,13 @@ class WeightedRun:
         counted: np.ndarray | None = None,
     ):
         self.measurement, self.solver, self.names = measurement, solver, tuple(names)
+        if solver.model.signal_names != measurement.signal_names:
+            raise ParameterError(
+                f"{measurement.source} was logged with the physics {measurement.physics or 'none'}; the solver's "
+                "model is another (fuelsim.solver.backends.get_solver(options, measurement.model))"
+            )
         self.coordinates = [Coordinate(BY_NAME[n]) for n in self.names]
-        self.base = ParameterSet(fixed)
+        self.base = ParameterSet({**measurement.rebuilt_parameters, **fixed})  # a constant T_Fuel's temperature
         self.signals = measurement.fitted_signals(signals)
         self.columns = [measurement.signal_names.index(n) for n in self.signals]
         self.rows = measurement.samples(*window_s)
@@ -213,11 +227,34 @@ class WeightedRun:
 
     def parameter_vector(self, values: Sequence[float]) -> np.ndarray:
         overrides = dict(zip(self.names, (float(v) for v in values), strict=True))
-        return np.array(self.base.with_values(**overrides).model_vector())
+        return np.array(self.base.with_values(**overrides).vector(self.solver.model.parameter_names))
+
+    def schedule(self, p: np.ndarray) -> np.ndarray | None:
+        """`p` at every sample with the log's own per-sample parameters (a fuel-temperature mission's
+        logged T_Fuel, docs/model.md#fit-data), or None where the log has none (the plain run)."""
+        varying = self.measurement.varying_parameters
+        if not varying:
+            return None
+        out = np.tile(np.asarray(p, dtype=float), (self.measurement.n_samples, 1))
+        for name, values in varying.items():
+            out[:, self.solver.model.parameter_names.index(name)] = values
+        return out
+
+    def simulate(self, p: np.ndarray, inputs=None):
+        """The run of `p` on the log's inputs (or `inputs`) and per-sample parameters."""
+        return self.solver.simulate(p, inputs or self.measurement.inputs, self.schedule(p))
+
+    def sensitivities(self, p: np.ndarray, seeds: np.ndarray):
+        """The run of `p` and its Jacobian along `seeds` (n_p x k), with the log's per-sample parameters."""
+        schedule = self.schedule(p)
+        if schedule is None:
+            return chained.sensitivities(self.solver, p, self.measurement.inputs, seeds)
+        directions = np.ascontiguousarray(np.broadcast_to(seeds, (len(schedule), *seeds.shape)))
+        return chained.varying_sensitivities(self.solver, self.measurement.inputs, schedule, directions)
 
     def model_signals(self, values: Sequence[float]) -> np.ndarray:
         """The fitted signals of the model at `values` (samples x signals of the fit)."""
-        trajectory = self.solver.simulate(self.parameter_vector(values), self.measurement.inputs)
+        trajectory = self.simulate(self.parameter_vector(values))
         return trajectory.signals[np.ix_(self.rows, self.columns)]
 
     def __call__(self, values: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
@@ -228,7 +265,7 @@ class WeightedRun:
         seeds = np.zeros((p.size, len(self.names)))
         for c, (i, coordinate, value) in enumerate(zip(self._index, self.coordinates, values, strict=True)):
             seeds[i, c] = coordinate.value_per_theta(float(value))
-        result = chained.sensitivities(self.solver, p, self.measurement.inputs, seeds)
+        result = self.sensitivities(p, seeds)
         model = result.trajectory.signals[np.ix_(self.rows, self.columns)]
         jac = self.weighted(result.jacobian[np.ix_(self.rows, self.columns)]) * self.balance[:, None]
         r = self.weighted(model - self.measured) * self.balance
@@ -245,6 +282,7 @@ class WeightedRun:
         sigma = self.speed_error_std
         p, inputs = self.parameter_vector(values), self.measurement.inputs
         cells = np.ix_(self.rows, self.columns)
+        schedule = self.schedule(p) if schedule is None else schedule
         nominal = self.solver.simulate(p, inputs, schedule).signals
         self.evaluations += 1
         # the sensors' relative noise of the model's signals there (not of the noisy log: a signal that
@@ -253,22 +291,59 @@ class WeightedRun:
         if not np.any(sigma):
             self.weights = Weights(self.sensor_std)
             return
+        # With the drive the speed input is the loop's command, and its error moves the current at once
+        # but the rotor (a state) hardly: the error moved with alternating signs from one noise block to
+        # the next shows the signals' response to each block's own error (the states average it out),
+        # as the one shift of the quasi-static circuit does.
+        sign = np.ones(len(sigma))
+        drive = "I_Motor" in self.measurement.signal_names
+        if drive:
+            sign = np.where((self.measurement.speed_group // 2) % 2 == 0, 1.0, -1.0)
         response = {}
         for node, _ in SPEED_NODES:
             if node:
-                moved = dataclasses.replace(inputs, speed_rad_s=inputs.speed_rad_s + node * sigma)
-                response[node] = self.solver.simulate(p, moved, schedule).signals[cells] - nominal[cells]
+                moved = dataclasses.replace(inputs, speed_rad_s=inputs.speed_rad_s + node * sigma * sign)
+                moved_signals = self.solver.simulate(p, moved, schedule).signals[cells]
+                response[node] = (moved_signals - nominal[cells]) * sign[self.rows, None]
         self.evaluations += len(response)
         inner = SPEED_NODES[1][0]
         effect = (response[inner] - response[-inner]) / (2 * inner)  # per unit of the error's std
         variance = sum(w * response[node] ** 2 for node, w in SPEED_NODES if node)
         beyond = np.maximum(variance - effect**2, 0.0)
-        if correlated:
+        if drive:
+            self.weights = self._drive_weights(p, inputs, schedule, nominal[cells], variance)
+        elif correlated:
             _, group = np.unique(self.measurement.speed_group[self.rows], return_inverse=True)
             std = np.sqrt(self.sensor_std**2 + beyond)
             self.weights = Weights(std, effect / std, group)
         else:
             self.weights = Weights(np.sqrt(self.sensor_std**2 + np.maximum(variance, effect**2)))
+
+    def _drive_weights(self, p, inputs, schedule, nominal: np.ndarray, local: np.ndarray) -> Weights:
+        """With the drive, the rotor follows the rebuilt command's error averaged over its loop's time
+        (a slow error the signals of many samples share; docs/model.md#fit-data): one shared error per
+        window of the loop's correlation time, the window's mean of the per-block errors, its effect
+        the signals' response to a shift of the command by it; the blocks' own errors (`local`) in
+        each entry's variance. The window T = 4 zeta / (omega (1 + 4 zeta^2)) is the one whose
+        piecewise-constant error has the rotor's filtered error's variance and low-frequency power
+        (the loop's poles omega^2 = k_i k_t / J, 2 zeta omega = k_p k_t / J: 0.47 s)."""
+        sigma, group = self.measurement.speed_error_std(), self.measurement.speed_group
+        prm = self.base
+        omega = math.sqrt(prm["speed_loop_ki"] * prm["motor_torque_constant"] / prm["rotor_inertia"])
+        zeta = prm["speed_loop_kp"] * prm["motor_torque_constant"] / (2 * prm["rotor_inertia"] * omega)
+        window_s = 4 * zeta / (omega * (1 + 4 * zeta**2))
+        window = np.arange(len(sigma)) // max(int(round(window_s / inp.SAMPLE_TIME_S)), 1)
+        per_block = np.zeros(len(sigma))
+        np.add.at(per_block, group, sigma**2)  # a block's error variance, counted once
+        first = group == np.arange(len(sigma))
+        slow_var = np.bincount(window, weights=per_block * first) * 4.0 / np.maximum(np.bincount(window), 1) ** 2
+        slow = np.sqrt(slow_var)[window]
+        moved = dataclasses.replace(inputs, speed_rad_s=inputs.speed_rad_s + slow)
+        self.evaluations += 1
+        effect = self.solver.simulate(p, moved, schedule).signals[np.ix_(self.rows, self.columns)] - nominal
+        std = np.sqrt(self.sensor_std**2 + local)
+        _, ids = np.unique(window[self.rows], return_inverse=True)
+        return Weights(std, effect / std, ids)
 
     def log_normaliser(self) -> float:
         """log of the Gaussian likelihood's normalisation over the fitted samples: -log det(cov) / 2 - n/2 log 2 pi."""
@@ -307,7 +382,7 @@ def identify(
     parameters at `fixed` or nominal. `std` (samples x fitted signals, or `Weights`) fixes the
     weights, as another fit's, instead of accounting for the speed errors at this fit's own
     first-stage point (`correlated`: as an error shared by the signals, `Weights`)."""
-    names = check_fitted(list(names))
+    names = check_fitted(list(names), solver.model.parameter_names)
     fixed = {k: lookup(k).check(v) for k, v in (fixed or {}).items()}
     clash = sorted(set(fixed) & set(names))
     if clash:

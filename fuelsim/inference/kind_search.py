@@ -160,7 +160,7 @@ def _fit_all(measurement, solver, tasks, jobs: int) -> list[KindFit]:
 def _remote_fit(measurement, options, task) -> KindFit:
     from fuelsim.solver.backends import get_solver  # built once a process
 
-    return _fit_task(measurement, get_solver(options), task)
+    return _fit_task(measurement, get_solver(options, measurement.model), task)
 
 
 def search_pairs(measurement, solver, kinds, scored, healthy_fit, counted) -> list[Scored]:
@@ -208,8 +208,9 @@ def _pair_linearisation(measurement, solver, first: Scored, kinds, nuisances, fi
             schedule, _ = timeline.schedule_with_directions([])
             logged = timeline.apply_to_signals(solver.simulate(schedule[0], measurement.inputs, schedule).signals, 0)
         else:
-            schedule = np.tile(p, (measurement.n_samples, 1))
-            logged = solver.simulate(p, measurement.inputs).signals
+            schedule = problem.schedule(p)
+            schedule = np.tile(p, (measurement.n_samples, 1)) if schedule is None else schedule
+            logged = problem.simulate(p).signals
         if circuit:
             from fuelsim.solver import chained
 
