@@ -44,7 +44,7 @@ def measured(solver, spec: FaultSpec | None, fault: str = "healthy", index: int 
 def test_the_kind_hypotheses_are_the_circuit_and_sensor_kinds_with_their_profiles():
     circuit = {k.key for k in CIRCUIT_KINDS}
     # the motor's kinds change the logged speed the inputs are rebuilt from; they are not fitted; a physics
-    # part's kinds need a model the diagnosis does not fit (docs/model.md#optional-physics)
+    # part's kinds are hypotheses only for a log with that part (tests/inference/test_physics_inference.py)
     assert circuit == {k.key for k in KINDS if k.component not in ("motor", "sensor") and not k.part}
     assert "reservoir.low_boost_pressure" not in circuit and "inlet_filter.clogging" not in circuit
     assert len(circuit) == 10
