@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -44,6 +43,7 @@ from fuelsim.model.inputs import SAMPLE_TIME_S
 from fuelsim.model.parameters import ParameterSet
 from fuelsim.model.randomisation import REFERENCE_DRAWS
 from fuelsim.model.sensors import SensorModel, default_sensor_model
+from fuelsim.monitor.bank import Bank, Buffered
 from fuelsim.monitor.hypotheses import GlrWindow, Hypotheses, circuit_kinds, clipped
 from fuelsim.monitor.model import OnlineModel
 
@@ -54,24 +54,11 @@ MIN_SPEED_RAD_S = 50.0  # below it the pump shows nothing of its health (and a n
 WARMUP_S = 2.0  # of running pump: the nuisances learnt from their priors before anything is detected
 PRESET_PROBABILITY = 0.999  # a healthy run's efficiency reads as pump_leakage's beyond 3.75 of its std (1e-4)
 FIT_SAMPLES = 20  # samples after the onset the bank's magnitudes are first fitted to (0.1 s)
-FIT_ITERATIONS = 5  # Gauss-Newton iterations of that fit (a worse step is halved back)
 MIN_SUPPORT = 3  # samples from an onset on before its GLR counts: one sample's outlier is no fault
 
 
 def _log_normal_pdf(x: float, mean: float, std: float) -> float:
     return -0.5 * ((x - mean) / std) ** 2 - math.log(std)
-
-
-@dataclass
-class _Buffered:
-    """One sample kept for the bank's replay."""
-
-    t: float
-    x: np.ndarray
-    u: np.ndarray
-    y: np.ndarray
-    r_inv: np.ndarray
-    r_diag: np.ndarray
 
 
 class Monitor:
@@ -87,7 +74,7 @@ class Monitor:
         isolate_probability: float = 0.9,
         nuisance_sigmas: float = 6.0,
         drift: float = 0.02,
-        memory_s: float = 5.0,
+        tempering: float = 1.0,
         magnitude_drift: float = 1e-3,
         compile: bool = True,
     ):
@@ -111,7 +98,8 @@ class Monitor:
         self.prior_mean = np.array([math.log(d.centre * d.to_si) for d in REFERENCE_DRAWS])
         self.prior_std = np.array([d.spread if d.relative else d.spread / d.centre for d in REFERENCE_DRAWS])
         self._drift = np.diag((drift * self.prior_std) ** 2)
-        self._forget = math.exp(-SAMPLE_TIME_S / memory_s)
+        self.tempering = tempering
+        self._bank_drift = np.zeros_like(self._drift)
         self._magnitude_drift = magnitude_drift**2
         self._preset_draws: dict[str, list[tuple[float, float]]] = {}
         for fault in FAULTS:
@@ -139,7 +127,7 @@ class Monitor:
         self.P = np.diag(self.prior_std**2)
         self.x = None
         self.z = np.zeros(self.model.nz)
-        self.history: deque[_Buffered] = deque(maxlen=self.window)
+        self.history: deque[Buffered] = deque(maxlen=self.window)
         self.glr_terms = GlrWindow(self.window, len(self.hypotheses.kinds))
         self.state = "tracking"
         self.detected_t = self.onset_s = None
@@ -222,7 +210,7 @@ class Monitor:
         S = R + J @ self.P @ J.T
         nu = clipped((y - y_model)[rows], np.diag(S))
         S_inv = np.linalg.inv(S)
-        self.history.append(_Buffered(t, self.x.copy(), u, y.copy(), np.linalg.inv(R), np.diag(R).copy()))
+        self.history.append(Buffered(t, self.x.copy(), u, y.copy(), np.linalg.inv(R), np.diag(R).copy()))
         if self.running < self._warmup:
             self._learn(J, S_inv, nu)
         elif self.state == "tracking":
@@ -322,7 +310,7 @@ class Monitor:
         if self.bank is not None and self.isolated in self.kind_names[1:]:
             j = self.kind_names.index(self.isolated) - 1
             coordinate = self.hypotheses.coordinates[j]
-            phi, var = self.bank["phi"][j], self.bank["P"][j]
+            phi, var = self.bank.magnitude(j)
             value = float(coordinate.magnitude(phi))
             out[f"{self.isolated}.magnitude"] = {
                 "value": value,
@@ -344,15 +332,11 @@ class Monitor:
         a, b = self.glr_terms.values()
         start = max(0, len(a) - (len(self.history) - self._history_index(onset)))
         sum_a, sum_b = a[start:].sum(axis=0), np.maximum(b[start:].sum(axis=0), 1e-300)
-        self.bank = {
-            "phi": np.zeros(n) if from_start else self.hypotheses.clip(np.nan_to_num(sum_a / sum_b)),
-            "P": np.ones(n),
-            "z": np.repeat(self.z[None, :], n + 1, axis=0),
-            "score": np.zeros(n + 1),
-            "healthy": self.healthy_parameters(self.prior_mean if from_start else None),
-            "fitted": False,
-            "from_start": from_start,
-        }
+        self.bank = Bank(self.model, self.hypotheses, self._defaults, self._nuisance_index,
+                         self.prior_mean if from_start else self.theta,
+                         np.diag(self.prior_std**2) if from_start else self.P,
+                         np.zeros(n) if from_start else self.hypotheses.clip(np.nan_to_num(sum_a / sum_b)),
+                         self.z, self._bank_drift, self._magnitude_drift, self.tempering, from_start)  # fmt: skip
         if from_start:
             return self._event(t, "detected", "unknown", onset, 1.0) | self._fit_bank(t)
         ratio = sum_a**2 / sum_b / 2
@@ -362,59 +346,19 @@ class Monitor:
         return self._event(t, "detected", kind or self.kind_names[1 + best], onset, float(probability[best]))
 
     def _fit_bank(self, t: float) -> dict:
-        """Each hypothesis's magnitude fitted to the samples since the onset: Gauss-Newton with its
-        prior N(0, 1) in its coordinate (`FIT_ITERATIONS`), then its Laplace evidence over them as
-        its score; the kinds' filters go on from there. Returns the detected kind's update for the
-        detection event (a fault from the start) or {}."""
+        """The bank fitted to the samples since the onset (`fuelsim.monitor.bank.Bank.fit`). Returns
+        the detected kind's update for the detection event (a fault from the start) or {}."""
         bank = self.bank
-        items = [h for h in self.history if bank["from_start"] or h.t >= self.onset_s]
-        rows = np.array([r for r in self.fitted if r not in self.dropped])
-        z_start = bank["z"].copy()
-        best_phi, best_cost = bank["phi"].copy(), np.full(len(self.kind_names) - 1, np.inf)
-        step = np.zeros_like(best_phi)
-        for _ in range(FIT_ITERATIONS + 1):
-            bank["z"] = z_start.copy()
-            total_a, total_c, total_quad = (np.zeros(len(self.kind_names)) for _ in range(3))
-            for item in items:
-                if len(rows) != item.r_inv.shape[0]:
-                    continue
-                nu, s = self._bank_residuals(item, rows, with_estimate=False)
-                rn, rs = nu @ item.r_inv, s @ item.r_inv
-                total_quad += np.einsum("kr,kr->k", rn, nu)
-                total_a += np.einsum("kr,kr->k", rs, s)
-                total_c += np.einsum("kr,kr->k", rs, nu)
-            phi = bank["phi"]
-            cost = total_quad[1:] + phi**2
-            better = cost < best_cost  # Gauss-Newton from the better point, else half the step back
-            best_phi, best_cost = np.where(better, phi, best_phi), np.where(better, cost, best_cost)
-            step = np.where(better, (total_c[1:] - phi) / (total_a[1:] + 1.0), step / 2)
-            bank["phi"] = self.hypotheses.clip(best_phi + step)
-        bank["phi"] = best_phi
-        phi = best_phi
-        bank["score"] = -0.5 * total_quad
-        bank["score"][1:] = -0.5 * (best_cost + np.log1p(total_a[1:]))
-        bank["P"] = 1.0 / (1.0 + total_a[1:])
-        bank["fitted"] = True
-        if bank["from_start"]:
-            probability = self.posterior()
+        items = [h for h in self.history if bank.from_start or h.t >= self.onset_s]
+        bank.fit(items, self._rows())
+        if bank.from_start:
+            probability = bank.posterior()
             best = int(np.argmax(probability))
             return {"kind": self.kind_names[best], "probability": float(probability[best])}
         return {}
 
-    def _bank_residuals(
-        self, item: _Buffered, rows: np.ndarray, with_estimate: bool = True
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Every hypothesis's clipped innovation and signature (1 + n kinds, rows) at one sample,
-        clipped at its sensors' noise (`with_estimate`: and its magnitude's uncertainty)."""
-        bank = self.bank
-        p, d = self.hypotheses.parameters(bank["healthy"], bank["phi"])
-        ps = np.vstack([bank["healthy"][None, :], p])
-        ds = np.vstack([np.zeros((1, p.shape[1])), d])
-        z, y_model, dy, _ = self.model.bank(item.x, bank["z"], item.u, ps, ds)
-        bank["z"] = z
-        s = dy[:, rows]
-        P = np.concatenate([[0.0], bank["P"]]) if with_estimate else np.zeros(len(self.kind_names))
-        return clipped((item.y[None, :] - y_model)[:, rows], item.r_diag[None, :] + P[:, None] * s**2), s
+    def _rows(self) -> np.ndarray:
+        return np.array([r for r in self.fitted if r not in self.dropped])
 
     def _history_index(self, onset: float) -> int:
         for i, item in enumerate(self.history):
@@ -424,30 +368,21 @@ class Monitor:
 
     def posterior(self) -> np.ndarray:
         """The bank's posterior over (healthy, kind 1, ..., kind n)."""
-        score = self.bank["score"]
-        w = np.exp(score - score.max())
-        return w / w.sum()
+        return self.bank.posterior()
 
-    def _bank_step(self, item: _Buffered, t: float) -> list[dict]:
-        """One sample for every hypothesis: healthy (the nuisances' prediction, held) and each kind's
-        filter of its magnitude (a scalar extended Kalman filter, in closed form for all at once);
-        the scores forget with the time constant `memory_s`."""
+    def _bank_step(self, item: Buffered, t: float) -> list[dict]:
+        """One sample for every hypothesis (`fuelsim.monitor.bank.Bank.step`), the bank first fitted
+        once `FIT_SAMPLES` samples since the onset are in."""
         bank = self.bank
-        if not bank["fitted"]:
+        if not bank.fitted:
             if len([h for h in self.history if h.t >= self.onset_s]) < FIT_SAMPLES:
                 return []
             self._fit_bank(t)
             return self._bank_events(t)
-        rows = np.array([r for r in self.fitted if r not in self.dropped])
+        rows = self._rows()
         if len(rows) != item.r_inv.shape[0]:  # a sensor dropped since the sample was taken
             return []
-        nu, s = self._bank_residuals(item, rows)
-        rn, rs = nu @ item.r_inv, s @ item.r_inv
-        quad, a, c = np.einsum("kr,kr->k", rn, nu), np.einsum("kr,kr->k", rs, s), np.einsum("kr,kr->k", rs, nu)
-        P = np.concatenate([[0.0], bank["P"]])
-        bank["score"] = self._forget * bank["score"] - 0.5 * (quad - P * c**2 / (1 + P * a) + np.log1p(P * a))
-        bank["phi"] = self.hypotheses.clip(bank["phi"] + (P * c / (1 + P * a))[1:])
-        bank["P"] = (P / (1 + P * a))[1:] + self._magnitude_drift
+        bank.step(item, rows)
         return self._bank_events(t)
 
     def _bank_events(self, t: float) -> list[dict]:
@@ -468,9 +403,12 @@ class Monitor:
 
     def summary(self) -> dict:
         """The run's summary: first detection, the kind isolated at the end, its posterior and estimates."""
-        probability = self.posterior() if self.bank is not None else None
+        fitted = self.bank is not None and self.bank.fitted
+        probability = self.posterior() if fitted else None
         best = int(np.argmax(probability)) if probability is not None else 0
-        kind = self.isolated or (self.kind_names[best] if probability is not None else HEALTHY)
+        kind = self.isolated or HEALTHY
+        if probability is not None and not kind.startswith("sensor."):
+            kind = self.kind_names[best]  # the evidence integrated since the onset decides
         detected = next((e for e in self.events if e["event"] == "detected"), None)
         isolated = [e for e in self.events if e["event"] == "isolated"]
         return {

@@ -79,16 +79,32 @@ class Hypotheses:
         return m, np.where(self._log, self._scale * m, self._scale)
 
     def parameters(self, healthy: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(p per kind, dp/dphi per kind), both (n_kinds, n_p), at magnitudes phi (n_kinds,)."""
+        """(p per kind, dp/dphi per kind), both (n_kinds, n_p), at magnitudes phi (n_kinds,) about the
+        healthy parameters `healthy`: one vector (n_p,) for every kind, or one row per kind (n_kinds, n_p)."""
         m, slope = self.magnitudes(phi)
-        h, mm, law = healthy[self._parameter], m[self._kind], self._law
+        per_kind = np.ndim(healthy) == 2
+        h = healthy[self._kind, self._parameter] if per_kind else healthy[self._parameter]
+        mm, law = m[self._kind], self._law
         value = np.choose(law, [mm, h + mm, h - mm, h * mm, h * (1 - mm)])
         dvalue = np.choose(law, [np.ones_like(h), np.ones_like(h), -np.ones_like(h), h, -h]) * slope[self._kind]
-        p = np.repeat(healthy[None, :], len(self.kinds), axis=0)
+        p = np.array(healthy, dtype=float) if per_kind else np.repeat(healthy[None, :], len(self.kinds), axis=0)
         d = np.zeros_like(p)
         p[self._kind, self._parameter] = value
         d[self._kind, self._parameter] = dvalue
         return p, d
+
+    def nuisance_directions(self, healthy: np.ndarray, phi: np.ndarray, nuisance_index: list[int]) -> np.ndarray:
+        """dp/d ln(nuisance) per kind and nuisance, (n_kinds, n_p, len(nuisance_index)), about one healthy
+        row per kind: the nuisance itself where the kind leaves it, else its value's slope in it."""
+        m, _ = self.magnitudes(phi)
+        h, mm = healthy[self._kind, self._parameter], m[self._kind]
+        slope = np.choose(self._law, [np.zeros_like(h), np.ones_like(h), np.ones_like(h), mm, 1 - mm])
+        out = np.zeros((len(self.kinds), healthy.shape[1], len(nuisance_index)))
+        for c, i in enumerate(nuisance_index):
+            out[:, i, c] = healthy[:, i]
+            touched = self._parameter == i
+            out[self._kind[touched], i, c] = h[touched] * slope[touched]
+        return out
 
 
 CLIP_SIGMAS = 5.0  # an innovation's component counts at most this many of its standard deviations

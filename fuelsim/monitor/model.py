@@ -29,6 +29,7 @@ from fuelsim.solver.step import run_key_material, step_functions
 
 POINT_COLUMNS = 16  # directions of the single point: the nuisances and every kind's signature
 BANK_SIZE = 12  # hypotheses of one bank call (padded)
+BANK_COLUMNS = 4  # directions of each hypothesis in the bank: its kind's and the 3 nuisances'
 
 
 def _point_function(model, k: int, name: str) -> ca.Function:
@@ -54,7 +55,7 @@ def _point_function(model, k: int, name: str) -> ca.Function:
 
 
 def _bank_function(model, name: str) -> ca.Function:
-    one = _point_function(model, 1, f"{name}_one")
+    one = _point_function(model, BANK_COLUMNS, f"{name}_one")
     return one.map(name, "serial", BANK_SIZE, [], [])
 
 
@@ -62,7 +63,12 @@ LIBRARY_NAME = "fuelsim_online"
 
 
 def _material(model) -> list:
-    return [*run_key_material(model, sys.modules[__name__], loops), f"{POINT_COLUMNS=}", f"{BANK_SIZE=}"]
+    return [
+        *run_key_material(model, sys.modules[__name__], loops),
+        f"{POINT_COLUMNS=}",
+        f"{BANK_SIZE=}",
+        f"{BANK_COLUMNS=}",
+    ]
 
 
 def cached_libraries(model=REFERENCE) -> set:
@@ -75,7 +81,7 @@ def cached_libraries(model=REFERENCE) -> set:
 def functions(compile: bool = True) -> dict[str, ca.Function]:
     """{"point": K = POINT_COLUMNS directions, "bank": BANK_SIZE points of one direction each}."""
     model = REFERENCE
-    names = {"point": f"fuelsim_online_point{POINT_COLUMNS}", "bank": f"fuelsim_online_bank{BANK_SIZE}"}
+    names = {"point": f"fuelsim_online_point{POINT_COLUMNS}", "bank": f"fuelsim_online_bank{BANK_SIZE}x{BANK_COLUMNS}"}
 
     def build():
         return [_point_function(model, POINT_COLUMNS, names["point"]), _bank_function(model, names["bank"])], []
@@ -139,20 +145,23 @@ class OnlineModel:
         return z, f, y, dy.reshape(POINT_COLUMNS, ny).T[:, :k], dy_du.reshape(self.nu, ny).T, float(residual[0])
 
     def bank(self, x, z_guesses, u, ps, seeds):
-        """The point at H <= BANK_SIZE parameter vectors `ps` (H x n_p), each with its own direction
-        (`seeds` H x n_p) and its own guess (H x nz): z (H x nz), y (H x ny), dY (H x ny), residual (H,)."""
+        """The point at H <= BANK_SIZE parameter vectors `ps` (H x n_p), each with its own
+        BANK_COLUMNS directions (`seeds` H x n_p x BANK_COLUMNS) and its own guess (H x nz):
+        z (H x nz), y (H x ny), dY (H x ny x BANK_COLUMNS), residual (H,)."""
         h = ps.shape[0]
 
         def padded(a, width):
             out = np.zeros((BANK_SIZE, width))
-            out[:h] = a
-            out[h:] = a[0]
+            out[:h] = a.reshape(h, width)
+            out[h:] = out[0]
             return out
 
         xs = np.repeat(np.atleast_2d(x), BANK_SIZE, axis=0)
         us = np.repeat(np.atleast_2d(u), BANK_SIZE, axis=0)
+        directions = np.swapaxes(seeds, 1, 2).reshape(h, -1)  # each hypothesis's S' (column-major S)
         z, _, y, dy, _, residual = self._bank(
-            xs, padded(z_guesses, self.nz), us, padded(ps, self.n_p), padded(seeds, self.n_p)
+            xs, padded(z_guesses, self.nz), us, padded(ps, self.n_p), padded(directions, self.n_p * BANK_COLUMNS)
         )
         ny = y.size // BANK_SIZE
-        return z.reshape(BANK_SIZE, -1)[:h], y.reshape(BANK_SIZE, ny)[:h], dy.reshape(BANK_SIZE, ny)[:h], residual[:h]
+        dy = np.swapaxes(dy.reshape(BANK_SIZE, BANK_COLUMNS, ny), 1, 2)
+        return z.reshape(BANK_SIZE, -1)[:h], y.reshape(BANK_SIZE, ny)[:h], dy[:h], residual[:h]
