@@ -73,16 +73,16 @@ class Bank:
 
     # --- the hypotheses at one sample ------------------------------------------------------------
     def parameters(self) -> tuple[np.ndarray, np.ndarray]:
-        """Each hypothesis's parameter vector (size, n_p) and its directions (size, n_p, 1 + m):
-        dp/dphi of its kind (none for healthy), then dp/d ln(nuisance) at its own parameters."""
+        """Each hypothesis's parameter vector (size, n_p) and its directions (size, n_p, m + 1), in
+        w's order: dp/d ln(nuisance) at its own parameters, then dp/dphi of its kind (none for healthy)."""
         healthy = np.repeat(self.defaults[None, :], self.size, axis=0)
         healthy[:, self.nuisance_index] = np.exp(self.theta)
         p, d = self.hypotheses.parameters(healthy[1:], self.phi[1:])
-        directions = np.zeros((self.size, p.shape[1], 1 + self.m))
-        directions[1:, :, 0] = d
-        directions[1:, :, 1:] = self.hypotheses.nuisance_directions(healthy[1:], self.phi[1:], self.nuisance_index)
-        for c, i in enumerate(self.nuisance_index):
-            directions[0, i, 1 + c] = healthy[0, i]
+        directions = np.zeros((self.size, p.shape[1], self.m + 1))
+        directions[1:, :, self.m] = d
+        directions[1:, :, : self.m] = self.hypotheses.nuisance_directions(healthy[1:], self.phi[1:],
+                                                                           self.nuisance_index)  # fmt: skip
+        directions[0, self.nuisance_index, np.arange(self.m)] = healthy[0, self.nuisance_index]
         return np.vstack([healthy[:1], p]), directions
 
     def normal(self, item: Buffered, rows: np.ndarray, with_estimate: bool = True):
@@ -92,19 +92,17 @@ class Bank:
         ps, ds = self.parameters()
         z, y_model, dy, self.residual = self.model.bank(item.x, self.z, item.u, ps, ds)
         self.z = z
-        H = np.empty((self.size, len(rows), self.m + 1))
-        H[:, :, : self.m] = dy[:, rows, 1:]
-        H[:, :, self.m] = dy[:, rows, 0]
+        H = dy[:, rows]
         variance = item.r_diag[None, :]
         if with_estimate:
-            variance = variance + np.einsum("hrk,hkl,hrl->hr", H, self.Sigma, H)
+            variance = variance + ((H @ self.Sigma) * H).sum(axis=2)
         raw = item.y[None, rows] - y_model[:, rows]
         root = np.sqrt(np.divide(clipped(raw, variance), raw, out=np.ones_like(raw), where=raw != 0))
         nu, H = root * raw, root[:, :, None] * H  # Huber's weights, on the innovation and its Jacobian alike
-        RH = np.einsum("rq,hqk->hrk", item.r_inv, H)
-        A = np.einsum("hrk,hrl->hkl", H, RH)
-        b = np.einsum("hrk,hr->hk", RH, nu)
-        q = np.einsum("hr,rq,hq->h", nu, item.r_inv, nu)
+        RH = item.r_inv @ H
+        A = np.swapaxes(H, 1, 2) @ RH
+        b = (RH * nu[:, :, None]).sum(axis=1)
+        q = ((nu @ item.r_inv) * nu).sum(axis=1)
         return A, b, q
 
     def _set(self, w: np.ndarray) -> None:

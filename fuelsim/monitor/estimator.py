@@ -74,6 +74,7 @@ class Monitor:
         isolate_probability: float = 0.9,
         nuisance_sigmas: float = 6.0,
         drift: float = 0.02,
+        settled_drift: float = 0.002,
         tempering: float = 1.0,
         magnitude_drift: float = 1e-3,
         compile: bool = True,
@@ -98,6 +99,7 @@ class Monitor:
         self.prior_mean = np.array([math.log(d.centre * d.to_si) for d in REFERENCE_DRAWS])
         self.prior_std = np.array([d.spread if d.relative else d.spread / d.centre for d in REFERENCE_DRAWS])
         self._drift = np.diag((drift * self.prior_std) ** 2)
+        self._settled_drift = np.diag((settled_drift * self.prior_std) ** 2)
         self.tempering = tempering
         self._bank_drift = np.zeros_like(self._drift)
         self._magnitude_drift = magnitude_drift**2
@@ -239,7 +241,7 @@ class Monitor:
         linearisation's early errors must not stay in the estimate for good)."""
         gain = self.P @ J.T @ S_inv
         self.theta = self.theta + gain @ nu
-        self.P = self.P - gain @ J @ self.P + self._drift
+        self.P = self.P - gain @ J @ self.P + (self._drift if self.running < self._warmup else self._settled_drift)
 
     def _glr(self) -> tuple[float, int, int]:
         """The largest GLR over onsets in the window with `MIN_SUPPORT` samples since them, and kinds:

@@ -63,6 +63,7 @@ class Hypotheses:
         self._scale = np.array([c.scale for c in self.coordinates])
         self._log = np.array([c.logarithmic for c in self.coordinates])
         self._lower, self._upper = np.array([k.lower for k in kinds]), np.array([k.upper for k in kinds])
+        self._touching: dict[tuple, tuple] = {}
 
     def clip(self, phi: np.ndarray) -> np.ndarray:
         """phi kept where its magnitude lies inside the kind's range."""
@@ -96,14 +97,19 @@ class Hypotheses:
     def nuisance_directions(self, healthy: np.ndarray, phi: np.ndarray, nuisance_index: list[int]) -> np.ndarray:
         """dp/d ln(nuisance) per kind and nuisance, (n_kinds, n_p, len(nuisance_index)), about one healthy
         row per kind: the nuisance itself where the kind leaves it, else its value's slope in it."""
-        m, _ = self.magnitudes(phi)
-        h, mm = healthy[self._kind, self._parameter], m[self._kind]
-        slope = np.choose(self._law, [np.zeros_like(h), np.ones_like(h), np.ones_like(h), mm, 1 - mm])
-        out = np.zeros((len(self.kinds), healthy.shape[1], len(nuisance_index)))
-        for c, i in enumerate(nuisance_index):
-            out[:, i, c] = healthy[:, i]
-            touched = self._parameter == i
-            out[self._kind[touched], i, c] = h[touched] * slope[touched]
+        n = len(nuisance_index)
+        out = np.zeros((len(self.kinds), healthy.shape[1], n))
+        out[:, nuisance_index, np.arange(n)] = healthy[:, nuisance_index]
+        key = tuple(nuisance_index)
+        if key not in self._touching:  # the kinds' entries that change a nuisance, and its column
+            entries = [e for e, p in enumerate(self._parameter) if p in key]
+            self._touching[key] = (self._kind[entries], self._parameter[entries], self._law[entries],
+                                   np.array([key.index(self._parameter[e]) for e in entries], dtype=int))  # fmt: skip
+        kind, parameter, law, columns = self._touching[key]
+        if len(kind):  # pump leakage, a clogged injector
+            m = self.magnitudes(phi)[0][kind]
+            slope = np.choose(law, [np.zeros_like(m), np.ones_like(m), np.ones_like(m), m, 1 - m])
+            out[kind, parameter, columns] = healthy[kind, parameter] * slope
         return out
 
 
