@@ -18,11 +18,12 @@ Three stages share one compiled evaluation of the circuit per sample (`fuelsim.m
    too, at onset 0; a circuit signal that reads exactly 0 while the model expects it clearly
    non-zero is a dropped sensor.
 3. **Isolation.** From the detection on, a bank of hypotheses (healthy and every kind) runs from the
-   detected onset (the buffered samples replayed): each an extended Kalman filter of its kind's
-   magnitude with the nuisances held at their pre-onset estimates, scoring its innovations' log
-   likelihood. The posterior is the softmax of the scores (equal prior odds, one magnitude each);
-   the kind is isolated when its posterior reaches `isolate_probability`, and the fault cleared
-   when the healthy hypothesis does.
+   detected onset (the buffered samples replayed; `fuelsim.monitor.bank`): each an extended Kalman
+   filter of its own nuisances and its kind's magnitude, from the tracker's pre-onset estimate and
+   covariance, scored by its innovations' exact log-likelihood. The posterior is the softmax of the
+   evidence integrated since the onset (equal prior odds); the kind is isolated when its posterior
+   reaches `isolate_probability`, the fault cleared when the healthy hypothesis does, and the
+   run's summary names the kind of the largest posterior at its end.
 
 Events are dicts: {"t", "run", "event": "detected" | "isolated" | "cleared", "kind", "onset_s",
 "probability", "estimates": {NAME: {"value", "std"}}}; `summary()` gives a run's summary.
@@ -74,7 +75,7 @@ class Monitor:
         isolate_probability: float = 0.9,
         nuisance_sigmas: float = 6.0,
         drift: float = 0.02,
-        settled_drift: float = 0.002,
+        settled_drift: float = 0.005,
         tempering: float = 1.0,
         magnitude_drift: float = 1e-3,
         compile: bool = True,

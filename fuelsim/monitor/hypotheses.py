@@ -63,6 +63,9 @@ class Hypotheses:
         self._scale = np.array([c.scale for c in self.coordinates])
         self._log = np.array([c.logarithmic for c in self.coordinates])
         self._lower, self._upper = np.array([k.lower for k in kinds]), np.array([k.upper for k in kinds])
+        for j, k in enumerate(kinds):  # a boost below nominal is reservoir.low_boost_pressure, not a second name
+            if k.law is Law.add and any(o.law is Law.subtract and o.parameters == k.parameters for o in kinds):
+                self._lower[j] = max(self._lower[j], k.neutral)
         self._touching: dict[tuple, tuple] = {}
 
     def clip(self, phi: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ directions S (n_p x K) and along the inputs, by the implicit function theorem on
 
     dz = -g_z^-1 (g_p S),   dY = y_z dz + y_p S,   dY/du = y_u - y_z g_z^-1 g_u.
 
-`bank(...)` is the same point mapped over H parameter vectors with one direction each: a bank of
+`bank(...)` is the same point mapped over H parameter vectors with BANK_COLUMNS directions each: a bank of
 hypotheses in one call. Both are generated to C and compiled into the cache once
 (`fuelsim.solver.loops.compiled`); without a compiler CasADi's virtual machine runs them.
 """
