@@ -55,6 +55,7 @@ MIN_SPEED_RAD_S = 50.0  # below it the pump shows nothing of its health (and a n
 WARMUP_S = 2.0  # of running pump: the nuisances learnt from their priors before anything is detected
 PRESET_PROBABILITY = 0.999  # a healthy run's efficiency reads as pump_leakage's beyond 3.75 of its std (1e-4)
 FIT_SAMPLES = 20  # samples after the onset the bank's magnitudes are first fitted to (0.1 s)
+DRIFT_S, DRIFT_SIGMAS = 5.0, 0.25  # a nuisance's estimate moving this far (prior stds) in this time
 MIN_SUPPORT = 3  # samples from an onset on before its GLR counts: one sample's outlier is no fault
 
 
@@ -142,6 +143,7 @@ class Monitor:
         self.last_t = None
         self.n_samples = 0
         self.running = 0  # samples of running pump so far
+        self._past: deque[np.ndarray] = deque(maxlen=int(round(DRIFT_S / SAMPLE_TIME_S)))  # the settled estimates
 
     def healthy_parameters(self, theta: np.ndarray | None = None) -> np.ndarray:
         """The model parameter vector at the nuisances' estimate (or at log values `theta`)."""
@@ -232,6 +234,9 @@ class Monitor:
                 events.append(self._event(t, "isolated", found[0], 0.0, found[1]))
             elif self._out_of_prior():
                 events.append(self._detect(t, 0.0, None, math.inf, from_start=True))
+            elif (before := self._moved()) is not None:  # a slow fault, learnt into the nuisances
+                self.theta = before
+                events.append(self._detect(t, self.history[0].t, None, math.inf))
         elif self.bank is not None:
             events += self._bank_step(self.history[-1], t)
         self.x = self.x + SAMPLE_TIME_S * f
@@ -279,6 +284,19 @@ class Monitor:
                 if probability >= PRESET_PROBABILITY:
                     return kind, probability
         return None
+
+    def _moved(self) -> np.ndarray | None:
+        """The nuisances' estimate `DRIFT_S` ago if a well determined one has moved more than
+        `DRIFT_SIGMAS` of its prior since (a healthy mission's move at most about 0.08 in 5 s; a slow
+        fault along a nuisance, which the tracker learns as it grows, moves it 0.3 to 1.3)."""
+        if self.running < 2 * self._warmup:
+            return None
+        self._past.append(self.theta.copy())
+        if len(self._past) < self._past.maxlen:
+            return None
+        moved = np.abs(self.theta - self._past[0]) / self.prior_std
+        determined = np.sqrt(np.diag(self.P)) < 0.2 * self.prior_std
+        return self._past[0].copy() if bool(np.any((moved > DRIFT_SIGMAS) & determined)) else None
 
     def _out_of_prior(self) -> bool:
         """A nuisance estimate more than `nuisance_sigmas` of its prior away from it, well determined:
