@@ -131,3 +131,25 @@ def test_a_large_wear_is_fitted_and_held_to_the_end(tmp_path, seed):
     assert summary["kind"] == "pump.wear" and abs(summary["onset_s"] - 14.0) <= 0.25
     assert abs(summary["estimates"]["pump.wear.magnitude"]["value"] - 0.7) < 0.03
     assert np.mean(posterior) >= 0.9
+
+
+def test_a_nuisance_that_moves_is_a_slow_fault_and_one_that_holds_is_not():
+    monitor = Monitor()
+    monitor.start_run(0)
+    monitor.running = 10 * monitor._warmup
+    monitor.P = np.diag((0.01 * monitor.prior_std) ** 2)  # well determined
+    start = monitor.prior_mean.copy()
+    steps = monitor._past.maxlen
+    for k in range(steps):  # healthy: the estimate wanders by 0.1 prior std over the lag
+        monitor.theta = start + 0.1 * monitor.prior_std * np.sin(k / steps * np.pi)
+        assert monitor._moved() is None
+    for k in range(steps):  # a slow fault learnt into pump_eta_vol: 0.4 prior std over the lag
+        monitor.theta = start + np.array([0.4 * k / steps, 0.0, 0.0]) * monitor.prior_std
+        before = monitor._moved()
+        if before is not None:
+            break
+    assert before is not None and k < steps - 1
+    assert np.abs(before - start).max() < 0.2 * monitor.prior_std.max()  # the estimate before the move
+    monitor.P = np.diag(monitor.prior_std**2)  # not determined: no detection from a move
+    monitor.theta = start + monitor.prior_std
+    assert monitor._moved() is None
