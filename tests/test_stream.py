@@ -160,6 +160,28 @@ def test_pacer_holds_each_send_to_its_stream_time(monkeypatch):
     live.Pacer(None).wait(1e9)  # max: never waits
 
 
+def test_pacer_sleeps_to_its_margin_spins_an_early_wake_and_keeps_absolute_deadlines(monkeypatch):
+    clock = FakeClock()
+    asked = []
+
+    def sleep(seconds):  # the first sleep wakes early (half of it), the second late by 3 ms
+        asked.append(seconds)
+        clock.now += seconds / 2 if len(asked) == 1 else seconds + 3e-3
+
+    monkeypatch.setattr(live.time, "sleep", sleep)
+    pacer = live.Pacer(1.0, clock=clock, keep=True)
+    sent = []
+    for t in (0.0, 0.1, 0.2, 0.3):
+        pacer.wait(t)
+        sent.append(clock.now - pacer.origin)
+    margin = live.Pacer.SPIN_S  # each look at the clock takes 0.1 ms
+    assert 0.1 - margin - 5e-4 < asked[0] < 0.1 - margin
+    assert 0.1 <= sent[1] < 0.1 + 2e-4  # the early wake spun to the deadline, not sent early
+    late = 3e-3 - margin  # the late wake's delay past the deadline
+    assert sent[2] == pytest.approx(0.2 + late, abs=2e-4) and pacer.lateness_s[2] == pytest.approx(late, abs=2e-4)
+    assert asked[2] == pytest.approx(0.1 - late - margin, abs=5e-4)  # the stream's next deadline, not the late send's
+
+
 @pytest.mark.parametrize("rate", ["0", "-1", "fast", "nan", "1e7"])
 def test_bad_rate_is_refused(rate):
     with pytest.raises(ParameterError, match="--rate"):
