@@ -63,6 +63,10 @@ class Hypotheses:
         self._scale = np.array([c.scale for c in self.coordinates])
         self._log = np.array([c.logarithmic for c in self.coordinates])
         self._lower, self._upper = np.array([k.lower for k in kinds]), np.array([k.upper for k in kinds])
+        for j, k in enumerate(kinds):  # a boost below nominal is reservoir.low_boost_pressure, not a second name
+            if k.law is Law.add and any(o.law is Law.subtract and o.parameters == k.parameters for o in kinds):
+                self._lower[j] = max(self._lower[j], k.neutral)
+        self._touching: dict[tuple, tuple] = {}
 
     def clip(self, phi: np.ndarray) -> np.ndarray:
         """phi kept where its magnitude lies inside the kind's range."""
@@ -79,16 +83,37 @@ class Hypotheses:
         return m, np.where(self._log, self._scale * m, self._scale)
 
     def parameters(self, healthy: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(p per kind, dp/dphi per kind), both (n_kinds, n_p), at magnitudes phi (n_kinds,)."""
+        """(p per kind, dp/dphi per kind), both (n_kinds, n_p), at magnitudes phi (n_kinds,) about the
+        healthy parameters `healthy`: one vector (n_p,) for every kind, or one row per kind (n_kinds, n_p)."""
         m, slope = self.magnitudes(phi)
-        h, mm, law = healthy[self._parameter], m[self._kind], self._law
+        per_kind = np.ndim(healthy) == 2
+        h = healthy[self._kind, self._parameter] if per_kind else healthy[self._parameter]
+        mm, law = m[self._kind], self._law
         value = np.choose(law, [mm, h + mm, h - mm, h * mm, h * (1 - mm)])
         dvalue = np.choose(law, [np.ones_like(h), np.ones_like(h), -np.ones_like(h), h, -h]) * slope[self._kind]
-        p = np.repeat(healthy[None, :], len(self.kinds), axis=0)
+        p = np.array(healthy, dtype=float) if per_kind else np.repeat(healthy[None, :], len(self.kinds), axis=0)
         d = np.zeros_like(p)
         p[self._kind, self._parameter] = value
         d[self._kind, self._parameter] = dvalue
         return p, d
+
+    def nuisance_directions(self, healthy: np.ndarray, phi: np.ndarray, nuisance_index: list[int]) -> np.ndarray:
+        """dp/d ln(nuisance) per kind and nuisance, (n_kinds, n_p, len(nuisance_index)), about one healthy
+        row per kind: the nuisance itself where the kind leaves it, else its value's slope in it."""
+        n = len(nuisance_index)
+        out = np.zeros((len(self.kinds), healthy.shape[1], n))
+        out[:, nuisance_index, np.arange(n)] = healthy[:, nuisance_index]
+        key = tuple(nuisance_index)
+        if key not in self._touching:  # the kinds' entries that change a nuisance, and its column
+            entries = [e for e, p in enumerate(self._parameter) if p in key]
+            self._touching[key] = (self._kind[entries], self._parameter[entries], self._law[entries],
+                                   np.array([key.index(self._parameter[e]) for e in entries], dtype=int))  # fmt: skip
+        kind, parameter, law, columns = self._touching[key]
+        if len(kind):  # pump leakage, a clogged injector
+            m = self.magnitudes(phi)[0][kind]
+            slope = np.choose(law, [np.zeros_like(m), np.ones_like(m), np.ones_like(m), m, 1 - m])
+            out[kind, parameter, columns] = healthy[kind, parameter] * slope
+        return out
 
 
 CLIP_SIGMAS = 5.0  # an innovation's component counts at most this many of its standard deviations
