@@ -48,6 +48,7 @@ from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.parameters import ParameterSet
 from fuelsim.model.sensors import SensorModel, default_sensor_model, from_json
+from fuelsim.solver.backends import physics_model
 
 EXACT = SensorModel("off", ())  # `sensors` of an exactly logged run (no sensor noise on any signal)
 _STD_WINDOW = 41  # samples (0.2 s) over which the signals are smoothed for their relative noise
@@ -90,7 +91,7 @@ class Measurement:
     @property
     def model(self):
         """The circuit of the log: the reference, or with its physics parts on."""
-        return phys.model_of(self.physics)
+        return physics_model(self.physics)
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -331,7 +332,7 @@ def from_signals(
     recorded mission's)."""
     signals = np.asarray(signals, dtype=float)
     physics = tuple(physics)
-    names = phys.model_of(physics).signal_names
+    names = physics_model(physics).signal_names
     n_max = inp.samples_for(inp.MAX_DURATION_S)
     if signals.ndim != 2 or signals.shape[1] != len(names) or not MIN_SAMPLES <= len(signals) <= n_max:
         raise SchemaError(
@@ -375,7 +376,7 @@ def _from_hdf5(path: Path, run: int) -> Measurement:
 
     with Dataset(path) as ds:
         physics = phys.file_physics(ds.attrs)
-        names = phys.model_of(physics).signal_names
+        names = physics_model(physics).signal_names
         if tuple(ds.signal_names) != names:
             raise SchemaError(f"{path}: signals {', '.join(ds.signal_names)} are not the circuit's")
         signals = np.array(ds.run_signals(run))

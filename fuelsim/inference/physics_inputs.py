@@ -24,7 +24,6 @@ schedule every run of the fit carries (`WeightedRun.schedule`).
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -33,21 +32,14 @@ import numpy as np
 
 from fuelsim.errors import ParameterError, SchemaError
 from fuelsim.model import inputs as inp
-from fuelsim.model.circuit import Physics, build_circuit
-from fuelsim.model.declaration import Model
 from fuelsim.model.parameters import ParameterSet
+from fuelsim.solver.backends import physics_model
 
 # Weights of the parts' signals where the sensor model logs them exactly (the default sensors have
 # none): (std, relative) as a plausible current / voltage transducer, 1 sigma; docs/model.md#fit-data.
 EXACT_SIGNAL_WEIGHTS = {"I_Motor": (0.05, 0.002), "V_Motor": (0.2, 0.001), "T_Fuel": (0.1, 0.0)}
 TEMPERATURE_TOLERANCE_K = 1e-6  # a logged T_Fuel within this of its mean (beyond its noise) is constant
 _FAST_BLOCK = int(round(inp.NOISE_FAST_PERIOD_S / inp.SAMPLE_TIME_S))
-
-
-@functools.lru_cache(maxsize=8)
-def model_of(parts: tuple[str, ...]) -> Model:
-    """The circuit with the physics `parts` on (the reference for ())."""
-    return build_circuit(physics=Physics.of(parts))
 
 
 def rebuilt_parameters(
@@ -147,7 +139,7 @@ def file_physics(attrs) -> tuple[str, ...]:
     text = attrs.get("physics")
     try:
         parts = tuple(json.loads(text)) if text else ()
-        model_of(parts)
+        physics_model(parts)  # (ParameterError for an unknown part)
     except (ValueError, TypeError, ParameterError):
         raise SchemaError(f"physics attribute is not a list of physics parts: {str(text)[:80]!r}") from None
     return parts
