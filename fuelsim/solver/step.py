@@ -115,8 +115,9 @@ def step_functions(
 
     With `variable_step` the interval takes the step length dt as a fourth input (the FMU's sub-steps);
     otherwise it is the 5 ms grid step, folded into the expressions (the back-end's runs). With
-    `drift` (the varying runs and the FMU, whose parameters can move between steps) the interval
-    carries what its guess needs where they do (below); a constant run's state stays small."""
+    `drift` (the drifting varying run, fuelsim.casadi's varying runs and the FMU, whose parameters can
+    move between steps) the interval carries what its guess needs where they do (below); a constant
+    run's state stays small."""
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     r = trapezoid_residual(model, variable_step)
     x1, z1, u1, jump, c, e, dt = r.x1, r.z1, r.u1, r.jump, r.c, r.e, r.dt
@@ -200,8 +201,8 @@ def _predicted(v_k, f_k, u_k, carried, uk, fast: list[int], dt):
     if not fast:
         return guess
     nf = len(fast)
-    drift = ca.mtimes(carried[:, nu : nu + nf], dt * f_k[fast])
-    return guess + drift + ca.mtimes(carried[:, nu + nf :], dt / 2 * uk[nu:])
+    motion = ca.mtimes(carried[:, nu : nu + nf], dt * f_k[fast])
+    return guess + motion + ca.mtimes(carried[:, nu + nf :], dt / 2 * uk[nu:])
 
 
 def trapezoid_run_function(

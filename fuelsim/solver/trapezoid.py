@@ -57,7 +57,7 @@ from fuelsim.solver.step import (
 log = logging.getLogger(__name__)
 
 # The varying run's libraries: the run, its parametric map and its stiffness check, in that order,
-# and the run whose guess follows moving parameters (`drifts`).
+# and the run whose guess follows moving parameters (`TrapezoidSolver._varying_run` picks it).
 VARYING_LIBRARIES = (VARYING_RUN_NAME, "parametric_map", "stiffness_varying_map", DRIFT_RUN_NAME)
 # Accept a run only if the state's own dynamics stay slow against the step: |lambda| dt below this bound.
 STIFFNESS_LIMIT = 0.05
