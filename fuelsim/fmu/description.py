@@ -66,6 +66,7 @@ _BASE_UNITS: Mapping[str, tuple[dict[str, int], float]] = {
     "bar": ({"kg": 1, "m": -1, "s": -2}, 1e5),
     # the optional physics parts' (docs/model.md#optional-physics)
     "K": ({"K": 1}, 1.0),
+    "1/K": ({"K": -1}, 1.0),
     "A": ({"A": 1}, 1.0),
     "A/s": ({"A": 1, "s": -1}, 1.0),
     "A/rad": ({"A": 1, "rad": -1}, 1.0),

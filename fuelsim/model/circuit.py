@@ -113,18 +113,15 @@ def _drive(b: ModelBuilder, v: dict[str, ca.SX], prm: Mapping[str, ca.SX]) -> No
 
 
 def _fluid(b: ModelBuilder, v: dict[str, ca.SX], physics: Physics) -> Mapping[str, ca.SX]:
-    """The parameters as the laws see them: with the temperature part, the liquid density and the
-    viscosity are the fuel's at its temperature (docs/model.md#fuel-temperature), which every law then uses."""
+    """The parameters as the laws see them: with the temperature part, the liquid density, viscosity
+    and bulk modulus are the fuel's at its temperature (docs/model.md#fuel-temperature), which every law
+    then uses."""
     prm = b.prm
     if not physics.temperature:
         v["vapour_pressure"] = prm["vapour_pressure"] if physics.cavitation else None
         return prm
     temperature = prm["fuel_temperature"]
-    derived = {
-        **prm,
-        "liquid_density": fluid.fuel_liquid_density(temperature, prm),
-        "kinematic_viscosity": fluid.fuel_kinematic_viscosity(temperature, prm),
-    }
+    derived = {**prm, **fluid.fuel_at_temperature(temperature, prm)}
     # laminar pump leakage goes as 1/mu: the registry's fluid is the reference's (docs/model.md#gear-pump)
     v["leak_scale"] = (prm["liquid_density"] * prm["kinematic_viscosity"]) / (
         derived["liquid_density"] * derived["kinematic_viscosity"]

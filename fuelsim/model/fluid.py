@@ -41,3 +41,20 @@ def fuel_kinematic_viscosity(temperature_k, prm):
 def fuel_vapour_pressure(temperature_k, prm):
     """Vapour pressure [Pa], Clausius-Clapeyron: ln p_v = a - b / T (docs/model.md#fuel-temperature)."""
     return ca.exp(prm["vapour_pressure_a"] - prm["vapour_pressure_b"] / temperature_k)
+
+
+def fuel_bulk_modulus(temperature_k, prm):
+    """Isothermal liquid bulk modulus [Pa], exponential in temperature as the Tait equation's B(T)
+    (docs/model.md#fuel-temperature): beta_L = beta_0C exp(-b_K (T - 273.15))."""
+    return prm["fuel_bulk_modulus_0c"] * ca.exp(-prm["fuel_bulk_modulus_slope"] * (temperature_k - KELVIN_AT_0C))
+
+
+def fuel_at_temperature(temperature_k, prm) -> dict:
+    """The registry's constant fluid properties the fuel-temperature part replaces, at `temperature_k`
+    (docs/model.md#fuel-temperature): what every law of the circuit, and the mass balances of a
+    dataset's validation, read instead."""
+    return {
+        "liquid_density": fuel_liquid_density(temperature_k, prm),
+        "kinematic_viscosity": fuel_kinematic_viscosity(temperature_k, prm),
+        "bulk_modulus": fuel_bulk_modulus(temperature_k, prm),
+    }

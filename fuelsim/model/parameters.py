@@ -166,6 +166,8 @@ GROUPS: tuple[ParameterGroup, ...] = (
         ("walther_b", "1", 4.081, 2.0, 7.0, "Walther (ASTM D341) slope B of the viscosity", "13.1"),
         ("vapour_pressure_a", "1", 21.2809, 10.0, 30.0, "vapour pressure ln p_v = a - b/T: a (p_v in Pa)", "13.1"),
         ("vapour_pressure_b", "K", 4551.45, 1000.0, 10000.0, "vapour pressure ln p_v = a - b/T: b", "13.1"),
+        ("fuel_bulk_modulus_0c", "Pa", 1.3e9, 1e8, 1e10, "isothermal liquid bulk modulus at 0 degC", "13.1"),
+        ("fuel_bulk_modulus_slope", "1/K", 5.516e-3, 0.0, 0.05, "bulk modulus fall per kelvin (Tait form)", "13.1"),
         part="temperature",
     ),
     _group(

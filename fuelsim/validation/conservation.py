@@ -13,7 +13,7 @@ import numpy as np
 from fuelsim.faults.catalogue import FAULTS
 from fuelsim.io import schema
 from fuelsim.model.circuit import REFERENCE
-from fuelsim.model.fluid import fuel_liquid_density, mixture_density
+from fuelsim.model.fluid import fuel_at_temperature, mixture_density
 from fuelsim.model.inputs import SAMPLE_TIME_S
 from fuelsim.model.parameters import DEFAULTS, MODEL_PARAMETERS
 from fuelsim.model.topology import Balance, mass_balances
@@ -200,7 +200,8 @@ def scan_runs(
     f: h5py.File, fault_ids: np.ndarray, params: np.ndarray, param_names: list[str], recipe, model=REFERENCE
 ) -> _Scan:
     """One pass over the runs (one chunk each): non-finite values, sensor drops and mass balances
-    (with the fuel-temperature part, each sample's liquid density is the fuel's at its logged T_Fuel)."""
+    (with the fuel-temperature part, each sample's liquid density and bulk modulus are the fuel's at its
+    logged T_Fuel)."""
     temperature = model.signal_names.index("T_Fuel") if "T_Fuel" in model.signal_names else None
     signals = f["signals"]
     n_runs = signals.shape[0]
@@ -229,13 +230,13 @@ def scan_runs(
             drop_problems.append(f"run {r} is {FAULTS[fid].name} but its {dropped} is not all zero")
         if np.all(np.isfinite(params[r])):  # else reported by the finite check
             prm = {**DEFAULTS, **dict(zip(param_names, params[r].tolist(), strict=True))}
-            if temperature is not None:
-                prm["liquid_density"] = ca.DM(fuel_liquid_density(y[:, temperature], prm))
+            faulted, why = frozenset({dropped} - {None}), "logged as 0"
             if recipe is not None and recipe.scenario is not None:
-                prm, faulted = scenario_run_truth(recipe.plan(r), prm)
-                conservation.add(r, y, prm, faulted, "faulted")
-            else:
-                conservation.add(r, y, prm, frozenset({dropped} - {None}))
+                (prm, faulted), why = scenario_run_truth(recipe.plan(r), prm), "faulted"
+            if temperature is not None:  # after the schedule, which holds the registry's constant fluid
+                fuel = fuel_at_temperature(y[:, temperature], prm)
+                prm.update({k: ca.DM(fuel[k]) for k in ("liquid_density", "bulk_modulus")})
+            conservation.add(r, y, prm, faulted, why)
     nonfinite = []
     if first_nonfinite is not None:
         nonfinite.append(f"/signals {first_nonfinite} ({nonfinite_runs} of {n_runs} runs with non-finite values)")

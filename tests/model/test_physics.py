@@ -28,6 +28,10 @@ from fuelsim.solver.base import options_for
 DENSITY = {-40.0: 850.0, 0.0: 822.0, 20.0: 808.0}
 DYNAMIC_VISCOSITY = {20.0: 1.368e-03, 30.0: 1.156e-03, 40.0: 9.933e-04, 50.0: 8.657e-04, 60.0: 7.632e-04}
 VAPOUR_PRESSURE = {-40.0: 5.81, -20.0: 27.15, 0.0: 101.3, 20.0: 315.7, 40.0: 851.0, 60.0: 2037.0}
+# No Jet A table of the bulk modulus was reachable: RP-1's (a kerosene of the same density), the
+# isothermal tangent modulus at 1 atm of RocketProps' fit (rocketprops/props/RP1_prop.py) to REFPROP's
+# RP-1 model (Huber et al., Energy & Fuels 23, 2009), at its nodes Tr = 0.35 ... 0.5. degC -> Pa.
+BULK_MODULUS = {-36.38: 1.5813e9, -2.56: 1.3242e9, 31.27: 1.1004e9, 65.09: 0.9031e9}
 K = 273.15
 PRM = dict(DEFAULTS)
 
@@ -50,6 +54,26 @@ def test_the_viscosity_is_the_tables_within_one_percent(celsius, value):
 @pytest.mark.parametrize(("celsius", "value"), VAPOUR_PRESSURE.items())
 def test_the_vapour_pressure_is_the_tables_within_one_percent(celsius, value):
     assert abs(_value(fluid.fuel_vapour_pressure(celsius + K, PRM)) / value - 1) < 0.01
+
+
+@pytest.mark.parametrize(("celsius", "value"), BULK_MODULUS.items())
+def test_the_bulk_modulus_is_the_tables_within_one_percent(celsius, value):
+    assert abs(_value(fluid.fuel_bulk_modulus(celsius + K, PRM)) / value - 1) < 0.01
+
+
+def test_the_temperature_part_compresses_the_fuel_by_its_bulk_modulus():
+    # the mixture density's liquid term exp(-(p - p0)/beta_L) with beta_L at the fuel's temperature:
+    # 10 bar over the atmosphere, no air, fuel at +55 degC: beta_L = 1.3 GPa exp(-5.516e-3 * 55) by hand
+    from fuelsim.model.circuit import _fluid
+
+    symbols = {name: ca.SX.sym(name) for name in DEFAULTS}
+    derived = _fluid(type("Builder", (), {"prm": symbols})(), {}, Physics(temperature=True))
+    pressure = DEFAULTS["atmospheric_pressure"] + 1e6
+    density = ca.Function("rho", list(symbols.values()), [fluid.mixture_density(pressure, derived)])
+    values = {**DEFAULTS, "fuel_temperature": 328.15, "air_fraction": 0.0}
+    rho_liquid = 822.1 - 0.6918 * 55.0
+    by_hand = rho_liquid * math.exp(1e6 / (1.3e9 * math.exp(-5.516e-3 * 55.0)))
+    assert abs(float(density(*values.values())) / by_hand - 1) < 1e-12
 
 
 def test_the_cold_viscosity_the_table_does_not_give_is_within_the_fuel_specifications():
