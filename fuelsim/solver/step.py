@@ -132,12 +132,20 @@ def step_functions(
     f_v, f_u = -2 / dt * (jac_v[:nx, :] - ca.DM.eye(nx + nz)[:nx, :]), -2 / dt * jac_u[:nx, :]
     jump_gain = f_u - ca.mtimes(f_v, predictor)  # total df/du along the network
     jump_term = ca.mtimes(jump_gain, jump)
+    if fast:  # the fast states' rule is of fourth order (`fast_correction`): c adds its term, q the last sample's
+        nf = len(fast)
+        a0, b0, u0 = ca.SX.sym("A0", nf, nx), ca.SX.sym("B0", nf, nu), ca.SX.sym("u0", nu)
+        jump_term, a1, b1 = fast_correction(r, fast, jump_term, a0, b0, u0)  # (the whole c, despite the name)
+        q = ca.vertcat(q, ca.vec(a0), ca.vec(b0), u0)
     trap_c = ca.substitute(trap, c, jump_term)
     # What the next interval's guess needs (`_predicted`): P, and with fast states [P, D, D M] with M
     # the fast rows of the jump gain.
     carried = predictor
     if fast:
         carried = ca.horzcat(predictor, solved[:, nu:], ca.mtimes(solved[:, nu:], jump_gain[fast, :]))
+    width = carried.size2()
+    if fast:  # and the rates at the iterate, the next interval's A0, B0
+        carried = ca.vertcat(ca.vec(carried), ca.vec(a1), ca.vec(b1))
     step = ca.Function("trapezoid_step", [v, q, jump, e], ca.cse([v - ca.solve(jac_v, trap_c), carried, jump_term]))
     # At an iterate: converged?, and the derivative, signals and residual max|g| of the sample.
     check = ca.Function("trapezoid_check", [v, q, c, e], ca.cse([ca.norm_inf(trap) <= NEWTON_ABSTOL, f1e, y1e, gnorm]))
@@ -155,13 +163,16 @@ def step_functions(
     # incipient fault) move the network by about as much again at the next sample, so its guess adds
     # r where they change again: without it nearly every such sample took a second Newton step. Where
     # they do not change, the guess is the plain prediction.
-    nv, width, ne = nx + nz, carried.size2(), e.numel()
-    at = nv + nx + nu + nv * width
+    # With fast states the state also holds A, B at the last sample and a flag: 0 (a run's first state,
+    # the FMU's settled one) has them computed there instead.
+    nv, ne, nf = nx + nz, e.numel(), len(fast)
+    n_rates = nf * (nx + nu)
+    at = nv + nx + nu + nv * width + (n_rates + 1 if fast else 0)
     state = ca.MX.sym("state", at + (ne + nv if drift else 0))
     uk, em = ca.MX.sym("u", 2 * nu), ca.MX.sym("e", ne)
     dt_in = [ca.MX.sym("dt")] if variable_step else []
     v_k, f_k, u_k = state[:nv], state[nv : nv + nx], state[nv + nx : nv + nx + nu]
-    p_k = ca.reshape(state[nv + nx + nu : at], nv, width)
+    p_k = ca.reshape(state[nv + nx + nu : nv + nx + nu + nv * width], nv, width)
     v_guess = v_plain = _predicted(v_k, f_k, u_k, p_k, uk, fast, dt_in[0] if variable_step else dt)
     if drift:
         e_k, r_k = state[at : at + ne], state[at + ne :]
@@ -169,17 +180,61 @@ def step_functions(
         # (if_else without short-circuit: CasADi's short-circuit form would evaluate a branch's whole
         # graph again, the Newton solve included, as a function of the interval's inputs)
         v_guess = v_plain + ca.if_else(moved, r_k, ca.DM.zeros(nv))
+    last, flag = [], []
+    if fast:  # the fast states' rule needs the last sample's rates and input
+        a1, b1 = reduced_rates(r, fast)
+        rates = ca.Function("fast_rates", [x1, z1, u1, e], [ca.vertcat(ca.vec(a1), ca.vec(b1))])
+        held = state[at - 1 - n_rates : at - 1]
+        last = [ca.if_else(state[at - 1] > 0, held, rates(v_k[:nx], v_k[nx:], u_k, em), True), u_k]
+        flag = [ca.DM.ones(1)]
     v_next, p_next, f_next, y_next, r_next, steps = solve(
-        v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu], *dt_in), uk[nu:], ca.DM.zeros(nx), em
+        v_guess, ca.vertcat(v_k[:nx], f_k, uk[:nu], *dt_in, *last), uk[nu:], ca.DM.zeros(nx), em
     )
     carry = [em, ca.if_else(moved, v_next - v_plain, ca.DM.zeros(nv))] if drift else []
     interval = ca.Function(
         "interval",
         [state, uk, em, *dt_in],
-        [ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next), *carry), v_next, y_next, ca.vertcat(r_next, steps)],
+        [
+            ca.vertcat(v_next, f_next, uk[:nu], ca.vec(p_next), *flag, *carry),
+            v_next,
+            y_next,
+            ca.vertcat(r_next, steps),
+        ],
     )
     sample = ca.Function("sample", [x1, z1, u1, e], [f1e, y1e, gnorm])
     return StepFunctions(parametric, first, sample, interval)
+
+
+def reduced_rates(r: Residual, fast: list[int]) -> tuple[ca.SX, ca.SX]:
+    """(A, B): the fast states' rows of dF/dx and dF/du of the reduced ODE x' = F(x, u) = f(x, z(x, u), u)
+    at (x1, z1, u1), the network followed through g = 0 at a fixed state (A = f_x - f_z g_z^-1 g_x, B
+    likewise in u)."""
+    f = r.f1[fast]
+    w = ca.solve(ca.jacobian(r.g, r.z1).T, ca.jacobian(f, r.z1).T).T
+    a = ca.jacobian(f, r.x1) - ca.mtimes(w, ca.jacobian(r.g, r.x1))
+    return a, ca.jacobian(f, r.u1) - ca.mtimes(w, ca.jacobian(r.g, r.u1))
+
+
+def fast_correction(
+    r: Residual, fast: list[int], jump_term: ca.SX, a0: ca.SX, b0: ca.SX, u0: ca.SX
+) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(c, A1, B1) for a model with fast states (docs/model.md#numerical-method), A1 and B1 the
+    `reduced_rates` at the step's end. On the fast states' rows the jump term is B1 jump, the
+    derivative's jump at the state x1: the step's own total derivative f_u - f_v P lets x1 follow the
+    input by dt/2 f_u, which a state that moves within a step does not (dt^2/4 |A B| per unit of jump
+    on x1, 2e-4 rad/s of rotor speed at a noise jump). And c adds there the term that makes their rule
+    the two-derivative (Hermite) quadrature of fourth order,
+
+        x1 - x0 = dt/2 (f0 + f1-) + dt^2/12 (f0' - f1'),   f' = A f + B u',
+
+    f0' just after the last sample (A0, B0 the rates there, input u0), f1' just before the jump at
+    the step's end, u' the interval's slope (u1 + jump - u0) / dt: dt/2 c = dt^2/12 (f0' - f1')."""
+    a1, b1 = reduced_rates(r, fast)
+    select = _selection(r.x1.numel(), fast)
+    jump_term = jump_term + ca.mtimes(select, ca.mtimes(b1, r.jump) - jump_term[fast])
+    slope = (r.u1 + r.jump - u0) / r.dt
+    rates = ca.mtimes(a0, r.f0) - ca.mtimes(a1, r.f1 + jump_term) + ca.mtimes(b0 - b1, slope)
+    return jump_term + ca.mtimes(select, r.dt / 6 * rates), a1, b1
 
 
 def _selection(n: int, rows: list[int]) -> ca.DM:
