@@ -145,7 +145,8 @@ def step_functions(
         carried = ca.horzcat(predictor, solved[:, nu:], ca.mtimes(solved[:, nu:], jump_gain[fast, :]))
     width = carried.size2()
     if fast:  # and the rates at the iterate, the next interval's A0, B0
-        carried = ca.vertcat(ca.vec(carried), ca.vec(a1), ca.vec(b1))
+        # (dense: the state is read back as a dense vector, and a structural zero of A would shift it)
+        carried = ca.densify(ca.vertcat(ca.vec(carried), ca.vec(a1), ca.vec(b1)))
     step = ca.Function("trapezoid_step", [v, q, jump, e], ca.cse([v - ca.solve(jac_v, trap_c), carried, jump_term]))
     # At an iterate: converged?, and the derivative, signals and residual max|g| of the sample.
     check = ca.Function("trapezoid_check", [v, q, c, e], ca.cse([ca.norm_inf(trap) <= NEWTON_ABSTOL, f1e, y1e, gnorm]))
