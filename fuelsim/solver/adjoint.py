@@ -25,6 +25,7 @@ import casadi as ca
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
 from fuelsim.solver import loops
+from fuelsim.solver.fast_states import fast_residual
 from fuelsim.solver.sensitivities import blocked_mapaccum
 from fuelsim.solver.step import trapezoid_residual
 
@@ -48,21 +49,31 @@ class AdjointSteps:
 
 def adjoint_steps(model: Model, prefix: str = "adjoint") -> AdjointSteps:
     """The SX functions of the adjoint sweep of `model` (this module's docstring gives the equations)."""
-    r = trapezoid_residual(model)
+    fr = fast_residual(model) if model.fast_states else None  # (its residual's symbols are r's)
+    r = fr.r if fr is not None else trapezoid_residual(model)
     nx, nz, ny = model.x.numel(), model.z.numel(), model.signals.size1_out(0)
     nv = nx + nz
     v, e = r.v, r.e
+    fast = bool(model.fast_states)  # the whole residual, handing back to the last sample's v (fast_states)
     ybar, vbar_in = ca.SX.sym("ybar", ny), ca.SX.sym("vbar", nv)
-    xbar, fbar = ca.SX.sym("xbar", nx), ca.SX.sym("fbar", nx)
+    xbar, fbar = ca.SX.sym("xbar", nv if fast else nx), ca.SX.sym("fbar", nx)
     fy = ca.vertcat(r.f1, r.y1)
     seeded = ca.jtimes(fy, ca.vertcat(v, e), ca.vertcat(fbar, ybar), True)  # [fy_v' ; fy_e'] [fbar; ybar]
-    vbar = seeded[:nv] + ca.vertcat(xbar, ca.SX.zeros(nz)) + vbar_in
+    vbar = seeded[:nv] + (xbar if fast else ca.vertcat(xbar, ca.SX.zeros(nz))) + vbar_in
     arguments = [v, r.u1, e, ybar, vbar_in, xbar, fbar]
 
-    mu = -ca.solve(ca.jacobian(r.trap, v).T, vbar)
-    ebar = seeded[nv:] + ca.jtimes(r.trap, e, mu, True)
-    outputs = [ca.densify(m) for m in ca.cse([-mu[:nx], -SAMPLE_TIME_S / 2 * mu[:nx], ebar])]
-    step = ca.Function(f"{prefix}_step", arguments, outputs)
+    if fast:
+        mu = -ca.solve(ca.jacobian(fr.trap, v).T, vbar)
+        handed = ca.jtimes(fr.trap, ca.vertcat(fr.v0, r.f0, e), mu, True)  # [R_v0'; R_f0'; R_e'] mu
+        outputs = [handed[:nv], handed[nv : nv + nx], seeded[nv:] + handed[nv + nx :]]
+        outputs = [ca.densify(ca.substitute(m, r.f0, fr.f0)) for m in ca.cse(outputs)]
+        step_arguments = [v, ca.vertcat(r.u1, r.jump), e, ybar, vbar_in, xbar, fbar, fr.v0, fr.u0]
+        step = ca.Function(f"{prefix}_step", step_arguments, outputs)
+    else:
+        mu = -ca.solve(ca.jacobian(r.trap, v).T, vbar)
+        ebar = seeded[nv:] + ca.jtimes(r.trap, e, mu, True)
+        outputs = [ca.densify(m) for m in ca.cse([-mu[:nx], -SAMPLE_TIME_S / 2 * mu[:nx], ebar])]
+        step = ca.Function(f"{prefix}_step", arguments, outputs)
 
     nu = -ca.solve(ca.jacobian(r.g, r.z1).T, vbar[nx:])
     g_bar = ca.jtimes(r.g, ca.vertcat(r.x1, e), nu, True)
@@ -101,24 +112,37 @@ def adjoint_function(model: Model, n_samples: int = N_SAMPLES) -> ca.Function:
     nv, ny, ne = nx + nz, model.signals.size1_out(0), trapezoid_residual(model).e.numel()
     V, U = ca.MX.sym("V", nv, n_samples), ca.MX.sym("U", 2 * nu, n_samples)
     YB, VB = ca.MX.sym("YB", ny, n_samples), ca.MX.sym("VB", nv, n_samples)
-    columns = ca.vertcat(V, U[:nu, :], YB, VB)
+    fast = bool(model.fast_states)  # its step takes the jump and the last sample, and hands back a whole vbar
+    nh = nv if fast else nx
+    if fast:
+        before = ca.horzcat(ca.MX.zeros(nv + nu, 1), ca.vertcat(V, U[:nu, :])[:, :-1])
+        columns = ca.vertcat(V, U[:nu, :], YB, VB, U[nu:, :], before)
+    else:
+        columns = ca.vertcat(V, U[:nu, :], YB, VB)
     backwards = ca.mtimes(columns[:, 1:], _reversed_columns(n_samples - 1))  # samples n-1, ..., 1
 
-    def at(column, e, carried):  # a sample's step arguments: its value and inputs, e, its seeds, what is handed back
-        v, u, ybar, vbar = column[:nv], column[nv : nv + nu], column[nv + nu : nv + nu + ny], column[nv + nu + ny :]
-        return v, u, e, ybar, vbar, carried[:nx], carried[nx : 2 * nx]
+    def at(column, e, carried, first=False):  # a sample's step arguments: its value and inputs, e, its seeds,
+        # what is handed back (and with fast states, for a step, the jump and the last sample's v and u)
+        v, u, ybar = column[:nv], column[nv : nv + nu], column[nv + nu : nv + nu + ny]
+        vbar = column[nv + nu + ny : 2 * nv + nu + ny]
+        rest = column[2 * nv + nu + ny :]
+        if fast and not first:
+            u = ca.vertcat(u, rest[:nu])
+            return v, u, e, ybar, vbar, carried[:nh], carried[nh : nh + nx], rest[nu : nu + nv], rest[nu + nv :]
+        return v, u, e, ybar, vbar, carried[:nh], carried[nh : nh + nx]
 
-    carried, column, e = ca.MX.sym("carried", 2 * nx + ne), ca.MX.sym("column", columns.size1()), ca.MX.sym("e", ne)
+    carried, column = ca.MX.sym("carried", nh + nx + ne), ca.MX.sym("column", columns.size1())
+    e = ca.MX.sym("e", ne)
     x_prev, f_prev, ebar = steps.step(*at(column, e, carried))
     interval = ca.Function(
-        "adjoint_interval", [carried, column, e], [ca.vertcat(x_prev, f_prev, carried[2 * nx :] + ebar)]
+        "adjoint_interval", [carried, column, e], [ca.vertcat(x_prev, f_prev, carried[nh + nx :] + ebar)]
     )
     p = ca.MX.sym("p", model.p.numel())
     ev = steps.prep(p)
     chained = blocked_mapaccum(interval, n_samples - 1, n_repeated=1)  # e the same every interval
-    (last,) = chained.call([ca.DM.zeros(2 * nx + ne), backwards, ev])
-    x0bar, ebar0 = steps.first(*at(columns[:, 0], ev, last))
-    pbar = steps.pull(p, last[2 * nx :] + ebar0)
+    (last,) = chained.call([ca.DM.zeros(nh + nx + ne), backwards, ev])
+    x0bar, ebar0 = steps.first(*at(columns[:, 0], ev, last, first=True))
+    pbar = steps.pull(p, last[nh + nx :] + ebar0)
     names = ["V", "U", "p", "YB", "VB"]
     return ca.Function(adjoint_name(n_samples), [V, U, p, YB, VB], [pbar, x0bar], names, ["pbar", "x0bar"])
 
@@ -152,8 +176,11 @@ def adjoint_loop(model: Model, n_samples: int, name: str | None = None, interfac
         outputs = [("pbar", n_p, 1), ("x0bar", nx, 1)]
         where = {"V": "arg[0]", "U": "arg[1]", "p": "arg[2]", "YB": "arg[3]", "VB": "arg[4]"}
         clear = ""
+    # with fast states the whole vbar is handed back, and a step takes the last sample's v and u
+    nh = nv if model.fast_states else nx
+    last = f" a[7] = V + {nv} * (k - 1); a[8] = U + {2 * nu} * (k - 1);" if model.fast_states else ""
     declare, at = loops.own_work(
-        {"e": ne, "acc": ne, "eb": ne, "xb": nx, "fb": nx, "xb1": nx, "fb1": nx, "x0b": nx, "pb": n_p}
+        {"e": ne, "acc": ne, "eb": ne, "xb": nh, "fb": nx, "xb1": nh, "fb1": nx, "x0b": nx, "pb": n_p}
     )
     yb, vb = loops.pointer("YB", ny), loops.pointer("VB", nv)
     body = f"""  const casadi_real *V = {where["V"]}, *U = {where["U"]}, *p = {where["p"]};
@@ -163,14 +190,14 @@ def adjoint_loop(model: Model, n_samples: int, name: str | None = None, interfac
   a[0] = p; r[0] = e;
   if ({steps.prep.name()}(a, r, iw, wk, 0)) return 1;
   memset(acc, 0, {ne} * sizeof(casadi_real));
-  memset(xb, 0, {nx} * sizeof(casadi_real));
+  memset(xb, 0, {nh} * sizeof(casadi_real));
   memset(fb, 0, {nx} * sizeof(casadi_real));
   for (k = {n - 1}; k >= 1; --k) {{
-    a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = e; a[3] = {yb}; a[4] = {vb}; a[5] = xb; a[6] = fb;
+    a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = e; a[3] = {yb}; a[4] = {vb}; a[5] = xb; a[6] = fb;{last}
     r[0] = xb1; r[1] = fb1; r[2] = eb;
     if ({steps.step.name()}(a, r, iw, wk, 0)) return 1;
     for (i = 0; i < {ne}; ++i) acc[i] += eb[i];
-    memcpy(xb, xb1, {nx} * sizeof(casadi_real));
+    memcpy(xb, xb1, {nh} * sizeof(casadi_real));
     memcpy(fb, fb1, {nx} * sizeof(casadi_real));
   }}
   k = 0;

@@ -32,6 +32,7 @@ from fuelsim.errors import ParameterError
 from fuelsim.model.declaration import Model
 from fuelsim.model.inputs import N_SAMPLES, SAMPLE_TIME_S
 from fuelsim.solver import loops
+from fuelsim.solver.fast_states import fast_residual
 from fuelsim.solver.step import evaluate, parametric_map, run_key_material, trapezoid_residual
 
 # The compiled sweep widths: k columns run as whole chunks of 16 and one chunk of the smallest
@@ -66,6 +67,7 @@ class TangentSteps:
 
     first(x0, z0, u0, e, Sx0, dE) -> (Sv0, Sf0, dY0)    sample 0; Sv0 = [Sx0; Sz0]
     step(v1, u1, e, Sx0, Sf0, dE) -> (Sv1, Sf1, dY1)    sample k+1 from sample k's Sx, Sf
+        (fast states: step(v1, [u1; jump], e, Sv0, Sf0, dE, v0, u0), from sample k's Sv, Sf and v, u)
     prep(p, S) -> (e, dE)                              a constant run's terms and their directions
     """
 
@@ -76,7 +78,8 @@ class TangentSteps:
 
 def tangent_steps(model: Model, k: int, prefix: str = "tangent") -> TangentSteps:
     """The SX functions of a `k`-column tangent sweep of `model` (docs/model.md#sensitivities)."""
-    r = trapezoid_residual(model)
+    fr = fast_residual(model) if model.fast_states else None  # (its residual's symbols are r's)
+    r = fr.r if fr is not None else trapezoid_residual(model)
     nx = model.x.numel()
     ne = r.e.numel()
     v = r.v
@@ -86,14 +89,23 @@ def tangent_steps(model: Model, k: int, prefix: str = "tangent") -> TangentSteps
 
     # Directional derivatives (forward mode, one sweep per column) instead of full Jacobians times
     # the seeds: the hoisted terms e number about a hundred, the columns at most 16.
-    trap_v = ca.jacobian(r.trap, v)
-    # trap's x-row is x1 - x0 - dt/2 (f0 + f1 + c): its x0 and f0 derivatives are -1 and -dt/2.
-    incoming = ca.vertcat(-sx0 - dt / 2 * sf0, ca.SX.zeros(model.z.numel(), k)) + ca.jtimes(r.trap, r.e, de)
-    sv1 = -ca.solve(trap_v, incoming)
     fy = ca.vertcat(r.f1, r.y1)
-    dfy = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sv1, de))
-    outputs = [ca.densify(m) for m in ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]])]
-    step = ca.Function(f"{prefix}_step", [v, r.u1, r.e, sx0, sf0, de], outputs)
+    if model.fast_states:  # the whole residual, c included, from the last sample's Sv0 (fuelsim.solver.fast_states)
+        sv0 = ca.SX.sym("Sv0", fr.v0.numel(), k)
+        incoming = ca.jtimes(fr.trap, ca.vertcat(fr.v0, r.f0, r.e), ca.vertcat(sv0, sf0, de))
+        sv1 = -ca.solve(ca.jacobian(fr.trap, v), incoming)
+        dfy = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sv1, de))
+        outputs = [ca.densify(ca.substitute(m, r.f0, fr.f0)) for m in ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]])]
+        arguments = [v, ca.vertcat(r.u1, r.jump), r.e, sv0, sf0, de, fr.v0, fr.u0]
+        step = ca.Function(f"{prefix}_step", arguments, outputs)
+    else:
+        trap_v = ca.jacobian(r.trap, v)
+        # trap's x-row is x1 - x0 - dt/2 (f0 + f1 + c): its x0 and f0 derivatives are -1 and -dt/2.
+        incoming = ca.vertcat(-sx0 - dt / 2 * sf0, ca.SX.zeros(model.z.numel(), k)) + ca.jtimes(r.trap, r.e, de)
+        sv1 = -ca.solve(trap_v, incoming)
+        dfy = ca.jtimes(fy, ca.vertcat(v, r.e), ca.vertcat(sv1, de))
+        outputs = [ca.densify(m) for m in ca.cse([sv1, dfy[:nx, :], dfy[nx:, :]])]
+        step = ca.Function(f"{prefix}_step", [v, r.u1, r.e, sx0, sf0, de], outputs)
 
     g_z = ca.jacobian(r.g, r.z1)
     sz0 = -ca.solve(g_z, ca.jtimes(r.g, ca.vertcat(r.x1, r.e), ca.vertcat(sx0, de)))
@@ -159,15 +171,19 @@ def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: 
     steps = tangent_steps(model, k)
     nx, nz, nu = model.x.numel(), model.z.numel(), model.u.numel()
     nv, ne = nx + nz, trapezoid_residual(model).e.numel()
-    state, column = ca.MX.sym("state", 2 * nx * k), ca.MX.sym("column", nv + nu)
+    fast = bool(model.fast_states)  # its sweep carries the whole Sv and takes each interval's both ends
+    ns = nv if fast else nx
+    state, column = ca.MX.sym("state", (ns + nx) * k), ca.MX.sym("column", 2 * nv + 3 * nu if fast else nv + nu)
     e, de = ca.MX.sym("e", ne), ca.MX.sym("dE", ne * k)
-    sx, sf = ca.reshape(state[: nx * k], nx, k), ca.reshape(state[nx * k :], nx, k)
-    sv1, sf1, dy1 = steps.step(column[:nv], column[nv:], e, sx, sf, ca.reshape(de, ne, k))
-    carried = ca.vertcat(ca.vec(sv1[:nx, :]), ca.vec(sf1))
+    sx, sf = ca.reshape(state[: ns * k], ns, k), ca.reshape(state[ns * k :], nx, k)
+    ends = [column[nv + 2 * nu : 2 * nv + 2 * nu], column[2 * nv + 2 * nu :]] if fast else []
+    u1 = column[nv : nv + 2 * nu] if fast else column[nv:]
+    sv1, sf1, dy1 = steps.step(column[:nv], u1, e, sx, sf, ca.reshape(de, ne, k), *ends)
+    carried = ca.vertcat(ca.vec(sv1[:ns, :]), ca.vec(sf1))
     interval = ca.Function("tangent_interval", [state, column, e, de], [carried, ca.vec(dy1), ca.vec(sv1)])
     V, U = ca.MX.sym("V", nv, n_samples), ca.MX.sym("U", 2 * nu, n_samples)
     sx0 = ca.MX.sym("Sx0", nx, k)
-    columns = ca.vertcat(V[:, 1:], U[:nu, 1:])
+    columns = ca.vertcat(V[:, 1:], U[:, 1:], V[:, :-1], U[:nu, :-1]) if fast else ca.vertcat(V[:, 1:], U[:nu, 1:])
     if varying:
         E, dE = ca.MX.sym("E", ne, n_samples), ca.MX.sym("dE", ne * k, n_samples)
         inputs, names = [V, U, E, dE, sx0], ["V", "U", "E", "dE", "Sx0"]
@@ -181,7 +197,7 @@ def tangent_function(model: Model, k: int, n_samples: int = N_SAMPLES, varying: 
         chained = blocked_mapaccum(interval, n_samples - 1, n_repeated=2)  # e and dE the same every interval
         rest = (e0, ca.vec(de0))
     sv0, sf0, dy0 = steps.first(V[:nx, 0], V[nx:, 0], U[:nu, 0], e0, sx0, de0)
-    start = ca.vertcat(ca.vec(sx0), ca.vec(sf0))
+    start = ca.vertcat(ca.vec(sv0[:ns, :]) if fast else ca.vec(sx0), ca.vec(sf0))
     _, dy, dv = chained(start, columns, *rest)
     dy, dv = ca.horzcat(ca.vec(dy0), dy), ca.horzcat(ca.vec(sv0), dv)  # sample j's ny x k (nv x k) in column j
     ny = model.signals.size1_out(0)
@@ -224,8 +240,11 @@ def tangent_loop(
         outputs = [("dY", n * ny, k), ("dV", n * nv, k)]
         where = {"V": "arg[0]", "U": "arg[1]", "p": "arg[2]", "S": "arg[3]", "Sx0": "arg[4]"}
         stacked = True
-    # own work: the carried Sx and Sf (and Sf's next), scratch for absent outputs, a constant run's e and dE
-    layout = {"sx": nx * k, "sf": nx * k, "sf1": nx * k, "ys": ny * k, "vs": nv * k}
+    # own work: the carried Sx and Sf (and Sf's next), scratch for absent outputs, a constant run's e and
+    # dE; with fast states the carried Sx is the whole Sv, and each step also takes the last sample
+    fast = bool(model.fast_states)
+    ns = nv if fast else nx
+    layout = {"sx": ns * k, "sf": nx * k, "sf1": nx * k, "ys": ny * k, "vs": nv * k}
     declare, at = loops.own_work(layout if varying else layout | {"e": ne, "de": ne * k})
     e_k, de_k = ("e", "de") if not varying else (loops.pointer(where["E"], ne), loops.pointer(where["dE"], ne * k))
     prep = (
@@ -244,6 +263,8 @@ def tangent_loop(
     else:
         store = ""
         sample_out, state_out = f"(dY ? dY + {ny * k} * k : ys)", f"(dV ? dV + {nv * k} * k : vs)"
+    copy = f"for (c = 0; c < {k}; ++c) for (i = 0; i < {ns}; ++i) sx[i + {ns} * c] = sv[i + {nv} * c];"
+    last = f" a[6] = V + {nv} * (k - 1); a[7] = U + {2 * nu} * (k - 1);" if fast else ""
     body = f"""  const casadi_real *V = {where["V"]}, *U = {where["U"]}, *Sx0 = {where["Sx0"]};
   casadi_real *dY = res[0], *dV = res[1], *sv;
 {declare}
@@ -256,11 +277,12 @@ def tangent_loop(
       a[0] = V; a[1] = V + {nx}; a[2] = U; a[3] = {e_k}; a[4] = sx; a[5] = {de_k};
       if ({steps.first.name()}(a, r, iw, wk, 0)) return 1;
     }} else {{
-      a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = {e_k}; a[3] = sx; a[4] = sf; a[5] = {de_k};
+      a[0] = V + {nv} * k; a[1] = U + {2 * nu} * k; a[2] = {e_k}; a[3] = sx; a[4] = sf; a[5] = {de_k};{last}
       if ({steps.step.name()}(a, r, iw, wk, 0)) return 1;
-      for (c = 0; c < {k}; ++c) for (i = 0; i < {nx}; ++i) sx[i + {nx} * c] = sv[i + {nv} * c];
+      {"" if fast else copy}
       memcpy(sf, sf1, {nx * k} * sizeof(casadi_real));
     }}
+    {copy if fast else ""}
 {store}
   }}"""
     used = [steps.first, steps.step] if varying else [steps.prep, steps.first, steps.step]
