@@ -98,12 +98,12 @@ def test_derivatives_with_every_part_are_the_solvers_sensitivities(every):
     forward = np.einsum("nsc,ns->c", jacobian, weights)
     reverse = np.array(gradient(every.theta0)).ravel()
     assert np.abs(reverse - forward).max() <= 1e-9 * np.abs(forward).max()
-    # against central differences the sweeps hold the input's jump correction c at its value
-    # (docs/model.md#sensitivities): with the motor noise the speed command jumps at every sample,
-    # and with the drive the rotor's derivative depends on that command through k_t k_p / J, so the
-    # columns of k_t and J miss c's derivative (8e-4 of the column); the others hold within 1e-5
+    # against central differences: with the motor noise the speed command jumps at every sample, and
+    # with the drive the rotor's derivative depends on that command through k_t k_p / J; the sweeps of
+    # a model with fast states differentiate the step's whole correction c (docs/model.md#sensitivities),
+    # so the columns of k_t and J hold too (measured 6e-7 and 1.6e-6; 8e-4 with c held)
     errors = column_errors(jacobian, central_differences(every, 1e-6), base)
-    assert (errors[[0, 1, 4]] < 1e-5).all() and (errors[[2, 3]] < 1e-3).all(), errors
+    assert (errors < 1e-5).all(), errors
 
 
 def test_derivatives_with_every_part_match_central_differences():
@@ -145,7 +145,7 @@ def test_a_fuel_temperature_mission_is_a_varying_run():
 
 
 def test_a_drive_block_continues_from_its_three_states():
-    # without the motor noise, whose jumps the sweeps' held jump correction misses with the drive
+    # the block against its run, both without the motor noise
     block = fc.block_function(["motor_torque_constant"], 12.0, 0.5, seed=3, physics=("drive",), noise="off")
     whole = fc.run_function(["motor_torque_constant"], seed=3, physics=("drive",), noise="off")
     assert block.x0_nominal.shape == (3,) and block.x0_nominal[1] > 500  # the rotor turns at 12 s

@@ -71,8 +71,8 @@ def simulate_case_of_run(index):
     return plan, inputs, p, get_solver(IdasOptions(rtol=1e-8, atol=1e-10)).simulate(p, inputs)
 
 
-def _physics_pair(parts, mission=None):
-    """A noisy pump-leak run of the model with `parts`, from the trapezoid and from IDAS at rtol 1e-8."""
+def _physics_pair(parts, mission=None, rtol=1e-8, atol=1e-10):
+    """A noisy pump-leak run of the model with `parts`, from the trapezoid and from IDAS at `rtol`."""
     from fuelsim.faults.catalogue import get_fault
     from fuelsim.model.circuit import Physics
     from fuelsim.model.inputs import NoiseMode
@@ -82,7 +82,7 @@ def _physics_pair(parts, mission=None):
     model = build_circuit(physics=physics)
     plan = plan_run(0, 1, get_fault("pump_leakage"), 50, {}, NoiseMode.independent, physics=physics, mission=mission)
     fast = simulate_run(plan, get_solver(TrapezoidOptions(), model))
-    careful = simulate_run(plan, get_solver(IdasOptions(rtol=1e-8, atol=1e-10), model))
+    careful = simulate_run(plan, get_solver(IdasOptions(rtol=rtol, atol=atol), model))
     return model, fast, careful
 
 
@@ -96,17 +96,22 @@ def test_the_static_physics_parts_agree_with_idas_as_the_reference_does():
     assert (np.abs(y - y_ref) / np.maximum(np.abs(y_ref), floor)).max() < 1e-6
 
 
-def test_the_drive_agrees_with_idas_to_the_trapezoids_second_order():
-    # The rotor (J = 1 kg m^2 under a PI loop, a 0.36 s time constant) is a real dynamic state: on
-    # the 5 ms grid the trapezoid's O(dt^2) error of its motor-ramp transient (w'' ~ 1400 rad/s^3)
-    # leaves 1.7e-3 rad/s on the speed that the loop's integral carries to about 15 s, measured
-    # 1.8e-5 of each signal's largest value at most (the quasi-static reference: 1e-7).
-    model, y, y_ref = _physics_pair(("drive",))
+def test_the_drive_agrees_with_a_converged_idas_to_its_fourth_order_rule():
+    # The rotor (J = 1 kg m^2 under a PI loop, a 0.36 s time constant) is a real dynamic state. Its
+    # rule is of fourth order and its jump term taken at the state (docs/model.md#numerical-method):
+    # against IDAS at rtol 1e-11 (whose own change from 1e-10 is 7e-8 of the ranges) the worst
+    # difference is 1.6e-7 of each signal's largest value (the trapezoid's second order left 1.8e-5),
+    # from the valve openings of the ramp at 5.1 - 5.3 s, where the laws are only C1; sample by sample
+    # 4e-5, at I_Motor's passage through 0 A. IDAS at the reference test's rtol 1e-8 is itself 1.4e-5
+    # of the ranges off here: the loop's integral carries its error of the ramp's transient.
+    model, y, y_ref = _physics_pair(("drive",), rtol=1e-11, atol=1e-13)
     scale = np.abs(y_ref).max(axis=0)
     worst = (np.abs(y - y_ref).max(axis=0) / scale).max()
-    assert worst < 1e-4, worst
-    late = slice(int(20 / 0.005), None)  # after the transient has died out the agreement is the reference's
-    assert (np.abs(y[late] - y_ref[late]).max(axis=0) / scale).max() < 1e-6
+    assert worst < 5e-7, worst
+    relative = np.abs(y - y_ref) / np.maximum(np.abs(y_ref), 1e-6 * scale)
+    assert relative.max() < 2e-4, relative.max()
+    late = slice(int(20 / 0.005), None)  # after the transient has died out: the reference's agreement and better
+    assert (np.abs(y[late] - y_ref[late]).max(axis=0) / scale).max() < 1e-8
 
 
 def test_the_drifting_varying_run_is_the_plain_one_unless_parameters_move_and_then_saves_newton_steps():
