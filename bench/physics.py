@@ -8,7 +8,9 @@ temperature mission acceptance. Run by hand, prints figures (never part of the t
     as a constant and as a random mission, the varying run), sensor dynamics on every signal, and
     every part with sensor dynamics on every signal;
 (b) the compiled trapezoid against IDAS (rtol 1e-8) with the parts on: the worst relative
-    difference over all signals and samples, as tests/solver/test_trapezoid.py measures it today;
+    difference over all signals and samples, as tests/solver/test_trapezoid.py measures it today,
+    and against IDAS at rtol 1e-11 (converged on the drive, where 1e-8 is not:
+    docs/model.md#electric-drive) that and the worst difference relative to each signal's largest value;
 (c) the mission acceptance: --runs runs with a random fuel temperature in -40 ... +50 degC (the
     temperature part on; and every part on), the solver failures and the worst mass-balance
     residual of node P and the chain's end, relative to the pump flow.
@@ -66,15 +68,17 @@ def cost_ratio(physics: Physics, n: int, mission=None, sensors=None) -> tuple[fl
     return base, statistics.median(times[1]) / base
 
 
-def idas_agreement(physics: Physics, mission=None, n: int = 3) -> float:
+def idas_agreement(physics: Physics, mission=None, n: int = 3, rtol: float = 1e-8) -> tuple[float, float]:
+    """(sample by sample, against each signal's largest value): the worst relative differences."""
     fast = get_solver(options_for("trapezoid"), build_circuit(physics=physics))
-    careful = get_solver(options_for("idas", rtol=1e-8, atol=1e-10), build_circuit(physics=physics))
-    worst = 0.0
+    careful = get_solver(options_for("idas", rtol=rtol, atol=rtol * 1e-2), build_circuit(physics=physics))
+    worst, of_range = 0.0, 0.0
     for plan in plans(n, physics, mission)[:n]:
         y, y_ref = simulate_run(plan, fast), simulate_run(plan, careful)
-        floor = 1e-6 * np.maximum(np.abs(y_ref).max(axis=0), 1e-300)
-        worst = max(worst, float((np.abs(y - y_ref) / np.maximum(np.abs(y_ref), floor)).max()))
-    return worst
+        scale = np.maximum(np.abs(y_ref).max(axis=0), 1e-300)
+        worst = max(worst, float((np.abs(y - y_ref) / np.maximum(np.abs(y_ref), 1e-6 * scale)).max()))
+        of_range = max(of_range, float((np.abs(y - y_ref).max(axis=0) / scale).max()))
+    return worst, of_range
 
 
 def mission(physics: Physics, n: int) -> tuple[int, float, float, float]:
@@ -119,7 +123,8 @@ def main() -> None:
     ):
         base, ratio = cost_ratio(physics, n, mission_, sensors_)
         print(f"  {label:45s} {ratio:5.2f}x  ({base * 1e3:.1f})")
-    print("(b) trapezoid vs IDAS (rtol 1e-8), worst relative difference over signals and samples, 3 runs")
+    print("(b) trapezoid vs IDAS, worst relative difference over signals and samples, 3 runs: at rtol 1e-8, and at")
+    print("    rtol 1e-11 sample by sample and against each signal's largest value")
     for label, physics, mission_ in (
         ("every part off", Physics(), None),
         ("temperature and cavitation", Physics(temperature=True, cavitation=True), None),
@@ -132,7 +137,9 @@ def main() -> None:
         ("every part on", ALL, None),
     ):
         try:
-            print(f"  {label:45s} {idas_agreement(physics, mission_):.2e}")
+            loose = idas_agreement(physics, mission_)[0]
+            tight, of_range = idas_agreement(physics, mission_, rtol=1e-11)
+            print(f"  {label:45s} {loose:.2e}   {tight:.2e} {of_range:.2e}")
         except SolverError as exc:
             print(f"  {label:45s} IDAS failed: {str(exc)[-160:]}")
     for label, physics in (("temperature", Physics(temperature=True)), ("every part on", ALL)):
