@@ -48,7 +48,8 @@ class StepFunctions:
     sample(x, z, u, e) -> (f, y, max|g|)  the derivative, signals and residual at a solution
     interval(state, [u; jump], e[, dt]) -> (state', v, y, [max|g|; Newton steps])
                                           one step, 5 ms (or dt with `variable_step`);
-                                          state = [v; f; u; P], v = [x; z]
+                                          state = [v; f; u; P], v = [x; z] (with fast
+                                          states also [A; B; flag]: `fast_correction`)
     """
 
     parametric: ca.Function
