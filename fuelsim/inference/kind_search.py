@@ -8,6 +8,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import math
+import operator
 
 import numpy as np
 
@@ -33,6 +34,22 @@ MIN_GAIN_CHI2, SCREEN_MARGIN_CHI2, MIN_FITTED, MAX_FITTED = 20.0, 200.0, 1, 6
 PASS2_MARGIN = 25.0  # hypotheses this close (nats) to the best are fitted again with the leader's weights
 PASS2_BEST = 3  # and the best few of them in any case
 PRE_ONSET_MIN_S, MAX_PRE_ONSETS = 2.0, 2  # nuisances refitted before screened onsets at least this late
+_MEMO: list[tuple[tuple, object]] = []  # (the objects a result is of, the result): `_once`'s last few
+_MEMO_SIZE = 4
+
+
+def _once(objects: tuple, compute, values: tuple = ()):
+    """`compute()`, or its result for the same `objects` (compared by identity) and `values` (by
+    equality) from one of the last few calls: `_at_noise_at_its_point` and `second_pass` ask for
+    the best kind fit's weights and its refit with them alike, each a few sensitivity runs. The memo
+    holds its objects, so none of their identities is reused while it is there."""
+    for (seen, seen_values), result in _MEMO:
+        if seen_values == values and len(seen) == len(objects) and all(map(operator.is_, seen, objects)):
+            return result
+    result = compute()
+    _MEMO.insert(0, ((objects, values), result))
+    del _MEMO[_MEMO_SIZE:]
+    return result
 
 
 def _worth_fitting(candidates: list[screens.Candidate], healthy_chi2: float) -> list[screens.Candidate]:
@@ -135,7 +152,7 @@ def _at_noise_at_its_point(measurement, solver, fits: list[KindFit], counted) ->
     if weights is None:
         return False
     priors = theta_priors(HEALTHY_HYPOTHESIS)
-    again = refit_with(best, measurement, solver, priors, weights, None, counted)
+    again = _refit(best, measurement, solver, priors, weights, None, counted)
     return again.fit is not None and at_noise(again.fit.fit.chi_squared, weights.n_counted)
 
 
@@ -271,7 +288,7 @@ def _refit_competitors(measurement, solver, scored, leader: Scored, weights: Wei
         if key not in done:
             if s.terms:
                 fixed = dict(s.catalogue.fixed) if s.catalogue else None
-                fit = refit_with(s.kind_fit, measurement, solver, priors, weights, fixed, counted)
+                fit = _refit(s.kind_fit, measurement, solver, priors, weights, fixed, counted)
                 done[key] = Scored(s.terms, s.catalogue, fit.fit, fit.log_evidence, fit)
             else:
                 fit, z = fit_catalogue(measurement, solver, s.catalogue, s.fit.estimates, weights, False, counted)
@@ -281,8 +298,19 @@ def _refit_competitors(measurement, solver, scored, leader: Scored, weights: Wei
     return out
 
 
+def _refit(fit: KindFit, measurement, solver, priors, weights: Weights, fixed, counted) -> KindFit:
+    """`refit_with`, once per fit and weights (`_once`; `priors` are the healthy hypothesis's, as every caller's)."""
+    objects, values = (fit, measurement, solver, weights, counted), tuple(sorted((fixed or {}).items()))
+    return _once(objects, lambda: refit_with(fit, measurement, solver, priors, weights, fixed, counted), values)
+
+
 def _weights_at(measurement, solver, leader: Scored, counted) -> Weights | None:
-    """The weights of the leading hypothesis's point: the speed error's effect there."""
+    """The weights of the leading hypothesis's point: the speed error's effect there (once per fit, `_once`)."""
+    objects = (leader.fit, leader.kind_fit, leader.catalogue, measurement, solver, counted)
+    return _once(objects, lambda: _weights_of(measurement, solver, leader, counted))
+
+
+def _weights_of(measurement, solver, leader: Scored, counted) -> Weights | None:
     fixed = dict(leader.catalogue.fixed) if leader.catalogue else {}
     problem = WeightedRun(measurement, solver, NUISANCES, fixed, counted=counted)
     values = [leader.fit.estimates[n] for n in NUISANCES]
