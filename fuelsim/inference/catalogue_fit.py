@@ -215,10 +215,10 @@ def catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, hea
             continue
         if near:
             fit, z = fit_catalogue(measurement, solver, hyp, guess.nuisances, weights, balance=False, counted=counted)
-        else:  # its own fit from its prior centre, its weights at its own point, then the common ones
-            own, _ = fit_catalogue(measurement, solver, hyp, counted=counted)
-            start = guess.nuisances if own is None else own.estimates
-            fit, z = fit_catalogue(measurement, solver, hyp, start, weights, balance=False, counted=counted)
+        else:  # from its prior centre, balanced first (one signal far off does not steer it), then the common weights
+            fit, z = fit_catalogue(measurement, solver, hyp, std=weights, counted=counted)
+            if fit is None:
+                fit, z = fit_catalogue(measurement, solver, hyp, guess.nuisances, weights, False, counted)
         out[key] = (fit, z, False)
     return out
 
