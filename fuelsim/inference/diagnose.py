@@ -39,6 +39,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from fuelsim.inference import screen as screens
 
@@ -68,6 +69,9 @@ from fuelsim.model.parameters import BY_NAME
 from fuelsim.solver.base import Solver
 
 DROP_MISMATCH = MISMATCH  # nats against a hypothesis per exact reading it does not explain (and back)
+# A diagnosis's linear algebra is products of long thin matrices (samples x a few values): a BLAS thread
+# pool only spins on them, half a diagnosis's CPU where the cores are busy (the fits' worker processes)
+ONE_BLAS_THREAD = threadpool_limits.wrap(limits=1, user_api="blas")
 
 
 def kinds_of(parts: Sequence[str] = ()) -> tuple[Term, ...]:
@@ -139,6 +143,7 @@ class Diagnosis:
         }
 
 
+@ONE_BLAS_THREAD
 def diagnose(
     measurement: Measurement,
     solver: Solver,

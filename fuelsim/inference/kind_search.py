@@ -175,9 +175,10 @@ def _fit_all(measurement, solver, tasks, jobs: int) -> list[KindFit]:
 
 
 def _remote_fit(measurement, options, task) -> KindFit:
+    from fuelsim.inference.diagnose import ONE_BLAS_THREAD
     from fuelsim.solver.backends import get_solver  # built once a process
 
-    return _fit_task(measurement, get_solver(options, measurement.model), task)
+    return ONE_BLAS_THREAD(_fit_task)(measurement, get_solver(options, measurement.model), task)
 
 
 def search_pairs(measurement, solver, kinds, scored, healthy_fit, counted) -> list[Scored]:
