@@ -17,7 +17,7 @@ from fuelsim.inference import screen as screens
 from fuelsim.inference.fault_fit import KindFit
 from fuelsim.inference.hypotheses import Term, log_prior
 from fuelsim.inference.identify import Identification, WeightedRun, identify, log_evidence
-from fuelsim.inference.least_squares import Coordinate, Prior
+from fuelsim.inference.least_squares import EVIDENCE_CHI2_TOLERANCE, Coordinate, Prior
 from fuelsim.inference.measurements import Measurement
 from fuelsim.inference.readings import Reading
 from fuelsim.model import inputs as inp
@@ -161,7 +161,7 @@ def fit_catalogue(measurement, solver, hyp: Hypothesis, start=None, std=None, ba
     try:
         fit = identify(
             measurement, solver, hyp.free, start, dict(hyp.fixed), priors=priors, balance=balance, std=std,
-            correlated=True, counted=counted, max_iterations=20,
+            correlated=True, counted=counted, max_iterations=20, chi2_tolerance=EVIDENCE_CHI2_TOLERANCE,
         )  # fmt: skip
     except SolverError:
         return None, -math.inf

@@ -42,7 +42,7 @@ from fuelsim.inference.hypotheses import (
     timing_parameters,
 )
 from fuelsim.inference.identify import Identification, WeightedRun, Weights, identification, log_evidence
-from fuelsim.inference.least_squares import Coordinate, Prior, levenberg_marquardt
+from fuelsim.inference.least_squares import EVIDENCE_CHI2_TOLERANCE, Coordinate, Prior, levenberg_marquardt
 from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
@@ -321,7 +321,9 @@ def fit_terms(
     begin = _start(problem, begin)
 
     def run_fit(values, iterations):
-        fit = levenberg_marquardt(problem, problem.coordinates, values, priors, iterations)
+        fit = levenberg_marquardt(
+            problem, problem.coordinates, values, priors, iterations, chi2_tolerance=EVIDENCE_CHI2_TOLERANCE
+        )
         return identification(problem, fit)
 
     try:

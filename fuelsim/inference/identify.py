@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fuelsim.errors import ParameterError
-from fuelsim.inference.least_squares import Coordinate, FitResult, Prior, levenberg_marquardt
+from fuelsim.inference.least_squares import CHI2_TOLERANCE, Coordinate, FitResult, Prior, levenberg_marquardt
 from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
 from fuelsim.model.parameters import BY_NAME, ParameterSet, lookup
@@ -377,11 +377,13 @@ def identify(
     std: np.ndarray | Weights | None = None,
     correlated: bool = False,
     counted: np.ndarray | None = None,
+    chi2_tolerance: float = CHI2_TOLERANCE,
 ) -> Identification:
     """Fit `names` to `measurement` from `start` (default: the catalogue's nominal values); the other
     parameters at `fixed` or nominal. `std` (samples x fitted signals, or `Weights`) fixes the
     weights, as another fit's, instead of accounting for the speed errors at this fit's own
-    first-stage point (`correlated`: as an error shared by the signals, `Weights`)."""
+    first-stage point (`correlated`: as an error shared by the signals, `Weights`); the last stage
+    converged where its Gauss-Newton step would gain less than `chi2_tolerance`."""
     names = check_fitted(list(names), solver.model.parameter_names)
     fixed = {k: lookup(k).check(v) for k, v in (fixed or {}).items()}
     clash = sorted(set(fixed) & set(names))
@@ -408,7 +410,9 @@ def identify(
                 f"std has shape {weights.std.shape}, the fit's samples x signals are {problem.std.shape}"
             )
         problem.weights = weights
-    fit = levenberg_marquardt(problem, problem.coordinates, begin, priors, max_iterations)
+    fit = levenberg_marquardt(
+        problem, problem.coordinates, begin, priors, max_iterations, chi2_tolerance=chi2_tolerance
+    )
     exact = measurement.sensors is None and priors is None
     return identification(problem, fit, first_iterations, scale_by_residuals=exact)
 

@@ -28,6 +28,10 @@ MAX_DAMPING = 1e12
 # of 1 is one standard error, a step of about a thousandth of one (the cost is then flat to the noise,
 # and at a kink of the model, a valve's opening, the steps stall before the first two tests hold).
 CHI2_TOLERANCE = 1e-6
+# A diagnosis's fits stop sooner: its evidence needs the optimum to a tenth of a chi^2 (0.05 nats), and
+# near it a fault's varying run (an onset on the sample grid) is rough enough that the steps creep on
+# by hundredths, each a sensitivity run (fuelsim.inference.catalogue_fit, fault_fit)
+EVIDENCE_CHI2_TOLERANCE = 0.1
 # A trust radius on the longest coordinate step (0.1 = 10 % for log ones): the runs respond to the
 # parameters far from linearly (valves open and close), and unbounded Gauss-Newton steps overshoot.
 START_RADIUS, MIN_RADIUS, MAX_RADIUS = 0.1, 1e-6, 1.0
@@ -152,6 +156,7 @@ def levenberg_marquardt(
     priors: Sequence[Prior | None] | None = None,
     max_iterations: int = MAX_ITERATIONS,
     cost_tolerance: float = COST_TOLERANCE,
+    chi2_tolerance: float = CHI2_TOLERANCE,
 ) -> FitResult:
     """Minimise |r|^2 (+ prior rows) over the coordinates from `start` (values), within bounds.
 
@@ -187,7 +192,7 @@ def levenberg_marquardt(
         if np.max(np.abs(newton), initial=0.0) <= STEP_TOLERANCE:
             converged, message = True, "Gauss-Newton step below tolerance"
             break
-        if -2.0 * (gradient @ newton) - newton @ hessian @ newton <= CHI2_TOLERANCE:
+        if -2.0 * (gradient @ newton) - newton @ hessian @ newton <= chi2_tolerance:
             converged, message = True, "Gauss-Newton step would lower chi^2 by less than the tolerance"
             break
         if iterations == max_iterations:
