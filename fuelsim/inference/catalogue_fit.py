@@ -28,6 +28,9 @@ from fuelsim.model.randomisation import REFERENCE_DRAWS, Draw
 NUISANCES = tuple(d.parameter for d in REFERENCE_DRAWS)
 CATALOGUE_MARGIN = 15.0  # catalogue faults screened this far (nats) below the best are not fitted
 FAR_SCREEN_STEPS, FAR_CATALOGUE_FITS = 5, 3  # where the healthy fit is far from the data (`catalogue_fits`)
+# ... where a fit lowered its screen's objective by a fifth at most (bench/diagnose_kinds.py): a fault
+# whose screen, with its objective halved, stays below the best fit so far is not fitted
+FAR_SCREEN_SLACK = 0.5
 
 
 @dataclass(frozen=True)
@@ -183,12 +186,16 @@ def linearisation_of(fit: Identification, measurement, solver, counted) -> scree
     return screens.Linearisation(problem, p, None, r, jn, {})
 
 
-def catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted) -> dict:
+def catalogue_fits(
+    measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted, rival=-math.inf
+) -> dict:
     """{fit key: (fit, log evidence, screened)} of the catalogue faults other than healthy's fit: the
     screen's prediction for each, and a fit of those within `CATALOGUE_MARGIN` of the best. Where
     the healthy fit is far from the data one linearised step is no guide (a fault moves the circuit
     into another regime): the screen iterates on the healthy Jacobian with a run per step
-    (`FAR_SCREEN_STEPS`) and the best `FAR_CATALOGUE_FITS` are fitted whatever their margin."""
+    (`FAR_SCREEN_STEPS`) and the best `FAR_CATALOGUE_FITS` are fitted unless even their screen's
+    objective halved (`FAR_SCREEN_SLACK`) leaves them below the best fit so far (the healthy one,
+    `rival`'s: the best kind fit's evidence under the same weights, or one of these)."""
     keys = {}
     for hyp in hypotheses:
         if hyp.fit_key != HEALTHY_HYPOTHESIS.fit_key and hyp.fit_key not in keys:
@@ -208,9 +215,11 @@ def catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, hea
     best = max([healthy_z, *(p.log_evidence for p in predicted.values())])
     order = sorted(keys, key=lambda key: -predicted[key].log_evidence)
     out = {}
+    leader = max(healthy_z, rival)
     for rank, key in enumerate(order):
         hyp, guess = keys[key], predicted[key]
-        if guess.log_evidence < best - CATALOGUE_MARGIN and (near or rank >= FAR_CATALOGUE_FITS):
+        hopeless = guess.log_evidence + 0.5 * FAR_SCREEN_SLACK * guess.objective < leader - CATALOGUE_MARGIN
+        if hopeless or (guess.log_evidence < best - CATALOGUE_MARGIN and (near or rank >= FAR_CATALOGUE_FITS)):
             out[key] = (None, guess.log_evidence, True)
             continue
         if near:
@@ -220,6 +229,7 @@ def catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, hea
             if fit is None:
                 fit, z = fit_catalogue(measurement, solver, hyp, guess.nuisances, weights, False, counted)
         out[key] = (fit, z, False)
+        leader = max(leader, z)
     return out
 
 

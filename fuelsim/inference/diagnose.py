@@ -185,10 +185,13 @@ def diagnose(
             else linearisation_of(healthy_fit, measurement, solver, counted)
         )
         by_key[HEALTHY_HYPOTHESIS.fit_key] = (healthy_fit, healthy_z, False)
-        by_key.update(catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted))
-        if with_kinds:
+        if with_kinds:  # first: the best kind fit tells which far catalogue faults are not worth a fit
             found, screened_out = search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs)
             scored += found
+        rival = max((s.log_z for s in scored), default=-math.inf)
+        by_key.update(
+            catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted, rival)
+        )
     for hyp in hypotheses:
         fit, z, screened = by_key.get(hyp.fit_key, (None, -math.inf, False))
         scored.append(Scored((), hyp, fit, z, screened=screened))
