@@ -28,9 +28,9 @@ from fuelsim.model.randomisation import REFERENCE_DRAWS, Draw
 NUISANCES = tuple(d.parameter for d in REFERENCE_DRAWS)
 CATALOGUE_MARGIN = 15.0  # catalogue faults screened this far (nats) below the best are not fitted
 FAR_SCREEN_STEPS, FAR_CATALOGUE_FITS = 5, 3  # where the healthy fit is far from the data (`catalogue_fits`)
-# ... where a fit lowered its screen's objective by a fifth at most, and the screen's later steps its
-# first step's by two thirds (bench/diagnose_kinds.py): a fault whose screen, with this much of its
-# objective gone, stays below the best fit so far is neither screened on nor fitted
+# ... where a fit lowered its screen's objective by a fifth at most (bench/diagnose_kinds.py): a fault
+# whose screen, with this much of its objective gone, stays below the best fit so far is not fitted
+# (a screen's first steps are no guide: from the prior centre they lower its objective a millionfold)
 FAR_SCREEN_SLACK = 0.9
 
 
@@ -203,27 +203,24 @@ def catalogue_fits(
             keys[hyp.fit_key] = hyp
     near = at_noise(lin.chi2, weights.n_counted)
     steps = 1 if near else FAR_SCREEN_STEPS
-    leader = max(healthy_z, rival)
-
-    def hopeless(guess: screens.CatalogueScreen) -> bool:
-        return guess.log_evidence + 0.5 * FAR_SCREEN_SLACK * guess.objective < leader - CATALOGUE_MARGIN
-
     predicted = {}
     for key, hyp in keys.items():
         # from the healthy fit, and where that is far from the data (a compromise, maybe in another
         # regime) from the fault's own prior centre too: the better
-        priors, fixed = theta_priors(hyp), dict(hyp.fixed)
-        guesses = [screens.screen_catalogue(lin, measurement, solver, fixed, priors, nuisances, steps, hopeless)]
+        priors = theta_priors(hyp)
+        guesses = [screens.screen_catalogue(lin, measurement, solver, dict(hyp.fixed), priors, nuisances, steps)]
         if not near:
             centre = {n: c for n, (c, _, _) in zip(hyp.free, hyp.priors, strict=True)}
-            guesses.append(screens.screen_catalogue(lin, measurement, solver, fixed, priors, centre, steps, hopeless))
+            guesses.append(screens.screen_catalogue(lin, measurement, solver, dict(hyp.fixed), priors, centre, steps))
         predicted[key] = max(guesses, key=lambda g: g.log_evidence)
     best = max([healthy_z, *(p.log_evidence for p in predicted.values())])
     order = sorted(keys, key=lambda key: -predicted[key].log_evidence)
     out = {}
+    leader = max(healthy_z, rival)
     for rank, key in enumerate(order):
         hyp, guess = keys[key], predicted[key]
-        if hopeless(guess) or (guess.log_evidence < best - CATALOGUE_MARGIN and (near or rank >= FAR_CATALOGUE_FITS)):
+        hopeless = guess.log_evidence + 0.5 * FAR_SCREEN_SLACK * guess.objective < leader - CATALOGUE_MARGIN
+        if hopeless or (guess.log_evidence < best - CATALOGUE_MARGIN and (near or rank >= FAR_CATALOGUE_FITS)):
             out[key] = (None, guess.log_evidence, True)
             continue
         if near:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -278,13 +278,12 @@ def screen_catalogue(
     priors: Sequence[Prior],
     nuisances: Mapping[str, float],
     steps: int = 1,
-    hopeless: Callable[[CatalogueScreen], bool] | None = None,
 ) -> CatalogueScreen:
     """A catalogue fault with `fixed` values and nuisance `priors` (in the fit's coordinates): its
     run at the `nuisances` (none if it fixes nothing and they are the linearisation's), then
     Gauss-Newton steps on the linearisation's Jacobian, `steps` of them (each after the first with
     a run at the step's nuisances: a fixed-Jacobian iteration, for a fault that moves the circuit
-    far from the healthy fit), the steps stopped where a step's screen is `hopeless`."""
+    far from the healthy fit)."""
     problem = lin.problem
     names = solver.model.parameter_names
     coordinates = problem.coordinates
@@ -322,6 +321,4 @@ def screen_catalogue(
         values = {n: c.to_value(t) for n, c, t in zip(current, coordinates, bounded, strict=True)}
         previous, best = best, CatalogueScreen(objective, float(log_z), values)
         current = values
-        if hopeless is not None and hopeless(best):
-            break
     return best or CatalogueScreen(math.inf, -math.inf, dict(nuisances))
