@@ -193,6 +193,7 @@ class HypothesisRun(WeightedRun):
             )
         per_theta = np.array([c.value_per_theta(float(v)) for c, v in zip(self.coordinates, values, strict=True)])
         jac = np.stack(columns, axis=2)[np.ix_(self.rows, self.columns)] * per_theta
+        self.remember(values, logged[np.ix_(self.rows, self.columns)])
         r = self.weighted(logged[np.ix_(self.rows, self.columns)] - self.measured)
         return r.ravel(), self.weighted(jac).reshape(-1, len(self.names))
 

@@ -200,6 +200,7 @@ class WeightedRun:
         self.weights = Weights(self.sensor_std)
         self.speed_error_std = measurement.speed_error_std()
         self.evaluations = 0
+        self._seen: list[tuple[np.ndarray, np.ndarray]] = []  # (values, model signals) of the last evaluations
         self.balance = np.ones(len(self.columns))  # extra weight per signal (the first stage's balance)
         self._index = [solver.model.parameter_names.index(n) for n in self.names]
 
@@ -268,6 +269,7 @@ class WeightedRun:
         result = self.sensitivities(p, seeds)
         model = result.trajectory.signals[np.ix_(self.rows, self.columns)]
         jac = self.weighted(result.jacobian[np.ix_(self.rows, self.columns)]) * self.balance[:, None]
+        self.remember(values, model)
         r = self.weighted(model - self.measured) * self.balance
         return r.ravel(), jac.reshape(-1, len(self.names))
 
@@ -349,9 +351,16 @@ class WeightedRun:
         """log of the Gaussian likelihood's normalisation over the fitted samples: -log det(cov) / 2 - n/2 log 2 pi."""
         return self.weights.log_normaliser()
 
+    def remember(self, values: Sequence[float], model: np.ndarray) -> None:
+        """Keep the model's fitted signals at `values` (a Jacobian evaluation's) for `residual_rms`."""
+        self._seen = [(np.array(values, dtype=float), model), *self._seen[:3]]
+
     def residual_rms(self, values: Sequence[float]) -> dict[str, float]:
-        """RMS of model minus measured per fitted signal, in the signal's unit."""
-        difference = self.model_signals(values) - self.measured
+        """RMS of model minus measured per fitted signal, in the signal's unit (at a fit's optimum,
+        from its last evaluations there: no run)."""
+        values = np.asarray(values, dtype=float)
+        seen = next((model for v, model in self._seen if np.array_equal(v, values)), None)
+        difference = (self.model_signals(values) if seen is None else seen) - self.measured
         return {n: float(np.sqrt(np.mean(difference[:, j] ** 2))) for j, n in enumerate(self.signals)}
 
 
