@@ -22,7 +22,8 @@ Onsets in [3, 25] s, magnitudes 15-60 % of the way (in the fit's coordinate) fro
 end of the kind's range (a sensor bias 1-5 % of the signal's range, a drift that reaches it over the
 run, a gain 0.85-0.97 or 1.03-1.15). Prints each run, then per class precision and recall, the
 healthy false-alarm rate, onset errors (median, 90th percentile) and each diagnosis's time as a
-ratio to one plain run timed right before it in the same process.
+ratio to one plain run timed right before it in the same process (wall and CPU time: on shared cores
+the CPU ratio is the fair one).
 """
 
 from __future__ import annotations
@@ -141,12 +142,13 @@ def one(group: str, index: int, seed: int) -> dict:
     row["onsets"] = {_label(s): s.profile.onset_s for s in specs}
     variants = [("catalogue", False), ("kinds", True)] if group in ("catalogue", "healthy") else [("kinds", True)]
     for name, kinds in variants:
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         simulate_run(plan, solver)
-        plain = time.perf_counter() - started
-        started = time.perf_counter()
+        plain, plain_cpu = time.perf_counter() - started, time.process_time() - cpu
+        started, cpu = time.perf_counter(), time.process_time()
         diagnosis = diagnose(measurement, solver, kinds=kinds)
         row[f"{name}_ratio"] = (time.perf_counter() - started) / plain
+        row[f"{name}_cpu_ratio"] = (time.process_time() - cpu) / max(plain_cpu, 1e-9)  # busy cores: CPU against CPU
         best = diagnosis.ranking[0]
         labels = [f["fault"] for f in best.faults] or [best.fault]
         row[f"{name}_best"] = " + ".join(sorted(labels))
@@ -219,14 +221,26 @@ def main() -> None:
     print("\n== per class (--kinds)")
     _scores(rows, "kinds")
     kinds_ratio = [r["kinds_ratio"] for r in rows]
-    print(f"\ncost of a --kinds diagnosis: median {np.median(kinds_ratio):.0f}x a plain run (target <= 100x)")
+    kinds_cpu = [r["kinds_cpu_ratio"] for r in rows]
+    print(
+        f"\ncost of a --kinds diagnosis: median {np.median(kinds_ratio):.0f}x a plain run in wall time, "
+        f"{np.median(kinds_cpu):.0f}x in CPU time (target <= 100x)"
+    )
     for group in GROUPS:
-        mine = [r["kinds_ratio"] for r in rows if r["group"] == group]
+        mine = [r for r in rows if r["group"] == group]
         if mine:
-            print(f"  {group:12s} median {np.median(mine):.0f}x, max {np.max(mine):.0f}x")
-    catalogue = [r["catalogue_ratio"] for r in rows if "catalogue_ratio" in r]
+            wall, cpu = [r["kinds_ratio"] for r in mine], [r["kinds_cpu_ratio"] for r in mine]
+            print(
+                f"  {group:12s} median {np.median(wall):.0f}x, max {np.max(wall):.0f}x "
+                f"(CPU median {np.median(cpu):.0f}x, max {np.max(cpu):.0f}x)"
+            )
+    catalogue = [r for r in rows if "catalogue_ratio" in r]
     if catalogue:
-        print(f"cost of a catalogue diagnosis: median {np.median(catalogue):.0f}x a plain run (target <= 30x)")
+        wall, cpu = [r["catalogue_ratio"] for r in catalogue], [r["catalogue_cpu_ratio"] for r in catalogue]
+        print(
+            f"cost of a catalogue diagnosis: median {np.median(wall):.0f}x a plain run in wall time, "
+            f"{np.median(cpu):.0f}x in CPU time (target <= 30x)"
+        )
 
 
 if __name__ == "__main__":
