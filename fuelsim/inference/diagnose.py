@@ -29,7 +29,11 @@ are the healthy fit's, then those of the leading hypothesis's point, with which 
 competitors are fitted again. What keeps a diagnosis cheap: one healthy fit and one sensitivity run
 at it serve every hypothesis (fuelsim.inference.screen); the screens say which are worth a fit and
 where it starts; a second fault is looked for only where the best single one leaves the data above
-
+their noise; with the kinds, they are searched before the catalogue's faults, so that a far fault
+whose screen cannot reach the best kind fit is not fitted (catalogue_fit.catalogue_fits); the fits
+stop at a tenth of a chi^2 (least_squares.EVIDENCE_CHI2_TOLERANCE); the leader's weights and its
+refit with them are computed once (kind_search); and the linear algebra, products of long thin
+matrices, runs on one BLAS thread.
 """
 
 from __future__ import annotations
