@@ -27,7 +27,7 @@ from fuelsim.faults.kinds import FaultKind
 from fuelsim.inference.activation import INCIPIENT_DURATIONS_S, StepScan
 from fuelsim.inference.hypotheses import ABRUPT, INCIPIENT, INTERMITTENT, Term, profiles_of, signal_scale
 from fuelsim.inference.identify import WeightedRun, Weights
-from fuelsim.inference.least_squares import Coordinate, Prior
+from fuelsim.inference.least_squares import EVIDENCE_CHI2_TOLERANCE, Coordinate, Prior
 from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
@@ -320,5 +320,7 @@ def screen_catalogue(
         bounded = [min(max(t + d, c.bounds[0]), c.bounds[1]) for c, t, d in zip(coordinates, theta, step, strict=True)]
         values = {n: c.to_value(t) for n, c, t in zip(current, coordinates, bounded, strict=True)}
         previous, best = best, CatalogueScreen(objective, float(log_z), values)
+        if values == current or cost - objective <= EVIDENCE_CHI2_TOLERANCE:
+            break  # at its fixed point (a step held at a bound, or too small to gain): a run there repeats this
         current = values
     return best or CatalogueScreen(math.inf, -math.inf, dict(nuisances))
