@@ -29,7 +29,11 @@ are the healthy fit's, then those of the leading hypothesis's point, with which 
 competitors are fitted again. What keeps a diagnosis cheap: one healthy fit and one sensitivity run
 at it serve every hypothesis (fuelsim.inference.screen); the screens say which are worth a fit and
 where it starts; a second fault is looked for only where the best single one leaves the data above
-
+their noise; with the kinds, they are searched before the catalogue's faults, so that a far fault
+whose screen cannot reach the best kind fit is not fitted (catalogue_fit.catalogue_fits); the fits
+stop at a tenth of a chi^2 (least_squares.EVIDENCE_CHI2_TOLERANCE); the leader's weights and its
+refit with them are computed once (kind_search); and the linear algebra, products of long thin
+matrices, runs on one BLAS thread.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from fuelsim.inference import screen as screens
 
@@ -68,6 +73,9 @@ from fuelsim.model.parameters import BY_NAME
 from fuelsim.solver.base import Solver
 
 DROP_MISMATCH = MISMATCH  # nats against a hypothesis per exact reading it does not explain (and back)
+# A diagnosis's linear algebra is products of long thin matrices (samples x a few values): a BLAS thread
+# pool only spins on them, half a diagnosis's CPU where the cores are busy (the fits' worker processes)
+ONE_BLAS_THREAD = threadpool_limits.wrap(limits=1, user_api="blas")
 
 
 def kinds_of(parts: Sequence[str] = ()) -> tuple[Term, ...]:
@@ -139,6 +147,7 @@ class Diagnosis:
         }
 
 
+@ONE_BLAS_THREAD
 def diagnose(
     measurement: Measurement,
     solver: Solver,
@@ -180,10 +189,13 @@ def diagnose(
             else linearisation_of(healthy_fit, measurement, solver, counted)
         )
         by_key[HEALTHY_HYPOTHESIS.fit_key] = (healthy_fit, healthy_z, False)
-        by_key.update(catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted))
-        if with_kinds:
+        if with_kinds:  # first: the best kind fit tells which far catalogue faults are not worth a fit
             found, screened_out = search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs)
             scored += found
+        rival = max((s.log_z for s in scored), default=-math.inf)
+        by_key.update(
+            catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted, rival)
+        )
     for hyp in hypotheses:
         fit, z, screened = by_key.get(hyp.fit_key, (None, -math.inf, False))
         scored.append(Scored((), hyp, fit, z, screened=screened))

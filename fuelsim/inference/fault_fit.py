@@ -42,7 +42,7 @@ from fuelsim.inference.hypotheses import (
     timing_parameters,
 )
 from fuelsim.inference.identify import Identification, WeightedRun, Weights, identification, log_evidence
-from fuelsim.inference.least_squares import Coordinate, Prior, levenberg_marquardt
+from fuelsim.inference.least_squares import EVIDENCE_CHI2_TOLERANCE, Coordinate, Prior, levenberg_marquardt
 from fuelsim.inference.measurements import Measurement
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
@@ -193,6 +193,7 @@ class HypothesisRun(WeightedRun):
             )
         per_theta = np.array([c.value_per_theta(float(v)) for c, v in zip(self.coordinates, values, strict=True)])
         jac = np.stack(columns, axis=2)[np.ix_(self.rows, self.columns)] * per_theta
+        self.remember(values, logged[np.ix_(self.rows, self.columns)])
         r = self.weighted(logged[np.ix_(self.rows, self.columns)] - self.measured)
         return r.ravel(), self.weighted(jac).reshape(-1, len(self.names))
 
@@ -321,7 +322,9 @@ def fit_terms(
     begin = _start(problem, begin)
 
     def run_fit(values, iterations):
-        fit = levenberg_marquardt(problem, problem.coordinates, values, priors, iterations)
+        fit = levenberg_marquardt(
+            problem, problem.coordinates, values, priors, iterations, chi2_tolerance=EVIDENCE_CHI2_TOLERANCE
+        )
         return identification(problem, fit)
 
     try:
