@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fuelsim.inference import retries
 from fuelsim.inference import screen as screens
 
 # (_fit, hypothesis, theta_priors: the names the tests and benchmarks know from here)
@@ -183,7 +184,7 @@ def diagnose(
         by_key.update(catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted))
         if with_kinds:
             found, screened_out = search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs)
-            scored += found
+            scored += found + retries.intermittent_retries(measurement, solver, found, weights, counted)
     for hyp in hypotheses:
         fit, z, screened = by_key.get(hyp.fit_key, (None, -math.inf, False))
         scored.append(Scored((), hyp, fit, z, screened=screened))
@@ -194,6 +195,8 @@ def diagnose(
         more = search_pairs(measurement, solver, kinds, scored, healthy_fit, counted)
         if more:
             scored = second_pass(measurement, solver, scored + more, healthy_fit, counted, hypotheses)
+    if with_kinds:
+        scored = retries.gain_noise(measurement, retries.cut_ramps_as_drifts(measurement, scored))
     ranking = _ranking(measurement, scored, readings, noise_terms, dropped, with_kinds)
     return Diagnosis(measurement.run, ranking, dropped, screened_out, tuple(r.term.label for r in readings))
 

@@ -226,6 +226,20 @@ class HypothesisRun(WeightedRun):
             return self.per_sample_chi2(base), self.per_sample_chi2(timeline.apply_to_signals(base, 0))
         return self.per_sample_chi2(self.logged(values, without=i)), self.per_sample_chi2(self.logged(values, force=i))
 
+    def drift_terms(self, values: Sequence[float], i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per-sample chi^2 with term i (a drift) off, and the per-sample (A, B, C) of it on from
+        onset t0: chi^2_t(t0) = A_t - 2 t0 B_t + t0^2 C_t (a drift's offset m (t - t0) depends on its
+        onset, so one run "on" does not give every onset as for a step)."""
+        base = self.logged(values, without=i)
+        j, m = REFERENCE.index("output", self.terms[i].signal), self.term_values(values, i)["magnitude"]
+        cells = np.ix_(self.rows, self.columns)
+        unit = np.zeros_like(base)
+        unit[:, j] = m
+        r_off = self.weighted(base[cells] - self.measured)
+        c0 = self.weighted(unit[cells])
+        on = r_off + self.weighted((unit * self._t[:, None])[cells])
+        return (r_off**2).sum(axis=1), (on**2).sum(axis=1), (on * c0).sum(axis=1), (c0**2).sum(axis=1)
+
 
 @dataclass(frozen=True)
 class KindFit:
@@ -267,23 +281,34 @@ def _start(problem: HypothesisRun, values: Sequence[float]) -> list[float]:
 
 def _searched(problem: HypothesisRun, values, i: int):
     """Term i's searched timing at `values`: (best Held, log marginal against the best, profile)."""
-    off, on = problem.off_on(values, i)
     duration = problem.measurement.duration_s
+    drift = problem.terms[i].kind.key == "sensor.drift"
+    if drift:
+        off, *abc = problem.drift_terms(values, i)
+        on_from = lambda t0: abc[0] - 2 * t0 * abc[1] + t0**2 * abc[2]  # noqa: E731
+    else:
+        off, on = problem.off_on(values, i)
+        on_from = lambda t0: on  # noqa: E731
     if problem.terms[i].profile is ABRUPT:
-        profile = activation.onset_profile(off, on)
+        if drift:
+            t = problem.measurement.time_s[problem.rows]
+            a, b, c = (np.cumsum(x[::-1])[::-1] for x in abc)
+            profile = np.concatenate([[0.0], np.cumsum(off)[:-1]]) + a - 2 * t * b + t**2 * c
+        else:
+            profile = activation.onset_profile(off, on)
         best = int(np.argmin(profile))
         terms = -0.5 * (profile - profile[best])
         log_marginal = float(np.log(np.sum(np.exp(terms)) * activation.DT / duration))
         return Held(problem.rows[best] * inp.SAMPLE_TIME_S), log_marginal, profile
     held = problem.held[i]
-    difference = on - off
-    prefix = activation._prefix(difference)
-    n = len(difference)
-    start = min(
-        activation.whole_periods((held.onset_s, held.period_s, held.duty), n),
-        key=lambda pattern: activation.pattern_chi2(prefix, n, *pattern),
-    )  # the onset one period off is a deep local optimum the grid below does not reach
-    onsets, periods, duties, grid, cells = activation.refine_pattern(difference, start)
+    n = len(off)
+
+    def pattern_chi2(pattern):
+        return activation.pattern_chi2(activation._prefix(on_from(pattern[0]) - off), n, *pattern)
+
+    start = min(activation.whole_periods((held.onset_s, held.period_s, held.duty), n), key=pattern_chi2)
+    # (the onset one period off is a deep local optimum the grid below does not reach)
+    onsets, periods, duties, grid, cells = activation.refine_pattern(on_from(start[0]) - off, start)
     k = np.unravel_index(int(np.argmin(grid)), grid.shape)
     best = Held(float(onsets[k[0]]), float(periods[k[1]]), float(duties[k[2]]))
     span = math.log(PERIOD_RANGE_S[1] / PERIOD_RANGE_S[0])

@@ -33,6 +33,7 @@ MIN_GAIN_CHI2, SCREEN_MARGIN_CHI2, MIN_FITTED, MAX_FITTED = 20.0, 200.0, 1, 6
 PASS2_MARGIN = 25.0  # hypotheses this close (nats) to the best are fitted again with the leader's weights
 PASS2_BEST = 3  # and the best few of them in any case
 PRE_ONSET_MIN_S, MAX_PRE_ONSETS = 2.0, 2  # nuisances refitted before screened onsets at least this late
+PRE_ONSET_APART_S = 1.0  # and this far apart (the best screened onsets of a late fault cluster at the motor start)
 
 
 def _worth_fitting(candidates: list[screens.Candidate], healthy_chi2: float) -> list[screens.Candidate]:
@@ -94,7 +95,7 @@ def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted,
         onsets = []
         for c in sorted(candidates, key=lambda c: c.chi2):
             onset = c.start.get("onset_s", 0.0)
-            if onset >= PRE_ONSET_MIN_S and all(abs(onset - o) > 0.25 for o in onsets):
+            if onset >= PRE_ONSET_MIN_S and all(abs(onset - o) > PRE_ONSET_APART_S for o in onsets):
                 onsets.append(onset)
             if len(onsets) == MAX_PRE_ONSETS:
                 break

@@ -1,0 +1,185 @@
+"""Second looks at the kinds' hypotheses before the ranking (docs/model.md#diagnose-kinds): an
+intermittent profile tried on the leading kinds from their exact runs, and an incipient bias whose
+ramp the run's end cuts scored as the drift it cannot be told from.
+
+- **Intermittent retry.** The screen finds an intermittent pattern from the linearised step at the
+  healthy fit; a large fault (one that leaves the healthy fit far above the noise) moves the circuit
+  where that linearisation says little, and its intermittent hypothesis is then neither screened in
+  nor fitted, and a step or a pair takes its place. The leading single kinds, where the best of them
+  leaves the data above their noise, are tried intermittent: the quasi-static scan of their exact
+  runs without and with the fault (`fuelsim.inference.activation`) at a few on-magnitudes (the step's
+  magnitude is the pattern's average) gives the pattern, and the fit starts from it.
+- **A cut ramp is a drift.** An incipient bias whose ramp has not reached its magnitude by the run's
+  end is seen only as its slope: it is a drift of that slope from its onset. Its Laplace evidence,
+  from a Gaussian at one point of that ridge, is no measure of the ridge; the exact one is the
+  drift's, times the ratio of the two hypotheses' prior densities of the slope: a bias's magnitude
+  (uniform on [-S, S]) over a duration (log-uniform) at least the rest of the run, against a drift's
+  slope (uniform on [-S, S] / T).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from fuelsim.errors import SolverError
+from fuelsim.inference import activation
+from fuelsim.inference.catalogue_fit import HEALTHY_HYPOTHESIS, NUISANCES, Scored, at_noise, prior_of, theta_priors
+from fuelsim.inference.fault_fit import HypothesisRun, fit_terms
+from fuelsim.inference.hypotheses import (
+    ABRUPT,
+    DURATION_RANGE_S,
+    INCIPIENT,
+    INTERMITTENT,
+    Term,
+    profiles_of,
+    signal_scale,
+)
+from fuelsim.model.circuit import REFERENCE
+
+RETRIED_KINDS = 2  # the leading single kinds tried intermittent
+RETRY_DUTIES = (0.25, 0.5, 0.75)  # the on-magnitudes tried: the step's magnitude over these duties
+
+
+def intermittent_retries(measurement, solver, scored: list[Scored], weights, counted) -> list[Scored]:
+    """The leading single kinds' intermittent fits (module docstring), where the best single kind
+    leaves the data above their noise."""
+    singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
+    singles.sort(key=lambda s: -(s.log_z + prior_of(s, True)))
+    if not singles or at_noise(singles[0].fit.fit.chi_squared, singles[0].fit.weights.n_counted):
+        return []
+    tried, out = set(), []
+    have = {s.terms for s in scored if s.fit is not None}
+    for s in singles:
+        term = s.terms[0]
+        key = (term.kind.key, term.signal)
+        if key in tried or term.profile is INTERMITTENT or term.kind.key == "sensor.drift":
+            continue
+        tried.add(key)
+        if INTERMITTENT in profiles_of(term.kind):
+            found = _retry(measurement, solver, s, Term(term.kind, INTERMITTENT, term.signal), weights, counted)
+            if found is not None and (found.terms not in have or _better(found, scored)):
+                out.append(found)
+        if len(tried) == RETRIED_KINDS:
+            break
+    return out
+
+
+def _better(found: Scored, scored: list[Scored]) -> bool:
+    return all(found.log_z > s.log_z for s in scored if s.terms == found.terms)
+
+
+def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) -> Scored | None:
+    """`term` (the leader's kind, intermittent) fitted from the pattern its exact runs show."""
+    nuisances = {n: leader.fit.estimates[n] for n in NUISANCES}
+    fitted = leader.kind_fit.values[leader.terms[0].label]
+    problem = HypothesisRun(measurement, solver, (term,), NUISANCES, weights, None, None, counted)
+    coordinate = problem.coordinates[len(NUISANCES)]
+    neutral = coordinate.to_theta(term.kind.neutral)
+    theta = coordinate.to_theta(fitted["magnitude"])
+    lo, hi = coordinate.bounds
+    n, best = len(problem.rows), None
+    try:
+        off = None
+        for duty in RETRY_DUTIES:
+            on_theta = min(max(neutral + (theta - neutral) / duty, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo))
+            magnitude = coordinate.to_value(on_theta)
+            values = [*nuisances.values(), magnitude]
+            if off is None:
+                off, on = problem.off_on(values, 0)
+            else:
+                on = problem.per_sample_chi2(problem.logged(values, force=0))
+            difference = on - off
+            pattern = activation.estimate_pattern(difference)
+            if pattern is None:
+                continue
+            prefix = activation._prefix(difference)
+            for shifted in activation.whole_periods(pattern, n):
+                chi2 = activation.pattern_chi2(prefix, n, *shifted)
+                if best is None or chi2 < best[0]:
+                    best = (chi2, magnitude, shifted)
+    except SolverError:
+        return None
+    if best is None:
+        return None
+    _, magnitude, (onset, period, duty) = best
+    start = {"magnitude": magnitude, "onset_s": onset, "period_s": period, "duty": duty}
+    fit = fit_terms(measurement, solver, (term,), nuisances, weights, theta_priors(HEALTHY_HYPOTHESIS), [start],
+                    counted=counted)  # fmt: skip
+    if fit.fit is None:
+        return None
+    return Scored(fit.terms, None, fit.fit, fit.log_evidence, fit)
+
+
+def cut_ramps_as_drifts(measurement, scored: list[Scored]) -> list[Scored]:
+    """Each incipient bias whose ramp the run's end cuts, with the evidence of the drift of its signal
+    (module docstring) where that is lower than its own."""
+    end = measurement.duration_s
+    drifts = {
+        s.terms[0].signal: s
+        for s in scored
+        if len(s.terms) == 1 and s.fit is not None and s.terms[0].kind.key == "sensor.drift"
+        and s.terms[0].profile is ABRUPT and not s.catalogue
+    }  # fmt: skip
+    out = []
+    for s in scored:
+        term = s.terms[0] if len(s.terms) == 1 else None
+        drift = drifts.get(term.signal) if term is not None and not s.catalogue else None
+        if drift is None or term.kind.key != "sensor.bias" or term.profile is not INCIPIENT or s.kind_fit is None:
+            out.append(s)
+            continue
+        own = s.kind_fit.values[term.label]
+        if own["onset_s"] + own["duration_s"] <= end:
+            out.append(s)
+            continue
+        values = drift.kind_fit.values[drift.terms[0].label]
+        slope, onset = abs(values["magnitude"]), values["onset_s"]
+        scale = signal_scale(measurement.signals, REFERENCE.index("output", term.signal))
+        shortest = end - onset
+        longest = min(DURATION_RANGE_S[1], scale / max(slope, 1e-300))
+        span = math.log(DURATION_RANGE_S[1] / DURATION_RANGE_S[0])
+        ratio = (longest - shortest) / (end * span)  # bias's prior density of the slope over the drift's
+        log_z = drift.log_z + (math.log(ratio) if ratio > 0 else -math.inf)
+        out.append(dataclasses.replace(s, log_z=min(s.log_z, log_z)) if np.isfinite(drift.log_z) else s)
+    return out
+
+
+def gain_noise(measurement, scored: list[Scored]) -> list[Scored]:
+    """Each hypothesis with a sensor gain, its log likelihood with the gain's reading's noise scaled
+    by its factor f(t) = 1 + a(t) (g - 1) (a gain multiplies the noisy reading, noise and all): the
+    residuals r of its signal become r / f and the normalisation gains -sum log |f|. Where the signal
+    holds still after the onset, this is all that tells a gain from a bias."""
+    out = []
+    for s in scored:
+        gains = [(i, t) for i, t in enumerate(s.terms) if t.kind.key == "sensor.gain"]
+        if not gains or s.fit is None or s.kind_fit is None or not np.isfinite(s.log_z):
+            out.append(s)
+            continue
+        fit, signals = s.fit, measurement.fitted_signals()
+        rows = np.arange(fit.std.shape[0])  # a diagnosis fits the whole run
+        r = fit.fit.residuals[: fit.std.size].reshape(fit.std.shape)
+        counted = fit.weights.counted if fit.weights is not None else None
+        t, change = measurement.time_s[rows], 0.0
+        for _, term in gains:
+            values = s.kind_fit.values[term.label]
+            f = 1.0 + _activation(term, values, t) * (values["magnitude"] - 1.0)
+            jj = signals.index(term.signal)
+            live = np.ones(len(rows), bool) if counted is None else counted[:, jj]
+            rj, fj = r[live, jj], np.abs(f[live])
+            change += float(-0.5 * np.sum(rj**2 * (1.0 / fj**2 - 1.0)) - np.sum(np.log(fj)))
+        out.append(dataclasses.replace(s, log_z=s.log_z + change))
+    return out
+
+
+def _activation(term: Term, values: dict, t: np.ndarray) -> np.ndarray:
+    from fuelsim.faults.profiles import Profile
+
+    if term.profile is INCIPIENT:
+        profile = Profile(INCIPIENT, values["onset_s"], duration_s=values["duration_s"])
+    elif term.profile is INTERMITTENT:
+        profile = Profile(INTERMITTENT, values["onset_s"], period_s=values["period_s"], duty=values["duty"])
+    else:
+        profile = Profile(ABRUPT, values["onset_s"])
+    return profile.activation(t)
