@@ -50,6 +50,9 @@ from fuelsim.solver import chained
 from fuelsim.solver.base import Solver
 
 MAX_REFINEMENTS = 2  # a searched onset or pattern moved, and the fit redone, at most this often
+# the grid of an intermittent pattern moved at most this often (a start from the screen or a retry
+# can be tens of its cells from the best pattern: the period one sample over the run, the duty one of the on-time)
+PATTERN_CLIMBS = 40
 UNIDENTIFIED_FRACTION = 0.5  # a value whose posterior is this wide against its prior: the data say little
 
 
@@ -308,8 +311,13 @@ def _searched(problem: HypothesisRun, values, i: int):
 
     start = min(activation.whole_periods((held.onset_s, held.period_s, held.duty), n), key=pattern_chi2)
     # (the onset one period off is a deep local optimum the grid below does not reach)
-    onsets, periods, duties, grid, cells = activation.refine_pattern(on_from(start[0]) - off, start)
-    k = np.unravel_index(int(np.argmin(grid)), grid.shape)
+    difference = on_from(start[0]) - off
+    for _ in range(PATTERN_CLIMBS):  # the grid moved to its best until that is inside it (no run needed)
+        onsets, periods, duties, grid, cells = activation.refine_pattern(difference, start)
+        k = np.unravel_index(int(np.argmin(grid)), grid.shape)
+        if all(0 < x < size - 1 for x, size in zip(k, grid.shape, strict=True)):
+            break
+        start = (float(onsets[k[0]]), float(periods[k[1]]), float(duties[k[2]]))
     best = Held(float(onsets[k[0]]), float(periods[k[1]]), float(duties[k[2]]))
     span = math.log(PERIOD_RANGE_S[1] / PERIOD_RANGE_S[0])
     cell = cells[0] / duration * (cells[1] / (periods[:, None] * span)) * cells[2]  # prior mass per grid cell

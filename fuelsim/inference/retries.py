@@ -41,6 +41,9 @@ from fuelsim.model.circuit import REFERENCE
 
 RETRIED_KINDS = 2  # the leading single kinds tried intermittent
 RETRY_DUTIES = (0.25, 0.5, 0.75)  # the on-magnitudes tried: the step's magnitude over these duties
+# the per-sample gains smoothed over these many samples before their stretches are read as a pattern:
+# the leader's nuisances absorb part of a large fault, and its gains are noisy at the sample's scale
+RETRY_SMOOTHING = (5, 25, 51)
 
 
 def intermittent_retries(measurement, solver, scored: list[Scored], weights, counted) -> list[Scored]:
@@ -92,14 +95,13 @@ def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) ->
             else:
                 on = problem.per_sample_chi2(problem.logged(values, force=0))
             difference = on - off
-            pattern = activation.estimate_pattern(difference)
-            if pattern is None:
-                continue
             prefix = activation._prefix(difference)
-            for shifted in activation.whole_periods(pattern, n):
-                chi2 = activation.pattern_chi2(prefix, n, *shifted)
-                if best is None or chi2 < best[0]:
-                    best = (chi2, magnitude, shifted)
+            for smooth in RETRY_SMOOTHING:
+                pattern = activation.estimate_pattern(difference, smooth)
+                for shifted in activation.whole_periods(pattern, n) if pattern else ():
+                    chi2 = activation.pattern_chi2(prefix, n, *shifted)
+                    if best is None or chi2 < best[0]:
+                        best = (chi2, magnitude, shifted)
     except SolverError:
         return None
     if best is None:
