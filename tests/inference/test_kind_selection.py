@@ -1,0 +1,61 @@
+"""`diagnose --kinds` picks the right kind among those that fit alike (issue 21): a sensor's gain, drift
+and bias, and an intermittent fault's pattern (docs/model.md#diagnose-kinds)."""
+
+from __future__ import annotations
+
+import pytest
+
+from fuelsim.faults.catalogue import get_fault
+from fuelsim.faults.kinds import FaultSpec, get_kind
+from fuelsim.faults.profiles import Profile
+from fuelsim.inference.diagnose import diagnose
+from fuelsim.inference.measurements import from_signals
+from fuelsim.model.inputs import NoiseMode
+from fuelsim.model.sensors import default_sensor_model
+from fuelsim.pipeline.runs import plan_run, simulate_run
+from fuelsim.solver.backends import get_solver
+from fuelsim.solver.base import options_for
+
+
+@pytest.fixture(scope="module")
+def solver():
+    return get_solver(options_for("trapezoid"))
+
+
+def diagnosed(solver, spec: FaultSpec, index: int = 3, seed: int = 7):
+    sensors = default_sensor_model(solver.model.signal_names)
+    plan = plan_run(index, seed, get_fault("healthy"), 0, {}, NoiseMode.independent, sensors, extra=(spec,))
+    return diagnose(from_signals(simulate_run(plan, solver), sensors, run=index), solver, kinds=True).ranking[0]
+
+
+def test_a_gain_on_a_steady_signal_is_named_a_gain(solver):
+    """After 20 s the throttle holds and every signal with it: a gain then moves its reading as a bias
+    of (g - 1) y would, and only the reading's noise, multiplied by g too, tells them apart."""
+    best = diagnosed(solver, FaultSpec(get_kind("sensor", "gain"), 0.92, Profile("abrupt", 21.0), "Flow_Engine1"))
+    assert best.fault == "sensor.gain@Flow_Engine1"
+    assert best.probability > 0.9
+    assert best.fitted["magnitude"] == pytest.approx(0.92, abs=0.005)
+    assert abs(best.fitted["onset_s"] - 21.0) <= 0.2
+
+
+def test_a_drift_is_named_a_drift_not_a_ramp_cut_by_the_runs_end(solver):
+    """A drift is an incipient bias whose ramp never ends: its onset scanned with its offset from that
+    onset, and the cut ramp scored by the drift's evidence times their priors' ratio on the slope."""
+    best = diagnosed(solver, FaultSpec(get_kind("sensor", "drift"), -2e-6, Profile("abrupt", 8.0), "Flow_Engine3"))
+    assert best.fault == "sensor.drift@Flow_Engine3"
+    assert best.profile == "abrupt"
+    assert best.fitted["magnitude"] == pytest.approx(-2e-6, rel=0.1)
+    assert abs(best.fitted["onset_s"] - 8.0) <= 0.2
+
+
+def test_a_large_intermittent_fault_is_named_intermittent_with_its_first_activation(solver):
+    """A large fault moves the circuit where the healthy fit's linear screen says little: the leading
+    kind is retried intermittent from its exact runs, and the pattern's grid climbs to its best."""
+    profile = Profile("intermittent", 6.0, period_s=4.5, duty=0.66)
+    best = diagnosed(solver, FaultSpec(get_kind("sov", "partial_closure"), 0.44, profile))
+    assert best.fault == "sov.partial_closure"
+    assert best.profile == "intermittent"
+    assert best.residual_rms < 1.05
+    assert abs(best.fitted["onset_s"] - 6.0) <= 0.2
+    assert best.fitted["period_s"] == pytest.approx(4.5, rel=0.01)
+    assert best.fitted["duty"] == pytest.approx(0.66, abs=0.02)
