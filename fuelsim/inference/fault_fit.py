@@ -53,6 +53,7 @@ MAX_REFINEMENTS = 2  # a searched onset or pattern moved, and the fit redone, at
 # the grid of an intermittent pattern moved at most this often (a start from the screen or a retry
 # can be tens of its cells from the best pattern: the period one sample over the run, the duty one of the on-time)
 PATTERN_CLIMBS = 40
+COARSE_DUTIES = tuple(np.arange(1, 40) / 40)
 UNIDENTIFIED_FRACTION = 0.5  # a value whose posterior is this wide against its prior: the data say little
 
 
@@ -310,8 +311,12 @@ def _searched(problem: HypothesisRun, values, i: int):
         return activation.pattern_chi2(activation._prefix(on_from(pattern[0]) - off), n, *pattern)
 
     start = min(activation.whole_periods((held.onset_s, held.period_s, held.duty), n), key=pattern_chi2)
-    # (the onset one period off is a deep local optimum the grid below does not reach)
+    # (the onset one period off is a deep local optimum the grid below does not reach; so is a duty
+    # far off, whose grid cells are one sample of the on-time: the duty scanned coarsely first)
     difference = on_from(start[0]) - off
+    prefix = activation._prefix(difference)
+    duty = min((start[2], *COARSE_DUTIES), key=lambda d: activation.pattern_chi2(prefix, n, start[0], start[1], d))
+    start = (start[0], start[1], duty)
     for _ in range(PATTERN_CLIMBS):  # the grid moved to its best until that is inside it (no run needed)
         onsets, periods, duties, grid, cells = activation.refine_pattern(difference, start)
         k = np.unravel_index(int(np.argmin(grid)), grid.shape)

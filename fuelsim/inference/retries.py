@@ -37,6 +37,9 @@ from fuelsim.inference.hypotheses import (
     profiles_of,
     signal_scale,
 )
+from fuelsim.inference.identify import identify
+from fuelsim.inference.kind_search import PRE_ONSET_MIN_S
+from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 
 RETRIED_KINDS = 2  # the leading single kinds tried intermittent
@@ -75,44 +78,62 @@ def _better(found: Scored, scored: list[Scored]) -> bool:
 
 
 def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) -> Scored | None:
-    """`term` (the leader's kind, intermittent) fitted from the pattern its exact runs show."""
+    """`term` (the leader's kind, intermittent) fitted from the pattern its exact runs show at the
+    leader's nuisances and, for a pattern from `PRE_ONSET_MIN_S` on, at the nuisances fitted before its
+    first activation (the leader's absorb part of a large fault: an injector's clogging into its area)."""
     nuisances = {n: leader.fit.estimates[n] for n in NUISANCES}
-    fitted = leader.kind_fit.values[leader.terms[0].label]
+    magnitude = leader.kind_fit.values[leader.terms[0].label]["magnitude"]
     problem = HypothesisRun(measurement, solver, (term,), NUISANCES, weights, None, None, counted)
-    coordinate = problem.coordinates[len(NUISANCES)]
-    neutral = coordinate.to_theta(term.kind.neutral)
-    theta = coordinate.to_theta(fitted["magnitude"])
-    lo, hi = coordinate.bounds
-    n, best = len(problem.rows), None
+    priors = theta_priors(HEALTHY_HYPOTHESIS)
+    best, starts = None, []
     try:
-        off = None
-        for duty in RETRY_DUTIES:
-            on_theta = min(max(neutral + (theta - neutral) / duty, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo))
-            magnitude = coordinate.to_value(on_theta)
-            values = [*nuisances.values(), magnitude]
-            if off is None:
-                off, on = problem.off_on(values, 0)
-            else:
-                on = problem.per_sample_chi2(problem.logged(values, force=0))
-            difference = on - off
-            prefix = activation._prefix(difference)
-            for smooth in RETRY_SMOOTHING:
-                pattern = activation.estimate_pattern(difference, smooth)
-                for shifted in activation.whole_periods(pattern, n) if pattern else ():
-                    chi2 = activation.pattern_chi2(prefix, n, *shifted)
-                    if best is None or chi2 < best[0]:
-                        best = (chi2, magnitude, shifted)
+        found = _pattern(problem, nuisances, magnitude)
+        if found is not None:
+            starts.append((nuisances, found))
+            if found[2][0] >= PRE_ONSET_MIN_S:
+                window = (0.0, found[2][0] - inp.SAMPLE_TIME_S)
+                rows = measurement.samples(*window)
+                early = identify(
+                    measurement, solver, NUISANCES, nuisances, priors=priors, balance=False, window_s=window,
+                    std=weights.rows(rows), counted=None if counted is None else counted[rows], max_iterations=10,
+                )  # fmt: skip
+                again = _pattern(problem, dict(early.estimates), magnitude, found[2])
+                if again is not None:
+                    starts.append((dict(early.estimates), again))
     except SolverError:
-        return None
-    if best is None:
-        return None
-    _, magnitude, (onset, period, duty) = best
-    start = {"magnitude": magnitude, "onset_s": onset, "period_s": period, "duty": duty}
-    fit = fit_terms(measurement, solver, (term,), nuisances, weights, theta_priors(HEALTHY_HYPOTHESIS), [start],
-                    counted=counted)  # fmt: skip
-    if fit.fit is None:
-        return None
-    return Scored(fit.terms, None, fit.fit, fit.log_evidence, fit)
+        pass
+    for start_nuisances, (_, on_magnitude, (onset, period, duty)) in starts:
+        start = {"magnitude": on_magnitude, "onset_s": onset, "period_s": period, "duty": duty}
+        fit = fit_terms(measurement, solver, (term,), start_nuisances, weights, priors, [start], counted=counted)
+        if fit.fit is not None and (best is None or fit.log_evidence > best.log_evidence):
+            best = fit
+    return None if best is None else Scored(best.terms, None, best.fit, best.log_evidence, best)
+
+
+def _pattern(problem: HypothesisRun, nuisances: dict, magnitude: float, known=None):
+    """(chi^2, on-magnitude, (onset_s, period_s, duty)) of the best pattern the per-sample gains of
+    the term's exact runs show at `nuisances` (or the `known` one), over the on-magnitudes of
+    `RETRY_DUTIES`, or None."""
+    coordinate = problem.coordinates[problem.n_nuisances]
+    neutral, theta = coordinate.to_theta(problem.terms[0].kind.neutral), coordinate.to_theta(magnitude)
+    lo, hi = coordinate.bounds
+    n, best, off = len(problem.rows), None, None
+    for duty in RETRY_DUTIES:
+        on_theta = min(max(neutral + (theta - neutral) / duty, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo))
+        values = [*nuisances.values(), coordinate.to_value(on_theta)]
+        if off is None:
+            off, on = problem.off_on(values, 0)
+        else:
+            on = problem.per_sample_chi2(problem.logged(values, force=0))
+        difference = on - off
+        prefix = activation._prefix(difference)
+        for smooth in RETRY_SMOOTHING:
+            pattern = activation.estimate_pattern(difference, smooth)
+            for shifted in [*(activation.whole_periods(pattern, n) if pattern else ()), *([known] if known else [])]:
+                chi2 = activation.pattern_chi2(prefix, n, *shifted)
+                if best is None or chi2 < best[0]:
+                    best = (chi2, values[-1], shifted)
+    return best
 
 
 def cut_ramps_as_drifts(measurement, scored: list[Scored]) -> list[Scored]:
