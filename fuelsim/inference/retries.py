@@ -102,11 +102,13 @@ def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) ->
                     starts.append((dict(early.estimates), again))
     except SolverError:
         pass
-    for start_nuisances, (_, on_magnitude, (onset, period, duty)) in starts:
+    for start_nuisances, (_, on_magnitude, (onset, period, duty)) in sorted(starts, key=lambda s: s[1][0]):
         start = {"magnitude": on_magnitude, "onset_s": onset, "period_s": period, "duty": duty}
         fit = fit_terms(measurement, solver, (term,), start_nuisances, weights, priors, [start], counted=counted)
         if fit.fit is not None and (best is None or fit.log_evidence > best.log_evidence):
             best = fit
+        if best is not None and at_noise(best.fit.fit.chi_squared, weights.n_counted):
+            break  # the better-screened start explains the data: the other is not fitted
     return None if best is None else Scored(best.terms, None, best.fit, best.log_evidence, best)
 
 
