@@ -184,7 +184,8 @@ def diagnose(
         by_key.update(catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted))
         if with_kinds:
             found, screened_out = search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs)
-            scored += found + retries.intermittent_retries(measurement, solver, found, weights, counted)
+            found += retries.intermittent_retries(measurement, solver, found, weights, counted)
+            scored += found + retries.pattern_transfers(measurement, solver, found, kinds, weights, counted)
     for hyp in hypotheses:
         fit, z, screened = by_key.get(hyp.fit_key, (None, -math.inf, False))
         scored.append(Scored((), hyp, fit, z, screened=screened))

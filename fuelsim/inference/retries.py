@@ -19,6 +19,7 @@ ramp the run's end cuts scored as the drift it cannot be told from.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 
@@ -26,6 +27,7 @@ import numpy as np
 
 from fuelsim.errors import SolverError
 from fuelsim.inference import activation
+from fuelsim.inference import screen as screens
 from fuelsim.inference.catalogue_fit import HEALTHY_HYPOTHESIS, NUISANCES, Scored, at_noise, prior_of, theta_priors
 from fuelsim.inference.fault_fit import HypothesisRun, fit_terms
 from fuelsim.inference.hypotheses import (
@@ -43,6 +45,7 @@ from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 
 RETRIED_KINDS = 2  # the leading single kinds tried intermittent
+TRANSFERRED = 2  # the circuit kinds fitted with a leading intermittent fault's pattern
 RETRY_DUTIES = (0.25, 0.5, 0.75)  # the on-magnitudes tried: the step's magnitude over these duties
 # the per-sample gains smoothed over these many samples before their stretches are read as a pattern:
 # the leader's nuisances absorb part of a large fault, and its gains are noisy at the sample's scale
@@ -208,3 +211,62 @@ def _activation(term: Term, values: dict, t: np.ndarray) -> np.ndarray:
     else:
         profile = Profile(ABRUPT, values["onset_s"])
     return profile.activation(t)
+
+
+def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights, counted) -> list[Scored]:
+    """Where the best single kind is intermittent and leaves the data above their noise, the circuit
+    kinds with its pattern: screened (their tangent and secant columns, the pattern known) at the
+    nuisances fitted before its first activation, the best `TRANSFERRED` fitted. A large fault's
+    pattern is plain in the data whichever kind is fitted to it; which kind is not, in the healthy
+    fit's linear screen."""
+    singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
+    if not singles:
+        return []
+    leader = max(singles, key=lambda s: s.log_z + prior_of(s, True))
+    term = leader.terms[0]
+    if term.profile is not INTERMITTENT or at_noise(leader.fit.fit.chi_squared, leader.fit.weights.n_counted):
+        return []
+    values = leader.kind_fit.values[term.label]
+    pattern = (values["onset_s"], values["period_s"], values["duty"])
+    nuisances = {n: leader.fit.estimates[n] for n in NUISANCES}
+    priors = theta_priors(HEALTHY_HYPOTHESIS)
+    circuit = [k for k in {t.kind.key: t.kind for t in kinds if t.circuit}.values() if k.key != term.kind.key]
+    try:
+        if pattern[0] >= PRE_ONSET_MIN_S:
+            window = (0.0, pattern[0] - inp.SAMPLE_TIME_S)
+            rows = measurement.samples(*window)
+            nuisances = dict(
+                identify(
+                    measurement, solver, NUISANCES, nuisances, priors=priors, balance=False, window_s=window,
+                    std=weights.rows(rows), counted=None if counted is None else counted[rows], max_iterations=10,
+                ).estimates
+            )  # fmt: skip
+        lin = screens.linearise(measurement, solver, nuisances, weights, circuit, counted=counted)
+    except SolverError:
+        return []
+    found = []
+    problem, base = lin.problem, activation.StepScan.base(lin.r, lin.jn)
+    cells = np.ix_(problem.rows, problem.columns)
+    names = solver.model.parameter_names
+    for kind in circuit:
+        columns = [lin.tangents[kind.key]]
+        m_ref = screens.toward_far_end(kind, screens.SECANT_FRACTION)
+        moved = lin.p.copy()
+        for name in kind.parameters:
+            moved[names.index(name)] = kind.law.apply(lin.p[names.index(name)], m_ref)
+        with contextlib.suppress(SolverError):
+            faulty = problem.simulate(moved).signals[cells]
+            columns.append(problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral))
+        for column in columns:
+            chi2, coefficient = activation.StepScan.of(lin.r, lin.jn, column, base).pattern(*pattern)
+            found.append((chi2, kind, kind.neutral + coefficient))
+    out = []
+    for _, kind, magnitude in sorted(found, key=lambda f: f[0])[:TRANSFERRED]:
+        new = Term(kind, INTERMITTENT)
+        parameter = new.magnitude()
+        start = {"magnitude": min(max(magnitude, parameter.lower), parameter.upper), "onset_s": pattern[0],
+                 "period_s": pattern[1], "duty": pattern[2]}  # fmt: skip
+        fit = fit_terms(measurement, solver, (new,), nuisances, weights, priors, [start], counted=counted)
+        if fit.fit is not None:
+            out.append(Scored(fit.terms, None, fit.fit, fit.log_evidence, fit))
+    return out
