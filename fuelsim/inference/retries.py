@@ -64,7 +64,7 @@ def intermittent_retries(measurement, solver, scored: list[Scored], weights, cou
     for s in singles:
         term = s.terms[0]
         key = (term.kind.key, term.signal)
-        if key in tried or term.profile is INTERMITTENT or term.kind.key == "sensor.drift":
+        if key in tried or term.profile is INTERMITTENT or term.kind.key == "sensor.drift" or not term.has_magnitude:
             continue
         tried.add(key)
         if INTERMITTENT in profiles_of(term.kind):
