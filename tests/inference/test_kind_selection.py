@@ -3,13 +3,20 @@ and bias, and an intermittent fault's pattern (docs/model.md#diagnose-kinds)."""
 
 from __future__ import annotations
 
+import math
+from types import SimpleNamespace
+
+import numpy as np
 import pytest
 
 from fuelsim.faults.catalogue import get_fault
 from fuelsim.faults.kinds import FaultSpec, get_kind
 from fuelsim.faults.profiles import Profile
+from fuelsim.inference.catalogue_fit import Scored
 from fuelsim.inference.diagnose import diagnose
+from fuelsim.inference.hypotheses import ABRUPT, Term
 from fuelsim.inference.measurements import from_signals
+from fuelsim.inference.retries import gain_noise
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.model.sensors import default_sensor_model
 from fuelsim.pipeline.runs import plan_run, simulate_run
@@ -59,3 +66,31 @@ def test_a_large_intermittent_fault_is_named_intermittent_with_its_first_activat
     assert abs(best.fitted["onset_s"] - 6.0) <= 0.2
     assert best.fitted["period_s"] == pytest.approx(4.5, rel=0.01)
     assert best.fitted["duty"] == pytest.approx(0.66, abs=0.02)
+
+
+def _gain_hypothesis(residual_std: float, gain: float = 0.85, onset_s: float = 20.0):
+    """A fitted sensor gain on Flow_Engine1 (abrupt at `onset_s`) whose whitened residuals on that
+    signal have `residual_std` after the onset (1 elsewhere)."""
+    signals = ("Flow_Engine1", "p_Pump")
+    t = np.arange(6001) * 0.005
+    rng = np.random.default_rng(1)
+    r = rng.standard_normal((len(t), len(signals)))
+    r[t >= onset_s, 0] *= residual_std
+    term = Term(get_kind("sensor", "gain"), ABRUPT, "Flow_Engine1")
+    fit = SimpleNamespace(
+        std=np.ones_like(r), fit=SimpleNamespace(residuals=r.ravel()), weights=SimpleNamespace(counted=None)
+    )
+    kind_fit = SimpleNamespace(values={term.label: {"magnitude": gain, "onset_s": onset_s}})
+    measurement = SimpleNamespace(time_s=t, fitted_signals=lambda: list(signals))
+    return measurement, Scored((term,), None, fit, 0.0, kind_fit), int((t >= onset_s).sum())
+
+
+def test_a_gains_likelihood_scales_its_readings_noise():
+    """A gain multiplies the noisy reading: residuals whose spread is g after the onset are what it
+    predicts (about N/2 (g^2 - 1 - log g^2) nats for it), a spread of 1 is what a bias predicts."""
+    measurement, scaled, n = _gain_hypothesis(0.85)
+    gained = gain_noise(measurement, [scaled])[0].log_z
+    assert gained == pytest.approx(n / 2 * (0.85**2 - 1 - math.log(0.85**2)), rel=0.15)
+    measurement, unscaled, n = _gain_hypothesis(1.0)
+    lost = gain_noise(measurement, [unscaled])[0].log_z
+    assert lost == pytest.approx(-n / 2 * (1 / 0.85**2 - 1 - math.log(1 / 0.85**2)), rel=0.15)
