@@ -185,7 +185,8 @@ def diagnose(
         if with_kinds:
             found, screened_out = search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs)
             found += retries.intermittent_retries(measurement, solver, found, weights, counted)
-            scored += found + retries.pattern_transfers(measurement, solver, found, kinds, weights, counted)
+            found += retries.pattern_transfers(measurement, solver, found, kinds, weights, counted)
+            scored += retries.best_of_each(found)
     for hyp in hypotheses:
         fit, z, screened = by_key.get(hyp.fit_key, (None, -math.inf, False))
         scored.append(Scored((), hyp, fit, z, screened=screened))

@@ -60,7 +60,6 @@ def intermittent_retries(measurement, solver, scored: list[Scored], weights, cou
     if not singles or at_noise(singles[0].fit.fit.chi_squared, singles[0].fit.weights.n_counted):
         return []
     tried, out = set(), []
-    have = {s.terms for s in scored if s.fit is not None}
     for s in singles:
         term = s.terms[0]
         key = (term.kind.key, term.signal)
@@ -69,15 +68,11 @@ def intermittent_retries(measurement, solver, scored: list[Scored], weights, cou
         tried.add(key)
         if INTERMITTENT in profiles_of(term.kind):
             found = _retry(measurement, solver, s, Term(term.kind, INTERMITTENT, term.signal), weights, counted)
-            if found is not None and (found.terms not in have or _better(found, scored)):
+            if found is not None:
                 out.append(found)
         if len(tried) == RETRIED_KINDS:
             break
     return out
-
-
-def _better(found: Scored, scored: list[Scored]) -> bool:
-    return all(found.log_z > s.log_z for s in scored if s.terms == found.terms)
 
 
 def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) -> Scored | None:
@@ -260,8 +255,12 @@ def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights,
         for column in columns:
             chi2, coefficient = activation.StepScan.of(lin.r, lin.jn, column, base).pattern(*pattern)
             found.append((chi2, kind, kind.neutral + coefficient))
+    best: dict = {}  # per kind, the better of its tangent's and its secant's screen
+    for chi2, kind, magnitude in found:
+        if kind.key not in best or chi2 < best[kind.key][0]:
+            best[kind.key] = (chi2, kind, magnitude)
     out = []
-    for _, kind, magnitude in sorted(found, key=lambda f: f[0])[:TRANSFERRED]:
+    for _, kind, magnitude in sorted(best.values(), key=lambda f: f[0])[:TRANSFERRED]:
         new = Term(kind, INTERMITTENT)
         parameter = new.magnitude()
         start = {"magnitude": min(max(magnitude, parameter.lower), parameter.upper), "onset_s": pattern[0],
@@ -270,3 +269,13 @@ def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights,
         if fit.fit is not None:
             out.append(Scored(fit.terms, None, fit.fit, fit.log_evidence, fit))
     return out
+
+
+def best_of_each(scored: list[Scored]) -> list[Scored]:
+    """One fit per hypothesis of the kinds (the best evidence of those from several starts: the search's,
+    a retry's, a transfer's), so that none splits its probability with a copy of itself."""
+    best: dict = {}
+    for s in scored:
+        if s.terms and not s.catalogue and (s.terms not in best or s.log_z > best[s.terms].log_z):
+            best[s.terms] = s
+    return [s for s in scored if not s.terms or s.catalogue or best[s.terms] is s]

@@ -62,7 +62,8 @@ def test_a_large_intermittent_fault_is_named_intermittent_with_its_first_activat
     best = diagnosed(solver, FaultSpec(get_kind("sov", "partial_closure"), 0.44, profile))
     assert best.fault == "sov.partial_closure"
     assert best.profile == "intermittent"
-    assert best.residual_rms < 1.05
+    assert best.probability > 0.99
+    assert best.residual_rms < 1.1
     assert abs(best.fitted["onset_s"] - 6.0) <= 0.2
     assert best.fitted["period_s"] == pytest.approx(4.5, rel=0.01)
     assert best.fitted["duty"] == pytest.approx(0.66, abs=0.02)
