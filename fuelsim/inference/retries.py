@@ -1,20 +1,26 @@
-"""Second looks at the kinds' hypotheses before the ranking (docs/model.md#diagnose-kinds): an
-intermittent profile tried on the leading kinds from their exact runs, and an incipient bias whose
-ramp the run's end cuts scored as the drift it cannot be told from.
+"""Second looks at the kinds' hypotheses before the ranking (docs/model.md#diagnose-kinds): the
+intermittent profile tried on the leading kind from its exact runs, and on the circuit kinds with a
+leading intermittent fault's pattern; an incipient bias whose ramp the run's end cuts scored as the
+drift it cannot be told from; a gain's likelihood with its reading's noise scaled.
 
 - **Intermittent retry.** The screen finds an intermittent pattern from the linearised step at the
   healthy fit; a large fault (one that leaves the healthy fit far above the noise) moves the circuit
   where that linearisation says little, and its intermittent hypothesis is then neither screened in
-  nor fitted, and a step or a pair takes its place. The leading single kinds, where the best of them
-  leaves the data above their noise, are tried intermittent: the quasi-static scan of their exact
+  nor fitted, and a step or a pair takes its place. The leading single kind (`RETRIED_KINDS`), where
+  it leaves the data above their noise, is tried intermittent: the quasi-static scan of its exact
   runs without and with the fault (`fuelsim.inference.activation`) at a few on-magnitudes (the step's
-  magnitude is the pattern's average) gives the pattern, and the fit starts from it.
+  magnitude is the pattern's average) gives the pattern, and the fit starts from it (at the leader's
+  nuisances, and at those fitted before the pattern's first activation).
+- **Pattern transfer.** Where the leader is intermittent and still above the noise, its pattern is
+  right more often than its kind: the circuit kinds are screened with that pattern known and the
+  best `TRANSFERRED` fitted.
 - **A cut ramp is a drift.** An incipient bias whose ramp has not reached its magnitude by the run's
   end is seen only as its slope: it is a drift of that slope from its onset. Its Laplace evidence,
   from a Gaussian at one point of that ridge, is no measure of the ridge; the exact one is the
   drift's, times the ratio of the two hypotheses' prior densities of the slope: a bias's magnitude
   (uniform on [-S, S]) over a duration (log-uniform) at least the rest of the run, against a drift's
   slope (uniform on [-S, S] / T).
+- **A gain scales its noise** (`gain_noise`).
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ from fuelsim.inference.kind_search import PRE_ONSET_MIN_S
 from fuelsim.model import inputs as inp
 from fuelsim.model.circuit import REFERENCE
 
-RETRIED_KINDS = 2  # the leading single kinds tried intermittent
+RETRIED_KINDS = 1  # the leading single kinds tried intermittent (two named no more on seeds 9001-9004)
 TRANSFERRED = 2  # the circuit kinds fitted with a leading intermittent fault's pattern
 RETRY_DUTIES = (0.25, 0.5, 0.75)  # the on-magnitudes tried: the step's magnitude over these duties
 # the per-sample gains smoothed over these many samples before their stretches are read as a pattern:
@@ -53,7 +59,7 @@ RETRY_SMOOTHING = (5, 25, 51)
 
 
 def intermittent_retries(measurement, solver, scored: list[Scored], weights, counted) -> list[Scored]:
-    """The leading single kinds' intermittent fits (module docstring), where the best single kind
+    """The leading single kind's intermittent fit (module docstring), where the best single kind
     leaves the data above their noise."""
     singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
     singles.sort(key=lambda s: -(s.log_z + prior_of(s, True)))
