@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from fuelsim.inference import retries
 from fuelsim.inference import screen as screens
 
 # (_fit, hypothesis, theta_priors: the names the tests and benchmarks know from here)
@@ -191,7 +192,9 @@ def diagnose(
         by_key[HEALTHY_HYPOTHESIS.fit_key] = (healthy_fit, healthy_z, False)
         if with_kinds:  # first: the best kind fit tells which far catalogue faults are not worth a fit
             found, screened_out = search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs)
-            scored += found
+            found += retries.intermittent_retries(measurement, solver, found, weights, counted)
+            found += retries.pattern_transfers(measurement, solver, found, kinds, weights, counted)
+            scored += retries.best_of_each(found)
         rival = max((s.log_z for s in scored), default=-math.inf)
         by_key.update(
             catalogue_fits(measurement, solver, hypotheses, lin, weights, nuisances, healthy_z, counted, rival)
@@ -206,6 +209,8 @@ def diagnose(
         more = search_pairs(measurement, solver, kinds, scored, healthy_fit, counted)
         if more:
             scored = second_pass(measurement, solver, scored + more, healthy_fit, counted, hypotheses)
+    if with_kinds:
+        scored = retries.gain_noise(measurement, retries.cut_ramps_as_drifts(measurement, scored))
     ranking = _ranking(measurement, scored, readings, noise_terms, dropped, with_kinds)
     return Diagnosis(measurement.run, ranking, dropped, screened_out, tuple(r.term.label for r in readings))
 

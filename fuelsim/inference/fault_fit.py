@@ -50,6 +50,10 @@ from fuelsim.solver import chained
 from fuelsim.solver.base import Solver
 
 MAX_REFINEMENTS = 2  # a searched onset or pattern moved, and the fit redone, at most this often
+# the grid of an intermittent pattern moved at most this often (a start from the screen or a retry
+# can be tens of its cells from the best pattern: the period one sample over the run, the duty one of the on-time)
+PATTERN_CLIMBS = 40
+COARSE_DUTIES = tuple(np.arange(1, 40) / 40)
 UNIDENTIFIED_FRACTION = 0.5  # a value whose posterior is this wide against its prior: the data say little
 
 
@@ -227,6 +231,20 @@ class HypothesisRun(WeightedRun):
             return self.per_sample_chi2(base), self.per_sample_chi2(timeline.apply_to_signals(base, 0))
         return self.per_sample_chi2(self.logged(values, without=i)), self.per_sample_chi2(self.logged(values, force=i))
 
+    def drift_terms(self, values: Sequence[float], i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per-sample chi^2 with term i (a drift) off, and the per-sample (A, B, C) of it on from
+        onset t0: chi^2_t(t0) = A_t - 2 t0 B_t + t0^2 C_t (a drift's offset m (t - t0) depends on its
+        onset, so one run "on" does not give every onset as for a step)."""
+        base = self.logged(values, without=i)
+        j, m = REFERENCE.index("output", self.terms[i].signal), self.term_values(values, i)["magnitude"]
+        cells = np.ix_(self.rows, self.columns)
+        unit = np.zeros_like(base)
+        unit[:, j] = m
+        r_off = self.weighted(base[cells] - self.measured)
+        c0 = self.weighted(unit[cells])
+        on = r_off + self.weighted((unit * self._t[:, None])[cells])
+        return (r_off**2).sum(axis=1), (on**2).sum(axis=1), (on * c0).sum(axis=1), (c0**2).sum(axis=1)
+
 
 @dataclass(frozen=True)
 class KindFit:
@@ -268,24 +286,44 @@ def _start(problem: HypothesisRun, values: Sequence[float]) -> list[float]:
 
 def _searched(problem: HypothesisRun, values, i: int):
     """Term i's searched timing at `values`: (best Held, log marginal against the best, profile)."""
-    off, on = problem.off_on(values, i)
     duration = problem.measurement.duration_s
+    drift = problem.terms[i].kind.key == "sensor.drift"
+    if drift:
+        off, *abc = problem.drift_terms(values, i)
+        on_from = lambda t0: abc[0] - 2 * t0 * abc[1] + t0**2 * abc[2]  # noqa: E731
+    else:
+        off, on = problem.off_on(values, i)
+        on_from = lambda t0: on  # noqa: E731
     if problem.terms[i].profile is ABRUPT:
-        profile = activation.onset_profile(off, on)
+        if drift:
+            t = problem.measurement.time_s[problem.rows]
+            a, b, c = (np.cumsum(x[::-1])[::-1] for x in abc)
+            profile = np.concatenate([[0.0], np.cumsum(off)[:-1]]) + a - 2 * t * b + t**2 * c
+        else:
+            profile = activation.onset_profile(off, on)
         best = int(np.argmin(profile))
         terms = -0.5 * (profile - profile[best])
         log_marginal = float(np.log(np.sum(np.exp(terms)) * activation.DT / duration))
         return Held(problem.rows[best] * inp.SAMPLE_TIME_S), log_marginal, profile
     held = problem.held[i]
-    difference = on - off
+    n = len(off)
+
+    def pattern_chi2(pattern):
+        return activation.pattern_chi2(activation._prefix(on_from(pattern[0]) - off), n, *pattern)
+
+    start = min(activation.whole_periods((held.onset_s, held.period_s, held.duty), n), key=pattern_chi2)
+    # (the onset one period off is a deep local optimum the grid below does not reach; so is a duty
+    # far off, whose grid cells are one sample of the on-time: the duty scanned coarsely first)
+    difference = on_from(start[0]) - off
     prefix = activation._prefix(difference)
-    n = len(difference)
-    start = min(
-        activation.whole_periods((held.onset_s, held.period_s, held.duty), n),
-        key=lambda pattern: activation.pattern_chi2(prefix, n, *pattern),
-    )  # the onset one period off is a deep local optimum the grid below does not reach
-    onsets, periods, duties, grid, cells = activation.refine_pattern(difference, start)
-    k = np.unravel_index(int(np.argmin(grid)), grid.shape)
+    duty = min((start[2], *COARSE_DUTIES), key=lambda d: activation.pattern_chi2(prefix, n, start[0], start[1], d))
+    start = (start[0], start[1], duty)
+    for _ in range(PATTERN_CLIMBS):  # the grid moved to its best until that is inside it (no run needed)
+        onsets, periods, duties, grid, cells = activation.refine_pattern(difference, start)
+        k = np.unravel_index(int(np.argmin(grid)), grid.shape)
+        if all(0 < x < size - 1 for x, size in zip(k, grid.shape, strict=True)):
+            break
+        start = (float(onsets[k[0]]), float(periods[k[1]]), float(duties[k[2]]))
     best = Held(float(onsets[k[0]]), float(periods[k[1]]), float(duties[k[2]]))
     span = math.log(PERIOD_RANGE_S[1] / PERIOD_RANGE_S[0])
     cell = cells[0] / duration * (cells[1] / (periods[:, None] * span)) * cells[2]  # prior mass per grid cell
