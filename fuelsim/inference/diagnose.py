@@ -67,7 +67,7 @@ from fuelsim.inference.catalogue_fit import (  # noqa: F401
     theta_priors,
 )
 from fuelsim.inference.hypotheses import BY_KEY, Term, circuit_kinds, kind_terms
-from fuelsim.inference.kind_search import search_kinds, search_pairs, second_pass
+from fuelsim.inference.kind_search import Once, search_kinds, search_pairs, second_pass
 from fuelsim.inference.measurements import Measurement
 from fuelsim.inference.readings import MISMATCH, exact_readings
 from fuelsim.model.parameters import BY_NAME
@@ -167,6 +167,7 @@ def diagnose(
     readings = exact_readings(measurement)
     columns = [measurement.signal_names.index(n) for n in measurement.fitted_signals()]
     counted = counted_entries(measurement, columns, readings)
+    once = Once()  # the refits and weights asked for twice, computed once
     powers = {h.noise_power for h in hypotheses} | {BY_NAME["noise_power"].default}
     noise_terms = {p: motor_noise_log_likelihood(measurement, p) for p in powers}
 
@@ -191,7 +192,9 @@ def diagnose(
         )
         by_key[HEALTHY_HYPOTHESIS.fit_key] = (healthy_fit, healthy_z, False)
         if with_kinds:  # first: the best kind fit tells which far catalogue faults are not worth a fit
-            found, screened_out = search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs)
+            found, screened_out = search_kinds(
+                measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs, once
+            )
             found += retries.intermittent_retries(measurement, solver, found, weights, counted)
             found += retries.pattern_transfers(measurement, solver, found, kinds, weights, counted)
             scored += retries.best_of_each(found)
@@ -202,13 +205,13 @@ def diagnose(
     for hyp in hypotheses:
         fit, z, screened = by_key.get(hyp.fit_key, (None, -math.inf, False))
         scored.append(Scored((), hyp, fit, z, screened=screened))
-    scored = second_pass(measurement, solver, scored, healthy_fit, counted, hypotheses)
+    scored = second_pass(measurement, solver, scored, healthy_fit, counted, hypotheses, once)
     if with_kinds and pairs and healthy_fit is not None:
         # a second fault only where the best single one, fitted under its own point's weights,
         # leaves the data above their noise
         more = search_pairs(measurement, solver, kinds, scored, healthy_fit, counted)
         if more:
-            scored = second_pass(measurement, solver, scored + more, healthy_fit, counted, hypotheses)
+            scored = second_pass(measurement, solver, scored + more, healthy_fit, counted, hypotheses, once)
     if with_kinds:
         scored = retries.gain_noise(measurement, retries.cut_ramps_as_drifts(measurement, scored))
     ranking = _ranking(measurement, scored, readings, noise_terms, dropped, with_kinds)

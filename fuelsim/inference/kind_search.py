@@ -35,22 +35,24 @@ PASS2_MARGIN = 25.0  # hypotheses this close (nats) to the best are fitted again
 PASS2_BEST = 3  # and the best few of them in any case
 PRE_ONSET_MIN_S, MAX_PRE_ONSETS = 2.0, 2  # nuisances refitted before screened onsets at least this late
 PRE_ONSET_APART_S = 1.0  # and this far apart (the best screened onsets of a late fault cluster at the motor start)
-_MEMO: list[tuple[tuple, object]] = []  # (the objects a result is of, the result): `_once`'s last few
-_MEMO_SIZE = 4
 
 
-def _once(objects: tuple, compute, values: tuple = ()):
-    """`compute()`, or its result for the same `objects` (compared by identity) and `values` (by
-    equality) from one of the last few calls: `_at_noise_at_its_point` and `second_pass` ask for
-    the best kind fit's weights and its refit with them alike, each a few sensitivity runs. The memo
-    holds its objects, so none of their identities is reused while it is there."""
-    for (seen, seen_values), result in _MEMO:
-        if seen_values == values and len(seen) == len(objects) and all(map(operator.is_, seen, objects)):
-            return result
-    result = compute()
-    _MEMO.insert(0, ((objects, values), result))
-    del _MEMO[_MEMO_SIZE:]
-    return result
+class Once:
+    """The results of one diagnosis's costly calls, by the objects (compared by identity) and values
+    (by equality) they are of: `_at_noise_at_its_point` and `second_pass` ask for the best kind fit's
+    weights and its refit with them alike, each a few sensitivity runs. One per diagnosis, so nothing
+    outlives it; it holds its objects, so none of their identities is reused while it is there."""
+
+    def __init__(self):
+        self._results: list[tuple[tuple, tuple, object]] = []
+
+    def __call__(self, objects: tuple, compute, values: tuple = ()):
+        for seen, seen_values, result in self._results:
+            if seen_values == values and len(seen) == len(objects) and all(map(operator.is_, seen, objects)):
+                return result
+        result = compute()
+        self._results.append((objects, values, result))
+        return result
 
 
 def _worth_fitting(candidates: list[screens.Candidate], healthy_chi2: float) -> list[screens.Candidate]:
@@ -92,7 +94,7 @@ def _fit_candidates(measurement, solver, order, fixed_nuisances, weights, counte
     return fits
 
 
-def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs):
+def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs, once: Once):
     """The kinds' hypotheses the screen lets through, fitted, and the labels of those it screened out."""
     priors = theta_priors(HEALTHY_HYPOTHESIS)
     candidates = _screen_all(measurement, solver, kinds, lin)
@@ -103,7 +105,7 @@ def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted,
     if (
         not at_noise(best, n)
         and not at_noise(lin.chi2, n)
-        and not _at_noise_at_its_point(measurement, solver, fits, counted)
+        and not _at_noise_at_its_point(measurement, solver, fits, counted, once)
     ):
         # The healthy fit of the whole run absorbs a late fault into the nuisances (a leaking pump
         # into a low efficiency) and can move the circuit into another regime, where no kind's
@@ -142,18 +144,19 @@ def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted,
     return out, screened_out
 
 
-def _at_noise_at_its_point(measurement, solver, fits: list[KindFit], counted) -> bool:
+def _at_noise_at_its_point(measurement, solver, fits: list[KindFit], counted, once: Once) -> bool:
     """Whether the best kind fit explains the data to their noise under the weights of its own
     point (the healthy fit's, far from it, can leave a right fit well above the noise)."""
     done = [f for f in fits if f.fit is not None]
     if not done:
         return False
     best = min(done, key=lambda f: f.fit.fit.chi_squared)
-    weights = _weights_at(measurement, solver, Scored(best.terms, None, best.fit, best.log_evidence, best), counted)
+    leader = Scored(best.terms, None, best.fit, best.log_evidence, best)
+    weights = _weights_at(measurement, solver, leader, counted, once)
     if weights is None:
         return False
     priors = theta_priors(HEALTHY_HYPOTHESIS)
-    again = _refit(best, measurement, solver, priors, weights, None, counted)
+    again = _refit(best, measurement, solver, priors, weights, None, counted, once)
     return again.fit is not None and at_noise(again.fit.fit.chi_squared, weights.n_counted)
 
 
@@ -249,7 +252,7 @@ def _pair_linearisation(measurement, solver, first: Scored, kinds, nuisances, fi
     return screens.Linearisation(problem, schedule[0], logged, r, jn, tangents, values, list(coordinates))
 
 
-def second_pass(measurement, solver, scored, healthy_fit, counted, hypotheses) -> list[Scored]:
+def second_pass(measurement, solver, scored, healthy_fit, counted, hypotheses, once: Once) -> list[Scored]:
     """The leading hypothesis's competitors fitted again with the weights of its point: those close
     to it, the `PASS2_BEST` best and the single faults of a leading pair (whose fits under the
     healthy fit's weights, far from their own point, say little); once more where the leader changes."""
@@ -260,17 +263,19 @@ def second_pass(measurement, solver, scored, healthy_fit, counted, hypotheses) -
         leader = max(live, key=lambda s: s.log_z + prior_of(s, True))
         if not leader.terms and leader.catalogue.fit_key == HEALTHY_HYPOTHESIS.fit_key:
             return scored  # the common weights are the healthy fit's already
-        weights = _weights_at(measurement, solver, leader, counted)
+        weights = _weights_at(measurement, solver, leader, counted, once)
         if weights is None:
             return scored
-        scored = _refit_competitors(measurement, solver, scored, leader, weights, counted)
+        scored = _refit_competitors(measurement, solver, scored, leader, weights, counted, once)
         live = [s for s in scored if s.fit is not None and not s.screened]
         if max(live, key=lambda s: s.log_z + prior_of(s, True)).key == leader.key:
             return scored
     return scored
 
 
-def _refit_competitors(measurement, solver, scored, leader: Scored, weights: Weights, counted) -> list[Scored]:
+def _refit_competitors(
+    measurement, solver, scored, leader: Scored, weights: Weights, counted, once: Once
+) -> list[Scored]:
     """`second_pass`'s refits under `weights`."""
     live = sorted(
         (s for s in scored if s.fit is not None and not s.screened), key=lambda s: -(s.log_z + prior_of(s, True))
@@ -290,7 +295,7 @@ def _refit_competitors(measurement, solver, scored, leader: Scored, weights: Wei
         if key not in done:
             if s.terms:
                 fixed = dict(s.catalogue.fixed) if s.catalogue else None
-                fit = _refit(s.kind_fit, measurement, solver, priors, weights, fixed, counted)
+                fit = _refit(s.kind_fit, measurement, solver, priors, weights, fixed, counted, once)
                 done[key] = Scored(s.terms, s.catalogue, fit.fit, fit.log_evidence, fit)
             else:
                 fit, z = fit_catalogue(measurement, solver, s.catalogue, s.fit.estimates, weights, False, counted)
@@ -300,16 +305,16 @@ def _refit_competitors(measurement, solver, scored, leader: Scored, weights: Wei
     return out
 
 
-def _refit(fit: KindFit, measurement, solver, priors, weights: Weights, fixed, counted) -> KindFit:
-    """`refit_with`, once per fit and weights (`_once`; `priors` are the healthy hypothesis's, as every caller's)."""
+def _refit(fit: KindFit, measurement, solver, priors, weights: Weights, fixed, counted, once: Once) -> KindFit:
+    """`refit_with`, once per fit and weights (`once`; `priors` are the healthy hypothesis's, as every caller's)."""
     objects, values = (fit, measurement, solver, weights, counted), tuple(sorted((fixed or {}).items()))
-    return _once(objects, lambda: refit_with(fit, measurement, solver, priors, weights, fixed, counted), values)
+    return once(objects, lambda: refit_with(fit, measurement, solver, priors, weights, fixed, counted), values)
 
 
-def _weights_at(measurement, solver, leader: Scored, counted) -> Weights | None:
-    """The weights of the leading hypothesis's point: the speed error's effect there (once per fit, `_once`)."""
+def _weights_at(measurement, solver, leader: Scored, counted, once: Once) -> Weights | None:
+    """The weights of the leading hypothesis's point: the speed error's effect there (once per fit, `once`)."""
     objects = (leader.fit, leader.kind_fit, leader.catalogue, measurement, solver, counted)
-    return _once(objects, lambda: _weights_of(measurement, solver, leader, counted))
+    return once(objects, lambda: _weights_of(measurement, solver, leader, counted))
 
 
 def _weights_of(measurement, solver, leader: Scored, counted) -> Weights | None:
