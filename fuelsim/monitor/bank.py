@@ -37,7 +37,11 @@ START_GRID = 9  # magnitudes over each kind's range the first fit starts from th
 @dataclass
 class Buffered:
     """One sample kept for the bank's replay: the state, inputs and signals, and the sensors'
-    covariance R at the fitted rows (its inverse and diagonal)."""
+    covariance R at the fitted rows (its inverse and diagonal), its relative parts at the logged
+    level. Not at the tracker's prediction: a fault that opens the bypass valve makes its flow a
+    hundred times what the healthy model predicts, whose 1 % would weigh it 5000 sigmas off under
+    every hypothesis, the right one too (an injector clogged 41 % was named a closing shut-off
+    valve, a stuck check valve a clogged injector)."""
 
     t: float
     x: np.ndarray

@@ -215,7 +215,8 @@ class Monitor:
         S = R + J @ self.P @ J.T
         nu = clipped((y - y_model)[rows], np.diag(S))
         S_inv = np.linalg.inv(S)
-        self.history.append(Buffered(t, self.x.copy(), u, y.copy(), np.linalg.inv(R), np.diag(R).copy()))
+        R_bank = self._covariance(y, dy_du, rows)  # the relative noise at the logged level: see Buffered
+        self.history.append(Buffered(t, self.x.copy(), u, y.copy(), np.linalg.inv(R_bank), np.diag(R_bank).copy()))
         if self.running < self._warmup:
             self._learn(J, S_inv, nu)
         elif self.state == "tracking":
