@@ -88,6 +88,34 @@ def test_a_healthy_noisy_run_raises_nothing():
         assert abs(estimate["value"] - plan.parameters[name]) < 4 * estimate["std"] + 1e-3 * plan.parameters[name]
 
 
+OPENS_BYPASS = """
+throttle = "random"
+speed = "random"
+duration = 25.0
+[[faults]]
+component = "injector"
+kind = "clogging"
+magnitude = 0.42
+onset = 12.0
+"""
+
+
+def test_a_fault_that_opens_the_bypass_is_scored_at_its_flows_noise(tmp_path):
+    """The clogged injector raises the pump's pressure past the bypass valve's set point: its flow is
+    some 800 times the healthy one. Weighed at the healthy prediction's 1 %, the true hypothesis's
+    evidence was -17.5 per sample (a chi^2 of 35 on 11 signals; wrong kinds won on other missions);
+    at its own level's it is the noise's, about -(11 + log det)/2."""
+    (tmp_path / "bypass.toml").write_text(OPENS_BYPASS)
+    request = live.stream_request(scenario=str(tmp_path / "bypass.toml"), runs=1, seed=127, sensor_noise="default")
+    monitor = Monitor()
+    [summary] = monitor_records(_samples(request), monitor, lambda event: None)
+    assert summary["kind"] == "injector.clogging" and abs(summary["onset_s"] - 12.0) <= 0.05
+    assert abs(summary["estimates"]["injector.clogging.magnitude"]["value"] - 0.42) < 0.02
+    samples = round((25.0 - summary["onset_s"]) / 0.005)
+    true = monitor.bank.score[monitor.kind_names.index("injector.clogging")] / samples
+    assert true > -10.0 and np.sort(monitor.bank.score)[-2] / samples < true - 5.0
+
+
 def test_sources_give_the_same_samples(tmp_path):
     request = live.stream_request("prv_leakage", runs=2, seed=1)
     jsonl, arrow = io.BytesIO(), io.BytesIO()
