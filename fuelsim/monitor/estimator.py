@@ -57,6 +57,7 @@ PRESET_PROBABILITY = 0.999  # a healthy run's efficiency reads as pump_leakage's
 FIT_SAMPLES = 20  # samples after the onset the bank's magnitudes are first fitted to (0.1 s)
 DRIFT_S, DRIFT_SIGMAS = 5.0, 0.25  # a nuisance's estimate moving this far (prior stds) in this time
 MIN_SUPPORT = 3  # samples from an onset on before its GLR counts: one sample's outlier is no fault
+ONSET_TOLERANCE = 1.0  # GLR (twice the log-likelihood ratio) an onset may fall short of the best's
 
 
 def _log_normal_pdf(x: float, mean: float, std: float) -> float:
@@ -260,8 +261,11 @@ class Monitor:
         suffix_a, suffix_b = np.cumsum(a[::-1], axis=0)[::-1], np.cumsum(b[::-1], axis=0)[::-1]
         glr = suffix_a[: len(a) - MIN_SUPPORT + 1] ** 2 / np.maximum(suffix_b[: len(a) - MIN_SUPPORT + 1], 1e-300)
         where = np.unravel_index(int(np.argmax(glr)), glr.shape)
+        # the latest onset as likely: samples where the kind's signature is nil (a set pressure's drift
+        # while its valve is shut) add nothing, and the earliest onset of a flat run is the window's start
+        onset = int(np.flatnonzero(glr[:, where[1]] >= glr[where] - ONSET_TOLERANCE)[-1])
         offset = len(self.history) - len(self.glr_terms)
-        return float(glr[where]), int(where[0]) + offset, int(where[1])
+        return float(glr[where]), onset + offset, int(where[1])
 
     def _nuisance_fault(self) -> tuple[str, float] | None:
         """A fault that acts from the start through a nuisance, as (kind, probability): a catalogue

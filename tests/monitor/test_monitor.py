@@ -18,6 +18,7 @@ from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.monitor import Monitor, monitor_records
+from fuelsim.monitor.bank import Buffered
 from fuelsim.monitor.model import OnlineModel
 from fuelsim.monitor.sources import records
 from fuelsim.pipeline.runs import plan_run, run_inputs
@@ -171,3 +172,21 @@ def test_monitor_refuses_bad_options(tmp_path):
         result = subprocess.run([*FUELSIM, "monitor", *args], capture_output=True, stdin=subprocess.DEVNULL)
         lines = result.stderr.decode().strip().splitlines()
         assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_an_onset_is_dated_where_the_kinds_signature_starts():
+    """Samples where a kind's signature is nil (a set pressure's drift while its valve is shut) leave
+    its GLR flat over every onset before them: the onset is the first sample the kind moves, not the
+    window's start (a bypass set-pressure drift was dated 2 s before it showed)."""
+    monitor = Monitor(window_s=1.0)
+    monitor.start_run(0)
+    n_kinds = len(monitor.hypotheses.kinds)
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        monitor.history.append(Buffered(k * 0.005, np.zeros(1), np.zeros(2), np.zeros(13), np.eye(1), np.ones(1)))
+        signature = np.zeros(n_kinds)
+        if k >= 150:  # from here on kind 5 moves the signals, by 4 sigmas along a unit signature
+            signature[5] = 1.0
+        monitor.glr_terms.append(signature * (4.0 + rng.normal()), signature**2)
+    glr, onset_index, kind = monitor._glr()
+    assert kind == 5 and glr > 0.5 * 50 * 16 and monitor.history[onset_index].t == 150 * 0.005
