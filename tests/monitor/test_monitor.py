@@ -18,6 +18,7 @@ from fuelsim.faults.catalogue import get_fault
 from fuelsim.model.circuit import REFERENCE
 from fuelsim.model.inputs import NoiseMode
 from fuelsim.monitor import Monitor, monitor_records
+from fuelsim.monitor.bank import Buffered
 from fuelsim.monitor.model import OnlineModel
 from fuelsim.monitor.sources import records
 from fuelsim.pipeline.runs import plan_run, run_inputs
@@ -88,6 +89,34 @@ def test_a_healthy_noisy_run_raises_nothing():
         assert abs(estimate["value"] - plan.parameters[name]) < 4 * estimate["std"] + 1e-3 * plan.parameters[name]
 
 
+OPENS_BYPASS = """
+throttle = "random"
+speed = "random"
+duration = 25.0
+[[faults]]
+component = "injector"
+kind = "clogging"
+magnitude = 0.42
+onset = 12.0
+"""
+
+
+def test_a_fault_that_opens_the_bypass_is_scored_at_its_flows_noise(tmp_path):
+    """The clogged injector raises the pump's pressure past the bypass valve's set point: its flow is
+    some 800 times the healthy one. Weighed at the healthy prediction's 1 %, the true hypothesis's
+    evidence was -17.5 per sample (a chi^2 of 35 on 11 signals; wrong kinds won on other missions);
+    at its own level's it is the noise's, about -(11 + log det)/2."""
+    (tmp_path / "bypass.toml").write_text(OPENS_BYPASS)
+    request = live.stream_request(scenario=str(tmp_path / "bypass.toml"), runs=1, seed=127, sensor_noise="default")
+    monitor = Monitor()
+    [summary] = monitor_records(_samples(request), monitor, lambda event: None)
+    assert summary["kind"] == "injector.clogging" and abs(summary["onset_s"] - 12.0) <= 0.05
+    assert abs(summary["estimates"]["injector.clogging.magnitude"]["value"] - 0.42) < 0.02
+    samples = round((25.0 - summary["onset_s"]) / 0.005)
+    true = monitor.bank.score[monitor.kind_names.index("injector.clogging")] / samples
+    assert true > -10.0 and np.sort(monitor.bank.score)[-2] / samples < true - 5.0
+
+
 def test_sources_give_the_same_samples(tmp_path):
     request = live.stream_request("prv_leakage", runs=2, seed=1)
     jsonl, arrow = io.BytesIO(), io.BytesIO()
@@ -143,3 +172,21 @@ def test_monitor_refuses_bad_options(tmp_path):
         result = subprocess.run([*FUELSIM, "monitor", *args], capture_output=True, stdin=subprocess.DEVNULL)
         lines = result.stderr.decode().strip().splitlines()
         assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_an_onset_is_dated_where_the_kinds_signature_starts():
+    """Samples where a kind's signature is nil (a set pressure's drift while its valve is shut) leave
+    its GLR flat over every onset before them: the onset is the first sample the kind moves, not the
+    window's start (a bypass set-pressure drift was dated 2 s before it showed)."""
+    monitor = Monitor(window_s=1.0)
+    monitor.start_run(0)
+    n_kinds = len(monitor.hypotheses.kinds)
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        monitor.history.append(Buffered(k * 0.005, np.zeros(1), np.zeros(2), np.zeros(13), np.eye(1), np.ones(1)))
+        signature = np.zeros(n_kinds)
+        if k >= 150:  # from here on kind 5 moves the signals, by 4 sigmas along a unit signature
+            signature[5] = 1.0
+        monitor.glr_terms.append(signature * (4.0 + rng.normal()), signature**2)
+    glr, onset_index, kind = monitor._glr()
+    assert kind == 5 and glr > 0.5 * 50 * 16 and monitor.history[onset_index].t == 150 * 0.005
