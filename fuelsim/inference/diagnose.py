@@ -43,7 +43,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from fuelsim.inference import retries
 from fuelsim.inference import screen as screens
@@ -68,15 +67,13 @@ from fuelsim.inference.catalogue_fit import (  # noqa: F401
 )
 from fuelsim.inference.hypotheses import BY_KEY, Term, circuit_kinds, kind_terms
 from fuelsim.inference.kind_search import Once, search_kinds, search_pairs, second_pass
+from fuelsim.inference.least_squares import ONE_BLAS_THREAD
 from fuelsim.inference.measurements import Measurement
 from fuelsim.inference.readings import MISMATCH, exact_readings
 from fuelsim.model.parameters import BY_NAME
 from fuelsim.solver.base import Solver
 
 DROP_MISMATCH = MISMATCH  # nats against a hypothesis per exact reading it does not explain (and back)
-# A diagnosis's linear algebra is products of long thin matrices (samples x a few values): a BLAS thread
-# pool only spins on them, half a diagnosis's CPU where the cores are busy (the fits' worker processes)
-ONE_BLAS_THREAD = threadpool_limits.wrap(limits=1, user_api="blas")
 
 
 def kinds_of(parts: Sequence[str] = ()) -> tuple[Term, ...]:

@@ -26,6 +26,7 @@ from fuelsim.inference.catalogue_fit import (
 from fuelsim.inference.fault_fit import KindFit, fit_terms, refit_with
 from fuelsim.inference.hypotheses import SENSOR_SIGNALS
 from fuelsim.inference.identify import WeightedRun, Weights, identify
+from fuelsim.inference.least_squares import ONE_BLAS_THREAD
 from fuelsim.model import inputs as inp
 
 # which kinds the screen lets through to a fit: 10 nats of gain at least, and within the margin of the
@@ -179,7 +180,6 @@ def _fit_all(measurement, solver, tasks, jobs: int) -> list[KindFit]:
 
 
 def _remote_fit(measurement, options, task) -> KindFit:
-    from fuelsim.inference.diagnose import ONE_BLAS_THREAD
     from fuelsim.solver.backends import get_solver  # built once a process
 
     return ONE_BLAS_THREAD(_fit_task)(measurement, get_solver(options, measurement.model), task)

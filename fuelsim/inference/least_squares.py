@@ -16,10 +16,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from fuelsim.errors import ParameterError, SolverError
 from fuelsim.model.parameters import Parameter
 
+# A diagnosis's linear algebra is products of long thin matrices (samples x a few values): a BLAS thread
+# pool only spins on them, half a diagnosis's CPU where the cores are busy (the fits' worker processes)
+ONE_BLAS_THREAD = threadpool_limits.wrap(limits=1, user_api="blas")
 MAX_ITERATIONS = 30
 STEP_TOLERANCE = 1e-9  # converged when the Gauss-Newton step moves no coordinate more than this
 COST_TOLERANCE = 1e-13  # ... or an accepted step lowers the cost by less than this fraction
