@@ -32,6 +32,7 @@ from fuelsim.model import inputs as inp
 # which kinds the screen lets through to a fit: 10 nats of gain at least, and within the margin of the
 # best screened (or among the best few)
 MIN_GAIN_CHI2, SCREEN_MARGIN_CHI2, MIN_FITTED, MAX_FITTED = 20.0, 200.0, 1, 6
+SCREEN_MISS_SHARE = 0.05  # of the best fits' screen misses: a margin of screens no better than tied
 PASS2_MARGIN = 25.0  # hypotheses this close (nats) to the best are fitted again with the leader's weights
 PASS2_BEST = 3  # and the best few of them in any case
 PRE_ONSET_MIN_S, MAX_PRE_ONSETS = 2.0, 2  # nuisances refitted before screened onsets at least this late
@@ -84,14 +85,21 @@ def _fit_candidates(measurement, solver, order, fixed_nuisances, weights, counte
         starts = [*(s for _, s in first), c.start]
         return (terms, nuisances, weights, priors, starts, fixed, counted)
 
-    pending = list(order)
+    pending, screened = list(order), {}
     while pending and len(fits) < MAX_FITTED:
         done = [f for f in fits if f.fit is not None]
         best = min((f.fit.fit.chi_squared for f in done), default=math.inf)
-        if len(fits) >= MIN_FITTED and pending[0].chi2 > best + SCREEN_MARGIN_CHI2:
+        # far from the healthy fit the linear screen misses its fits by far more than the margin, and
+        # a nonlinear circuit kind's screen then ties with an exactly linear sensor kind's: those
+        # screened within a share of that miss of the best screen are fitted too
+        misses = [screened[id(f)] - f.fit.fit.chi_squared for f in done if id(f) in screened]
+        tied = min(screened.values(), default=-math.inf) + SCREEN_MISS_SHARE * max(misses, default=0.0)
+        if len(fits) >= MIN_FITTED and pending[0].chi2 > max(best + SCREEN_MARGIN_CHI2, tied):
             break
         batch = [pending.pop(0)] if jobs <= 1 else [pending.pop(0) for _ in range(min(jobs, len(pending)))]
-        fits += _fit_all(measurement, solver, [task(c) for c in batch], jobs)
+        more = _fit_all(measurement, solver, [task(c) for c in batch], jobs)
+        screened.update({id(f): c.chi2 for f, c in zip(more, batch, strict=True)})
+        fits += more
     return fits
 
 

@@ -95,3 +95,14 @@ def test_a_gains_likelihood_scales_its_readings_noise():
     measurement, unscaled, n = _gain_hypothesis(1.0)
     lost = gain_noise(measurement, [unscaled])[0].log_z
     assert lost == pytest.approx(-n / 2 * (1 / 0.85**2 - 1 - math.log(1 / 0.85**2)), rel=0.15)
+
+
+def test_a_prv_leak_whose_screen_ties_with_a_bias_of_its_flow_is_fitted_and_named(solver):
+    """Far from the healthy fit the linear screen misses the fits by far more than its margin, and a
+    PRV leak (the bypass takes back the flow it loses) screens within 1 % of a bias of Flow_PRV, which
+    alone used to be fitted: candidates screened within a share of that miss are fitted too."""
+    spec = FaultSpec(get_kind("prv", "leakage"), 8.8e-8, Profile("incipient", 6.3, 14.6))
+    best = diagnosed(solver, spec)
+    assert best.fault == "prv.leakage" and best.profile == "incipient"
+    assert best.fitted["magnitude"] == pytest.approx(8.8e-8, rel=0.05)
+    assert abs(best.fitted["onset_s"] - 6.3) <= 0.2
