@@ -66,7 +66,7 @@ from fuelsim.inference.catalogue_fit import (  # noqa: F401
     theta_priors,
 )
 from fuelsim.inference.hypotheses import BY_KEY, Term, circuit_kinds, kind_terms
-from fuelsim.inference.kind_search import Once, search_kinds, search_pairs, second_pass
+from fuelsim.inference.kind_search import Once, search_kinds, search_pairs, second_pass, swap_pairs
 from fuelsim.inference.least_squares import ONE_BLAS_THREAD
 from fuelsim.inference.measurements import Measurement
 from fuelsim.inference.readings import MISMATCH, exact_readings
@@ -209,6 +209,9 @@ def diagnose(
         more = search_pairs(measurement, solver, kinds, scored, healthy_fit, counted)
         if more:
             scored = second_pass(measurement, solver, scored + more, healthy_fit, counted, hypotheses, once)
+            swapped = swap_pairs(measurement, solver, kinds, scored, healthy_fit, counted)
+            if swapped:
+                scored = second_pass(measurement, solver, scored + swapped, healthy_fit, counted, hypotheses, once)
     if with_kinds:
         scored = retries.gain_noise(measurement, retries.cut_ramps_as_drifts(measurement, scored))
     ranking = _ranking(measurement, scored, readings, noise_terms, dropped, with_kinds)

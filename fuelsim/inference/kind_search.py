@@ -217,6 +217,30 @@ def search_pairs(measurement, solver, kinds, scored, healthy_fit, counted) -> li
     return [Scored(f.terms, first.catalogue, f.fit, f.log_evidence, f) for f in fits if f.fit is not None]
 
 
+def swap_pairs(measurement, solver, kinds, scored, healthy_fit, counted) -> list[Scored]:
+    """The greedy pairs again from the leading pair's second fault alone: the first fault was chosen
+    while the second was unexplained, where a nonlinear circuit kind can screen just above an
+    exactly linear sensor kind that mimics it on one signal (a PRV leak and a gain of Flow_PRV)."""
+    pairs = [s for s in scored if len(s.terms) == 2 and s.fit is not None and s.kind_fit is not None]
+    if not pairs:
+        return []
+    leader = max(scored, key=lambda s: s.log_z + prior_of(s, True) if s.fit is not None else -math.inf)
+    if leader not in pairs:
+        return []
+    second = leader.terms[-1]
+    fixed = dict(leader.catalogue.fixed) if leader.catalogue else None
+    nuisances = {k: leader.fit.estimates[k] for k in NUISANCES}
+    start = [dict(leader.kind_fit.values[second.label])]
+    task = ((second,), nuisances, leader.fit.weights, theta_priors(HEALTHY_HYPOTHESIS), start, fixed, counted)
+    alone = _fit_task(measurement, solver, task)
+    if alone.fit is None:
+        return []
+    single = Scored(alone.terms, leader.catalogue, alone.fit, alone.log_evidence, alone)
+    known = {frozenset(s.terms) for s in scored if s.terms}
+    found = [single, *search_pairs(measurement, solver, kinds, [single], healthy_fit, counted)]
+    return [s for s in found if frozenset(s.terms) not in known]
+
+
 def _pair_linearisation(measurement, solver, first: Scored, kinds, nuisances, fixed, counted):
     """The best single fault's fit linearised: its residuals and Jacobian (all its values free), and
     the other circuit kinds' tangents on top of it (one sensitivity run)."""

@@ -106,3 +106,19 @@ def test_a_prv_leak_whose_screen_ties_with_a_bias_of_its_flow_is_fitted_and_name
     assert best.fault == "prv.leakage" and best.profile == "incipient"
     assert best.fitted["magnitude"] == pytest.approx(8.8e-8, rel=0.05)
     assert abs(best.fitted["onset_s"] - 6.3) <= 0.2
+
+
+def test_a_pairs_prv_leak_is_not_left_to_the_gain_of_its_flow_that_mimics_it(solver):
+    """The greedy pair chose its first fault while the second was unexplained: a PRV leak screened
+    just above a Flow_PRV gain, which the pair then kept. The pairs are searched again from the
+    leading pair's second fault alone."""
+    specs = (
+        FaultSpec(get_kind("bypass_valve", "setpoint_drift"), -5.1e5, Profile("abrupt", 9.5)),
+        FaultSpec(get_kind("prv", "leakage"), 5.7e-8, Profile("abrupt", 13.0)),
+    )
+    sensors = default_sensor_model(solver.model.signal_names)
+    plan = plan_run(3, 7, get_fault("healthy"), 0, {}, NoiseMode.independent, sensors, extra=specs)
+    best = diagnose(from_signals(simulate_run(plan, solver), sensors, run=3), solver, kinds=True).ranking[0]
+    assert sorted(f["fault"] for f in best.faults) == ["bypass_valve.setpoint_drift", "prv.leakage"]
+    onsets = {f["fault"]: f["onset_s"] for f in best.faults}
+    assert abs(onsets["bypass_valve.setpoint_drift"] - 9.5) <= 0.2 and abs(onsets["prv.leakage"] - 13.0) <= 0.2
