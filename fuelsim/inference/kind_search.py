@@ -105,7 +105,6 @@ def _fit_candidates(measurement, solver, order, fixed_nuisances, weights, counte
 
 def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted, jobs, once: Once):
     """The kinds' hypotheses the screen lets through, fitted, and the labels of those it screened out."""
-    priors = theta_priors(HEALTHY_HYPOTHESIS)
     candidates = _screen_all(measurement, solver, kinds, lin)
     nuisances = dict(healthy_fit.estimates)
     n = weights.n_counted
@@ -128,17 +127,12 @@ def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted,
             if len(onsets) == MAX_PRE_ONSETS:
                 break
         for onset in onsets:
-            window = (0.0, onset - inp.SAMPLE_TIME_S)
             with contextlib.suppress(SolverError):
-                rows = measurement.samples(*window)
-                early = identify(
-                    measurement, solver, NUISANCES, nuisances, priors=priors, balance=False, window_s=window,
-                    std=weights.rows(rows), counted=None if counted is None else counted[rows], max_iterations=10,
-                )  # fmt: skip
+                early = nuisances_before(measurement, solver, nuisances, weights, counted, onset)
                 circuit = [t.kind for t in kinds if t.circuit]
-                lin2 = screens.linearise(measurement, solver, early.estimates, weights, circuit, counted=counted)
+                lin2 = screens.linearise(measurement, solver, early, weights, circuit, counted=counted)
                 again = _worth_fitting(_screen_all(measurement, solver, kinds, lin2), lin.chi2)
-                more = _fit_candidates(measurement, solver, again[:MIN_FITTED], early.estimates, weights, counted, jobs)
+                more = _fit_candidates(measurement, solver, again[:MIN_FITTED], early, weights, counted, jobs)
                 fits += more
                 candidates += again
                 best = min([best, *(f.fit.fit.chi_squared for f in more if f.fit is not None)])
@@ -151,6 +145,19 @@ def search_kinds(measurement, solver, kinds, lin, healthy_fit, weights, counted,
             out.append(Scored(f.terms, None, f.fit, f.log_evidence, f))
     screened_out = tuple(f"{t.label} ({t.profile.value})" for t in kinds if (t,) not in seen)  # screened or not scanned
     return out, screened_out
+
+
+def nuisances_before(measurement, solver, nuisances: dict, weights: Weights, counted, onset_s: float) -> dict:
+    """The nuisances fitted again on the samples before `onset_s` (from `nuisances`, under the healthy
+    hypothesis's priors): a fault's data do not pull them there."""
+    window = (0.0, onset_s - inp.SAMPLE_TIME_S)
+    rows = measurement.samples(*window)
+    early = identify(
+        measurement, solver, NUISANCES, nuisances, priors=theta_priors(HEALTHY_HYPOTHESIS), balance=False,
+        window_s=window, std=weights.rows(rows), counted=None if counted is None else counted[rows],
+        max_iterations=10,
+    )  # fmt: skip
+    return dict(early.estimates)
 
 
 def _at_noise_at_its_point(measurement, solver, fits: list[KindFit], counted, once: Once) -> bool:

@@ -25,7 +25,6 @@ drift it cannot be told from; a gain's likelihood with its reading's noise scale
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 
@@ -45,9 +44,7 @@ from fuelsim.inference.hypotheses import (
     profiles_of,
     signal_scale,
 )
-from fuelsim.inference.identify import identify
-from fuelsim.inference.kind_search import PRE_ONSET_MIN_S
-from fuelsim.model import inputs as inp
+from fuelsim.inference.kind_search import PRE_ONSET_MIN_S, nuisances_before
 from fuelsim.model.circuit import REFERENCE
 
 RETRIED_KINDS = 1  # the leading single kinds tried intermittent (two named no more on seeds 9001-9004)
@@ -95,15 +92,10 @@ def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) ->
         if found is not None:
             starts.append((nuisances, found))
             if found[2][0] >= PRE_ONSET_MIN_S:
-                window = (0.0, found[2][0] - inp.SAMPLE_TIME_S)
-                rows = measurement.samples(*window)
-                early = identify(
-                    measurement, solver, NUISANCES, nuisances, priors=priors, balance=False, window_s=window,
-                    std=weights.rows(rows), counted=None if counted is None else counted[rows], max_iterations=10,
-                )  # fmt: skip
-                again = _pattern(problem, dict(early.estimates), magnitude, found[2])
+                early = nuisances_before(measurement, solver, nuisances, weights, counted, found[2][0])
+                again = _pattern(problem, early, magnitude, found[2])
                 if again is not None:
-                    starts.append((dict(early.estimates), again))
+                    starts.append((early, again))
     except SolverError:
         pass
     for start_nuisances, (_, on_magnitude, (onset, period, duty)) in sorted(starts, key=lambda s: s[1][0]):
@@ -234,31 +226,14 @@ def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights,
     circuit = [k for k in {t.kind.key: t.kind for t in kinds if t.circuit}.values() if k.key != term.kind.key]
     try:
         if pattern[0] >= PRE_ONSET_MIN_S:
-            window = (0.0, pattern[0] - inp.SAMPLE_TIME_S)
-            rows = measurement.samples(*window)
-            nuisances = dict(
-                identify(
-                    measurement, solver, NUISANCES, nuisances, priors=priors, balance=False, window_s=window,
-                    std=weights.rows(rows), counted=None if counted is None else counted[rows], max_iterations=10,
-                ).estimates
-            )  # fmt: skip
+            nuisances = nuisances_before(measurement, solver, nuisances, weights, counted, pattern[0])
         lin = screens.linearise(measurement, solver, nuisances, weights, circuit, counted=counted)
     except SolverError:
         return []
     found = []
-    problem, base = lin.problem, activation.StepScan.base(lin.r, lin.jn)
-    cells = np.ix_(problem.rows, problem.columns)
-    names = solver.model.parameter_names
+    base = activation.StepScan.base(lin.r, lin.jn)
     for kind in circuit:
-        columns = [lin.tangents[kind.key]]
-        m_ref = screens.toward_far_end(kind, screens.SECANT_FRACTION)
-        moved = lin.p.copy()
-        for name in kind.parameters:
-            moved[names.index(name)] = kind.law.apply(lin.p[names.index(name)], m_ref)
-        with contextlib.suppress(SolverError):
-            faulty = problem.simulate(moved).signals[cells]
-            columns.append(problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral))
-        for column in columns:
+        for column, _ in screens.kind_columns(lin, solver, kind, (screens.SECANT_FRACTION,)):
             chi2, coefficient = activation.StepScan.of(lin.r, lin.jn, column, base).pattern(*pattern)
             found.append((chi2, kind, kind.neutral + coefficient))
     best: dict = {}  # per kind, the better of its tangent's and its secant's screen

@@ -197,26 +197,13 @@ def screen_circuit(
     lin: Linearisation, measurement: Measurement, solver: Solver, kinds: Sequence[FaultKind]
 ) -> list[Candidate]:
     """Every circuit kind with every profile: the better of its tangent's and its secant's scan."""
-    problem, n = lin.problem, len(lin.r)
-    cells = np.ix_(problem.rows, problem.columns)
-    names = solver.model.parameter_names
+    n = len(lin.r)
     base, nuisance = StepScan.base(lin.r, lin.jn), lin.nuisance_theta()
     out = []
     for kind in kinds:
-        columns = [(lin.tangents[kind.key], kind.neutral)]
         fractions = (SECANT_FRACTION, *(FAR_SECANT_FRACTIONS if kind.part == "cavitation" else ()))
-        for fraction in fractions:
-            m_ref = toward_far_end(kind, fraction)
-            moved = lin.p.copy()
-            for name in kind.parameters:
-                i = names.index(name)
-                moved[i] = kind.law.apply(lin.p[i], m_ref)
-            with contextlib.suppress(SolverError):  # a secant the solver cannot run: the tangent alone
-                faulty = problem.simulate(moved).signals[cells]
-                column = problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral)
-                columns.append((column, kind.neutral))
         best: dict = {}
-        for column, origin in columns:
+        for column, origin in kind_columns(lin, solver, kind, fractions):
             scan = StepScan.of(lin.r, lin.jn, column, base)
             found = _with_nuisances(scan, _scan_column(scan, origin, n, profiles_of(kind)), n, *nuisance)
             for profile, value in found.items():
@@ -224,6 +211,25 @@ def screen_circuit(
                     best[profile] = value
         out += [Candidate(Term(kind, profile), chi2, start) for profile, (chi2, start) in best.items()]
     return out
+
+
+def kind_columns(lin: Linearisation, solver: Solver, kind: FaultKind, fractions: Sequence[float]):
+    """A circuit kind's weighted signal columns per unit magnitude at `lin`, each with its origin: its
+    tangent, and its secant to each of `fractions` of the way to its range's far end (one run each;
+    a secant the solver cannot run is left out)."""
+    problem, names = lin.problem, solver.model.parameter_names
+    cells = np.ix_(problem.rows, problem.columns)
+    columns = [(lin.tangents[kind.key], kind.neutral)]
+    for fraction in fractions:
+        m_ref = toward_far_end(kind, fraction)
+        moved = lin.p.copy()
+        for name in kind.parameters:
+            i = names.index(name)
+            moved[i] = kind.law.apply(lin.p[i], m_ref)
+        with contextlib.suppress(SolverError):
+            faulty = problem.simulate(moved).signals[cells]
+            columns.append((problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral), kind.neutral))
+    return columns
 
 
 def screen_sensors(lin: Linearisation, kinds: Sequence[FaultKind], signals: Sequence[str]) -> list[Candidate]:
