@@ -180,11 +180,22 @@ def pattern_samples(n: int, onset_s: float, period_s: float, duty: float) -> np.
 def pattern_chi2(difference_prefix: np.ndarray, n: int, onset_s: float, period_s: float, duty: float) -> float:
     """Sum of the per-sample chi^2 differences (on - off) over the samples an intermittent pattern is
     on at, from their prefix sums (`_prefix`): one interval per period."""
-    starts = onset_s + period_s * np.arange(int(max(n * DT - onset_s, 0.0) // period_s) + 1)
-    first = np.ceil(starts / DT - 1e-9 / DT).astype(int)
-    last = np.ceil((starts + duty * period_s) / DT - 1e-9 / DT - 1e-6).astype(int)  # exclusive
-    first, last = np.clip(first, 0, n), np.clip(last, 0, n)
-    return float(np.sum(difference_prefix[last] - difference_prefix[first]))
+    return float(pattern_chi2_grid(difference_prefix, n, [onset_s], [period_s], [duty])[0, 0, 0])
+
+
+def pattern_chi2_grid(difference_prefix: np.ndarray, n: int, onsets_s, periods_s, duties) -> np.ndarray:
+    """`pattern_chi2` of every (onset, period, duty) of three axes at once (onsets x periods x
+    duties): the periods' intervals of every pattern side by side, those past a pattern's own last
+    period counting 0."""
+    onset = np.asarray(onsets_s, dtype=float)[:, None, None, None]
+    period = np.asarray(periods_s, dtype=float)[None, :, None, None]
+    duty = np.asarray(duties, dtype=float)[None, None, :, None]
+    counts = (np.maximum(n * DT - onset, 0.0) // period).astype(int) + 1
+    k = np.arange(int(counts.max()))
+    starts = onset + period * k
+    first = np.clip(np.ceil(starts / DT - 1e-9 / DT).astype(int), 0, n)
+    last = np.clip(np.ceil((starts + duty * period) / DT - 1e-9 / DT - 1e-6).astype(int), 0, n)  # exclusive
+    return np.where(k < counts, difference_prefix[last] - difference_prefix[first], 0.0).sum(axis=-1)
 
 
 def stretches(on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,9 +234,7 @@ def refine_pattern(difference: np.ndarray, start: tuple[float, float, float], re
     onsets = np.clip(onset + steps * DT, 0.0, (n - 1) * DT)
     periods = np.clip(period + steps * DT / n_periods, 2 * DT, None)
     duties = np.clip(duty + steps * DT / period, DT / period, 1 - DT / period)
-    grid = np.array(
-        [[[pattern_chi2(prefix, n, o, p, d) for d in duties] for p in periods] for o in onsets]
-    )  # fmt: skip
+    grid = pattern_chi2_grid(prefix, n, onsets, periods, duties)
     return onsets, periods, duties, grid, (DT, DT / n_periods, DT / period)
 
 
