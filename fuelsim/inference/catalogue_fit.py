@@ -194,33 +194,38 @@ def catalogue_fits(
     screen's prediction for each, and a fit of those within `CATALOGUE_MARGIN` of the best. Where
     the healthy fit is far from the data one linearised step is no guide (a fault moves the circuit
     into another regime): the screen iterates on the healthy Jacobian with a run per step
-    (`FAR_SCREEN_STEPS`) and the best `FAR_CATALOGUE_FITS` are fitted, unless their screen with
-    most of its objective gone (`FAR_SCREEN_SLACK`) stays below the best fit so far (the healthy
-    one, `rival`: the best kind fit's evidence under the same weights, or one of these)."""
+    (`FAR_SCREEN_STEPS`, fewer once two steps in a row leave it out of reach) and the best
+    `FAR_CATALOGUE_FITS` are fitted, unless their screen with most of its objective gone
+    (`FAR_SCREEN_SLACK`) stays below the best fit so far (the healthy one, `rival`: the best kind
+    fit's evidence under the same weights, or one of these)."""
     keys = {}
     for hyp in hypotheses:
         if hyp.fit_key != HEALTHY_HYPOTHESIS.fit_key and hyp.fit_key not in keys:
             keys[hyp.fit_key] = hyp
     near = at_noise(lin.chi2, weights.n_counted)
     steps = 1 if near else FAR_SCREEN_STEPS
+    leader = max(healthy_z, rival)
+
+    def hopeless(guess: screens.CatalogueScreen) -> bool:
+        return guess.log_evidence + 0.5 * FAR_SCREEN_SLACK * guess.objective < leader - CATALOGUE_MARGIN
+
     predicted = {}
     for key, hyp in keys.items():
         # from the healthy fit, and where that is far from the data (a compromise, maybe in another
         # regime) from the fault's own prior centre too: the better
-        priors = theta_priors(hyp)
-        guesses = [screens.screen_catalogue(lin, measurement, solver, dict(hyp.fixed), priors, nuisances, steps)]
-        if not near:
-            centre = {n: c for n, (c, _, _) in zip(hyp.free, hyp.priors, strict=True)}
-            guesses.append(screens.screen_catalogue(lin, measurement, solver, dict(hyp.fixed), priors, centre, steps))
+        priors, fixed = theta_priors(hyp), dict(hyp.fixed)
+        starts = [nuisances] if near else [nuisances, {n: c for n, (c, _, _) in zip(hyp.free, hyp.priors, strict=True)}]
+        guesses = [
+            screens.screen_catalogue(lin, measurement, solver, fixed, priors, start, steps, hopeless)
+            for start in starts
+        ]
         predicted[key] = max(guesses, key=lambda g: g.log_evidence)
     best = max([healthy_z, *(p.log_evidence for p in predicted.values())])
     order = sorted(keys, key=lambda key: -predicted[key].log_evidence)
     out = {}
-    leader = max(healthy_z, rival)
     for rank, key in enumerate(order):
         hyp, guess = keys[key], predicted[key]
-        hopeless = guess.log_evidence + 0.5 * FAR_SCREEN_SLACK * guess.objective < leader - CATALOGUE_MARGIN
-        if hopeless or (guess.log_evidence < best - CATALOGUE_MARGIN and (near or rank >= FAR_CATALOGUE_FITS)):
+        if hopeless(guess) or (guess.log_evidence < best - CATALOGUE_MARGIN and (near or rank >= FAR_CATALOGUE_FITS)):
             out[key] = (None, guess.log_evidence, True)
             continue
         if near:

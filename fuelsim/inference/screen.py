@@ -42,6 +42,7 @@ MAX_ONSET_CANDIDATES = 3000  # incipient onsets per scan (every 10 ms of a 30 s 
 # a column whose best abrupt step gains less than this (chi^2) is not scanned for ramps and patterns:
 # they cannot gain the diagnosis's minimum either
 MIN_SCANNED_GAIN = 12.0
+SETTLED_SHARE = 0.9  # a far catalogue screen's step that keeps this share of its objective has settled
 
 
 @dataclass(frozen=True)
@@ -284,12 +285,16 @@ def screen_catalogue(
     priors: Sequence[Prior],
     nuisances: Mapping[str, float],
     steps: int = 1,
+    hopeless=None,
 ) -> CatalogueScreen:
     """A catalogue fault with `fixed` values and nuisance `priors` (in the fit's coordinates): its
     run at the `nuisances` (none if it fixes nothing and they are the linearisation's), then
     Gauss-Newton steps on the linearisation's Jacobian, `steps` of them (each after the first with
     a run at the step's nuisances: a fixed-Jacobian iteration, for a fault that moves the circuit
-    far from the healthy fit)."""
+    far from the healthy fit). `hopeless`: a test of a screen (its fault not worth a fit); passed by
+    two steps in a row, the second of which kept `SETTLED_SHARE` of the objective, the steps stop:
+    a far fault's later steps then move its screen by a few per cent where it is orders of magnitude
+    out of a fit's reach (one still falling fast may yet come within it)."""
     problem = lin.problem
     names = solver.model.parameter_names
     coordinates = problem.coordinates
@@ -328,5 +333,8 @@ def screen_catalogue(
         previous, best = best, CatalogueScreen(objective, float(log_z), values)
         if values == current or cost - objective <= EVIDENCE_CHI2_TOLERANCE:
             break  # at its fixed point (a step held at a bound, or too small to gain): a run there repeats this
+        settled = previous is not None and best.objective >= SETTLED_SHARE * previous.objective
+        if hopeless is not None and settled and hopeless(previous) and hopeless(best):
+            break
         current = values
     return best or CatalogueScreen(math.inf, -math.inf, dict(nuisances))

@@ -11,6 +11,14 @@ from typer.testing import CliRunner
 
 from fuelsim.cli import app
 from fuelsim.faults.catalogue import get_fault
+from fuelsim.inference import screen as screens
+from fuelsim.inference.catalogue_fit import (
+    HEALTHY_HYPOTHESIS,
+    counted_entries,
+    fit_catalogue,
+    linearisation_of,
+    theta_priors,
+)
 from fuelsim.inference.diagnose import HYPOTHESES, diagnose, hypothesis, motor_noise_log_likelihood
 from fuelsim.inference.measurements import from_signals
 from fuelsim.model.inputs import NoiseMode
@@ -144,3 +152,30 @@ def test_dropped_signals_are_left_out_of_every_fit(solver):
     assert measurement.dropped_signals() == ("p_FMU",)
     assert "p_FMU" not in measurement.fitted_signals()
     assert np.all(measurement.signals[:, 1] == 0)
+
+
+def test_a_far_catalogue_screen_stops_once_two_settled_steps_leave_it_out_of_reach(solver):
+    """Far from the healthy fit the catalogue screen iterates with a run per step; a fault whose screen
+    two steps in a row leaves out of a fit's reach, the second one settled, stops there with the
+    screen those steps give. (Its prior centre's screen of pump_displacement falls 5e11, 3e8, 4e6,
+    the third within reach: `test_the_true_fault_ranks_first` is the case that must go on.)"""
+    measurement = _noisy(solver, "fmu_orifice")
+    columns = [measurement.signal_names.index(n) for n in measurement.fitted_signals()]
+    counted = counted_entries(measurement, columns, ())
+    healthy, _ = fit_catalogue(measurement, solver, HEALTHY_HYPOTHESIS, counted=counted)
+    lin = linearisation_of(healthy, measurement, solver, counted)
+    leak = next(h for h in HYPOTHESES if h.fault.name == "pump_displacement")
+    runs = []
+    simulate = lin.problem.simulate
+    lin.problem.simulate = lambda p: runs.append(p) or simulate(p)
+
+    def screened(steps, hopeless=None):
+        runs.clear()
+        args = (lin, measurement, solver, dict(leak.fixed), theta_priors(leak), dict(healthy.estimates), steps)
+        return screens.screen_catalogue(*args, hopeless), len(runs)
+
+    full, full_runs = screened(5)
+    stopped, stopped_runs = screened(5, hopeless=lambda g: True)
+    assert 2 <= stopped_runs < full_runs  # the iteration goes on without the test, and stops with it
+    assert (stopped, stopped_runs) == screened(stopped_runs)
+    assert screened(5, hopeless=lambda g: False) == (full, full_runs)
