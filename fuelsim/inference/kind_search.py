@@ -34,7 +34,10 @@ from fuelsim.model import inputs as inp
 MIN_GAIN_CHI2, SCREEN_MARGIN_CHI2, MIN_FITTED, MAX_FITTED = 20.0, 200.0, 1, 6
 SCREEN_MISS_SHARE = 0.05  # of the best fits' screen misses: a margin of screens no better than tied
 PASS2_MARGIN = 25.0  # hypotheses this close (nats) to the best are fitted again with the leader's weights
-PASS2_BEST = 3  # and the best few of them in any case
+PASS2_BEST = 3  # and the best few of them in any case, unless their chi^2 is over this share of the leader's:
+# (on 44 bench runs the one refit that overtook its leader had 1.08 times its chi^2; from 1.7 times up none
+# came within 10^4 nats, while a far one's refit, the healthy fit's in every faulty run, costs a fit)
+PASS2_CHI2_RATIO = 1.5
 PRE_ONSET_MIN_S, MAX_PRE_ONSETS = 2.0, 2  # nuisances refitted before screened onsets at least this late
 PRE_ONSET_APART_S = 1.0  # and this far apart (the best screened onsets of a late fault cluster at the motor start)
 
@@ -293,8 +296,9 @@ def _pair_linearisation(measurement, solver, first: Scored, kinds, nuisances, fi
 
 def second_pass(measurement, solver, scored, healthy_fit, counted, hypotheses, once: Once) -> list[Scored]:
     """The leading hypothesis's competitors fitted again with the weights of its point: those close
-    to it, the `PASS2_BEST` best and the single faults of a leading pair (whose fits under the
-    healthy fit's weights, far from their own point, say little); once more where the leader changes."""
+    to it, the `PASS2_BEST` best whose chi^2 is near the leader's (`PASS2_CHI2_RATIO`) and the single
+    faults of a leading pair (whose fits under the healthy fit's weights, far from their own point,
+    say little); once more where the leader changes."""
     for _ in range(2):
         live = [s for s in scored if s.fit is not None and not s.screened]
         if not live or healthy_fit is None:
@@ -320,7 +324,8 @@ def _refit_competitors(
         (s for s in scored if s.fit is not None and not s.screened), key=lambda s: -(s.log_z + prior_of(s, True))
     )
     top = leader.log_z + prior_of(leader, True)
-    chosen = {id(s) for s in live[:PASS2_BEST]}
+    near = leader.fit.fit.chi_squared * PASS2_CHI2_RATIO
+    chosen = {id(s) for s in live[:PASS2_BEST] if s.fit.fit.chi_squared <= near}
     chosen |= {id(s) for s in live if s.log_z + prior_of(s, True) >= top - PASS2_MARGIN}
     chosen |= {id(s) for s in live if s.terms and set(s.terms) < set(leader.terms)}
     priors = theta_priors(HEALTHY_HYPOTHESIS)
