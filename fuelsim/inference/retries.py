@@ -49,6 +49,9 @@ from fuelsim.model.circuit import REFERENCE
 
 RETRIED_KINDS = 1  # the leading single kinds tried intermittent (two named no more on seeds 9001-9004)
 TRANSFERRED = 2  # the circuit kinds fitted with a leading intermittent fault's pattern
+# a pattern predicted (quasi-static, at the start's nuisances) this many times the leader's chi^2 is not
+# fitted: on 30 bench runs a retry's fit came at most 104x below its prediction (the one that beat its leader: 0.96x)
+RETRY_REACH = 300.0
 RETRY_DUTIES = (0.25, 0.5, 0.75)  # the on-magnitudes tried: the step's magnitude over these duties
 # the per-sample gains smoothed over these many samples before their stretches are read as a pattern:
 # the leader's nuisances absorb part of a large fault, and its gains are noisy at the sample's scale
@@ -98,7 +101,10 @@ def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) ->
                     starts.append((early, again))
     except SolverError:
         pass
-    for start_nuisances, (_, on_magnitude, (onset, period, duty)) in sorted(starts, key=lambda s: s[1][0]):
+    reach = RETRY_REACH * leader.fit.fit.chi_squared
+    for start_nuisances, (_, on_magnitude, (onset, period, duty), predicted) in sorted(starts, key=lambda s: s[1][0]):
+        if predicted > reach:
+            continue
         start = {"magnitude": on_magnitude, "onset_s": onset, "period_s": period, "duty": duty}
         fit = fit_terms(measurement, solver, (term,), start_nuisances, weights, priors, [start], counted=counted)
         if fit.fit is not None and (best is None or fit.log_evidence > best.log_evidence):
@@ -109,9 +115,9 @@ def _retry(measurement, solver, leader: Scored, term: Term, weights, counted) ->
 
 
 def _pattern(problem: HypothesisRun, nuisances: dict, magnitude: float, known=None):
-    """(chi^2, on-magnitude, (onset_s, period_s, duty)) of the best pattern the per-sample gains of
-    the term's exact runs show at `nuisances` (or the `known` one), over the on-magnitudes of
-    `RETRY_DUTIES`, or None."""
+    """(chi^2 gain, on-magnitude, (onset_s, period_s, duty), predicted chi^2) of the best pattern the
+    per-sample gains of the term's exact runs show at `nuisances` (or the `known` one), over the
+    on-magnitudes of `RETRY_DUTIES`, or None."""
     coordinate = problem.coordinates[problem.n_nuisances]
     neutral, theta = coordinate.to_theta(problem.terms[0].kind.neutral), coordinate.to_theta(magnitude)
     lo, hi = coordinate.bounds
@@ -130,7 +136,7 @@ def _pattern(problem: HypothesisRun, nuisances: dict, magnitude: float, known=No
             for shifted in [*(activation.whole_periods(pattern, n) if pattern else ()), *([known] if known else [])]:
                 chi2 = activation.pattern_chi2(prefix, n, *shifted)
                 if best is None or chi2 < best[0]:
-                    best = (chi2, values[-1], shifted)
+                    best = (chi2, values[-1], shifted, float(off.sum() + chi2))
     return best
 
 
