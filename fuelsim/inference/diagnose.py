@@ -194,6 +194,7 @@ def diagnose(
             )
             found += retries.intermittent_retries(measurement, solver, found, weights, counted)
             found += retries.pattern_transfers(measurement, solver, found, kinds, weights, counted)
+            found += retries.sensor_siblings(measurement, solver, found, kinds, weights, counted)
             scored += retries.best_of_each(found)
         rival = max((s.log_z for s in scored), default=-math.inf)
         by_key.update(

@@ -258,6 +258,42 @@ def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights,
     return out
 
 
+# a sensor's kinds that move its reading alike while it holds still: each tried from the other's fit (a
+# drift is not: from a bias's onset, which a drift's early and small on-times leave late, its start is
+# too steep to reach its own onset)
+SIBLINGS = {"sensor.bias": "sensor.gain", "sensor.gain": "sensor.bias"}
+
+
+def sensor_siblings(measurement, solver, scored: list[Scored], kinds, weights, counted) -> list[Scored]:
+    """Where the best single kind is a sensor's intermittent bias or gain, the other of the two
+    (`SIBLINGS`) on its signal with its profile and timing, fitted from the leader's point and its
+    offset of the reading. The signal holds still over an intermittent fault's short on-times, so
+    the two move the reading alike and their screens tie: only the noise a gain scales
+    (`gain_noise`) tells them apart, so both are fitted."""
+    singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
+    if not singles:
+        return []
+    leader = max(singles, key=lambda s: s.log_z + prior_of(s, True))
+    term = leader.terms[0]
+    if term.kind.key not in SIBLINGS or term.profile is not INTERMITTENT:
+        return []  # a step's or a ramp's siblings are told apart by the screen (a steady reading is rarer)
+    sibling = next((t for t in kinds if t.kind.key == SIBLINGS[term.kind.key] and t.profile is term.profile
+                    and t.signal == term.signal), None)  # fmt: skip
+    if sibling is None or any(s.terms == (sibling,) for s in singles):
+        return []
+    values = dict(leader.kind_fit.values[term.label])
+    j = REFERENCE.index("output", term.signal)
+    level = float(np.mean(measurement.signals[measurement.time_s >= values["onset_s"], j]))  # what a gain multiplies
+    if level == 0.0:
+        return []
+    magnitude = values["magnitude"]
+    values["magnitude"] = 1.0 + magnitude / level if term.kind.key == "sensor.bias" else (magnitude - 1.0) * level
+    nuisances = {n: leader.fit.estimates[n] for n in NUISANCES}
+    priors = theta_priors(HEALTHY_HYPOTHESIS)
+    fit = fit_terms(measurement, solver, (sibling,), nuisances, weights, priors, [values], counted=counted)
+    return [] if fit.fit is None else [Scored(fit.terms, None, fit.fit, fit.log_evidence, fit)]
+
+
 def best_of_each(scored: list[Scored]) -> list[Scored]:
     """One fit per hypothesis of the kinds (the best evidence of those from several starts: the search's,
     a retry's, a transfer's), so that none splits its probability with a copy of itself."""

@@ -55,6 +55,19 @@ def test_a_drift_is_named_a_drift_not_a_ramp_cut_by_the_runs_end(solver):
     assert abs(best.fitted["onset_s"] - 8.0) <= 0.2
 
 
+def test_an_intermittent_gain_is_named_a_gain_not_the_bias_its_screen_ties_with(solver):
+    """Over an intermittent fault's short on-times the reading holds still: a gain's screen ties with
+    a bias's of (g - 1) y, and the bias alone used to be fitted and named. The leader's sibling is
+    fitted from its point, and the noise the gain scales names it."""
+    profile = Profile("intermittent", 16.795, period_s=0.7, duty=0.37)
+    best = diagnosed(solver, FaultSpec(get_kind("sensor", "gain"), 0.948, profile, "Flow_Engine1"))
+    assert best.fault == "sensor.gain@Flow_Engine1" and best.profile == "intermittent"
+    assert best.probability > 0.9
+    assert best.fitted["magnitude"] == pytest.approx(0.948, abs=0.003)
+    assert abs(best.fitted["onset_s"] - 16.795) <= 0.2
+    assert best.fitted["period_s"] == pytest.approx(0.7, rel=0.01)
+
+
 def test_a_large_intermittent_fault_is_named_intermittent_with_its_first_activation(solver):
     """A large fault moves the circuit where the healthy fit's linear screen says little: the leading
     kind is retried intermittent from its exact runs, and the pattern's grid climbs to its best."""
