@@ -231,11 +231,14 @@ class HypothesisRun(WeightedRun):
             return self.per_sample_chi2(base), self.per_sample_chi2(timeline.apply_to_signals(base, 0))
         return self.per_sample_chi2(self.logged(values, without=i)), self.per_sample_chi2(self.logged(values, force=i))
 
-    def drift_terms(self, values: Sequence[float], i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def drift_terms(
+        self, values: Sequence[float], i: int, base: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-sample chi^2 with term i (a drift) off, and the per-sample (A, B, C) of it on from
         onset t0: chi^2_t(t0) = A_t - 2 t0 B_t + t0^2 C_t (a drift's offset m (t - t0) depends on its
-        onset, so one run "on" does not give every onset as for a step)."""
-        base = self.logged(values, without=i)
+        onset, so one run "on" does not give every onset as for a step). `base`: the logged signals
+        without it (`logged(values, without=i)`), for many slopes at one point."""
+        base = self.logged(values, without=i) if base is None else base
         j, m = REFERENCE.index("output", self.terms[i].signal), self.term_values(values, i)["magnitude"]
         cells = np.ix_(self.rows, self.columns)
         unit = np.zeros_like(base)

@@ -34,7 +34,7 @@ from fuelsim.errors import SolverError
 from fuelsim.inference import activation
 from fuelsim.inference import screen as screens
 from fuelsim.inference.catalogue_fit import HEALTHY_HYPOTHESIS, NUISANCES, Scored, at_noise, prior_of, theta_priors
-from fuelsim.inference.fault_fit import HypothesisRun, fit_terms
+from fuelsim.inference.fault_fit import Held, HypothesisRun, fit_terms
 from fuelsim.inference.hypotheses import (
     ABRUPT,
     DURATION_RANGE_S,
@@ -258,18 +258,18 @@ def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights,
     return out
 
 
-# a sensor's kinds that move its reading alike while it holds still: each tried from the other's fit (a
-# drift is not: from a bias's onset, which a drift's early and small on-times leave late, its start is
-# too steep to reach its own onset)
-SIBLINGS = {"sensor.bias": "sensor.gain", "sensor.gain": "sensor.bias"}
+# a sensor's kinds that move its reading alike while it holds still: each tried from the other's fit
+SIBLINGS = {"sensor.bias": ("sensor.gain", "sensor.drift"), "sensor.gain": ("sensor.bias",)}
+DRIFT_PERIODS_BACK = 3  # a drift's onsets tried this many whole periods before a bias's (its early on-times are small)
 
 
 def sensor_siblings(measurement, solver, scored: list[Scored], kinds, weights, counted) -> list[Scored]:
-    """Where the best single kind is a sensor's intermittent bias or gain, the other of the two
-    (`SIBLINGS`) on its signal with its profile and timing, fitted from the leader's point and its
-    offset of the reading. The signal holds still over an intermittent fault's short on-times, so
-    the two move the reading alike and their screens tie: only the noise a gain scales
-    (`gain_noise`) tells them apart, so both are fitted."""
+    """Where the best single kind is a sensor's intermittent bias or gain, its siblings (`SIBLINGS`)
+    on its signal with its profile, fitted from the leader's point and its offset of the reading.
+    The signal holds still over an intermittent fault's short on-times, so a gain moves the reading
+    as a bias does and their screens tie (only the noise a gain scales, `gain_noise`, tells them
+    apart), and a drift's first on-times are too small to see: a bias fits from a later onset. The
+    drift starts from the onset, whole periods before the bias's, that its pattern scores best at."""
     singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
     if not singles:
         return []
@@ -277,21 +277,64 @@ def sensor_siblings(measurement, solver, scored: list[Scored], kinds, weights, c
     term = leader.terms[0]
     if term.kind.key not in SIBLINGS or term.profile is not INTERMITTENT:
         return []  # a step's or a ramp's siblings are told apart by the screen (a steady reading is rarer)
-    sibling = next((t for t in kinds if t.kind.key == SIBLINGS[term.kind.key] and t.profile is term.profile
-                    and t.signal == term.signal), None)  # fmt: skip
-    if sibling is None or any(s.terms == (sibling,) for s in singles):
-        return []
     values = dict(leader.kind_fit.values[term.label])
     j = REFERENCE.index("output", term.signal)
-    level = float(np.mean(measurement.signals[measurement.time_s >= values["onset_s"], j]))  # what a gain multiplies
-    if level == 0.0:
-        return []
-    magnitude = values["magnitude"]
-    values["magnitude"] = 1.0 + magnitude / level if term.kind.key == "sensor.bias" else (magnitude - 1.0) * level
+    after = measurement.time_s >= values["onset_s"]
+    level = float(np.mean(measurement.signals[after, j]))  # the reading a gain multiplies
+    offset = values["magnitude"] - 1.0 if term.kind.key == "sensor.gain" else values["magnitude"]
+    offset *= level if term.kind.key == "sensor.gain" else 1.0
     nuisances = {n: leader.fit.estimates[n] for n in NUISANCES}
     priors = theta_priors(HEALTHY_HYPOTHESIS)
-    fit = fit_terms(measurement, solver, (sibling,), nuisances, weights, priors, [values], counted=counted)
-    return [] if fit.fit is None else [Scored(fit.terms, None, fit.fit, fit.log_evidence, fit)]
+    fitted = {s.terms for s in singles}
+    out = []
+    for sibling in kinds:
+        if sibling.kind.key not in SIBLINGS[term.kind.key] or sibling.profile is not term.profile:
+            continue
+        if sibling.signal != term.signal or (sibling,) in fitted:
+            continue
+        if sibling.kind.key == "sensor.gain":
+            if level == 0.0:
+                continue
+            start = values | {"magnitude": 1.0 + offset / level}
+        elif sibling.kind.key == "sensor.bias":
+            start = values | {"magnitude": offset}
+        else:
+            start = _drift_start(measurement, solver, sibling, nuisances, values, offset, weights, counted)
+            if start is None:
+                continue
+        fit = fit_terms(measurement, solver, (sibling,), nuisances, weights, priors, [start], counted=counted)
+        if fit.fit is not None:
+            out.append(Scored(fit.terms, None, fit.fit, fit.log_evidence, fit))
+    return out
+
+
+def _drift_start(measurement, solver, term: Term, nuisances: dict, values: dict, offset: float, weights, counted):
+    """The start of an intermittent drift whose on-times read a bias's `offset` on average from its
+    onset on: of the onsets 0 ... `DRIFT_PERIODS_BACK` whole periods before the bias's, with the slope
+    that gives that mean offset, the one whose pattern's chi^2 is least (from its exact run)."""
+    onset, period, duty = values["onset_s"], values["period_s"], values["duty"]
+    problem = HypothesisRun(
+        measurement, solver, (term,), NUISANCES, weights, None, [Held(onset, period, duty)], counted
+    )
+    n = len(problem.rows)
+    mean_t = float(np.mean(measurement.time_s[measurement.time_s >= onset]))
+    best = None
+    try:
+        base = problem.logged([*nuisances.values(), 0.0], without=0)  # one run serves every slope
+    except SolverError:
+        return None
+    for k in range(DRIFT_PERIODS_BACK + 1):
+        t0 = onset - k * period
+        if t0 < 0.0:
+            break
+        slope = offset / (mean_t - t0)
+        off, a, b, c = problem.drift_terms([*nuisances.values(), slope], 0, base)
+        chi2 = float(off.sum()) + activation.pattern_chi2(
+            activation._prefix(a - 2 * t0 * b + t0**2 * c - off), n, t0, period, duty
+        )
+        if best is None or chi2 < best[0]:
+            best = (chi2, {"magnitude": slope, "onset_s": t0, "period_s": period, "duty": duty})
+    return None if best is None else best[1]
 
 
 def best_of_each(scored: list[Scored]) -> list[Scored]:

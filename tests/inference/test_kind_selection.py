@@ -68,6 +68,18 @@ def test_an_intermittent_gain_is_named_a_gain_not_the_bias_its_screen_ties_with(
     assert best.fitted["period_s"] == pytest.approx(0.7, rel=0.01)
 
 
+def test_an_intermittent_drift_is_named_a_drift_from_its_own_onset_not_a_later_bias(solver):
+    """A drift's first on-times are too small to see, and a bias fitted from two periods later
+    (24.045 s) used to be named. The drift is started from the onset, whole periods before the
+    bias's, whose pattern scores best, with the slope that gives the bias's mean offset."""
+    profile = Profile("intermittent", 15.245, period_s=4.4, duty=0.22)
+    best = diagnosed(solver, FaultSpec(get_kind("sensor", "drift"), -2.4e-6, profile, "Flow_Engine4"))
+    assert best.fault == "sensor.drift@Flow_Engine4" and best.profile == "intermittent"
+    assert best.probability > 0.9
+    assert best.fitted["magnitude"] == pytest.approx(-2.4e-6, rel=0.05)
+    assert abs(best.fitted["onset_s"] - 15.245) <= 0.2
+
+
 def test_a_large_intermittent_fault_is_named_intermittent_with_its_first_activation(solver):
     """A large fault moves the circuit where the healthy fit's linear screen says little: the leading
     kind is retried intermittent from its exact runs, and the pattern's grid climbs to its best."""
