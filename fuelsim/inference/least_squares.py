@@ -153,6 +153,11 @@ def _augmented(theta, r, jac, priors: Sequence[Prior | None]):
     return r, prior_r, np.vstack([jac, prior_j])
 
 
+def _gain(step: np.ndarray, gradient: np.ndarray, hessian: np.ndarray) -> float:
+    """The cost a step lowers in the quadratic model (the gradient and J^T J of half the cost's)."""
+    return float(-2.0 * (gradient @ step) - step @ hessian @ step)
+
+
 def levenberg_marquardt(
     residuals: Residuals,
     coordinates: Sequence[Coordinate],
@@ -192,11 +197,13 @@ def levenberg_marquardt(
         free = ~held
         newton = np.zeros_like(theta)
         newton[free] = np.linalg.lstsq(hessian[np.ix_(free, free)], -gradient[free], rcond=None)[0]
-        newton = np.clip(theta + newton, lower, upper) - theta
+        unclipped, newton = newton, np.clip(theta + newton, lower, upper) - theta
         if np.max(np.abs(newton), initial=0.0) <= STEP_TOLERANCE:
             converged, message = True, "Gauss-Newton step below tolerance"
             break
-        if -2.0 * (gradient @ newton) - newton @ hessian @ newton <= chi2_tolerance:
+        # (a step the bounds cut is no longer along the Gauss-Newton direction: in a narrow valley its
+        # predicted gain is negative far from the optimum; the damped steps below still descend there)
+        if max(_gain(newton, gradient, hessian), _gain(unclipped, gradient, hessian)) <= chi2_tolerance:
             converged, message = True, "Gauss-Newton step would lower chi^2 by less than the tolerance"
             break
         if iterations == max_iterations:

@@ -133,6 +133,28 @@ def test_levenberg_marquardt_on_a_known_problem_rejects_failed_trials_and_report
     assert prior.values[1] == pytest.approx(2.0, abs=1e-2)  # pinned by a tight prior on b / 10
 
 
+def test_levenberg_marquardt_goes_on_where_the_bounds_cut_a_gauss_newton_step_in_a_narrow_valley():
+    """Two nearly parallel columns and an optimum outside the box: the Gauss-Newton step the bounds cut
+    is no longer along its direction and its predicted gain is below the tolerance (it stopped there,
+    0.15 above the box's optimum: the incipient clogging fits of issue 22 stalled so, chi^2 / n of 129
+    where their optimum's was 1), while damped steps still descend."""
+    unit = dataclasses.replace(BY_NAME["air_fraction"], lower=0.0, upper=1.0)
+    coordinates = [Coordinate(unit), Coordinate(unit)]
+    t = np.linspace(0, 1, 40)
+    a = np.column_stack([np.ones_like(t), 1 + 0.05 * t])
+    data = a @ np.array([-0.3, 1.4])
+
+    def residuals(values, jacobian):
+        return a @ np.asarray(values) - data, a if jacobian else None
+
+    result = levenberg_marquardt(residuals, coordinates, [0.25, 0.5], chi2_tolerance=0.1)
+    best = np.array([0.11, 1.0])  # the box's optimum (the first value's from the second's bound)
+    best[0] = np.clip(np.linalg.lstsq(a[:, :1], data - a[:, 1] * best[1], rcond=None)[0][0], 0.0, 1.0)
+    optimum = float(((a @ best - data) ** 2).sum())
+    assert result.converged
+    assert result.chi_squared <= optimum + 0.1, (result.values, result.message)
+
+
 def test_csv_in_the_reference_layout_gives_the_same_fit(tmp_path, solver):
     from conftest import small_dataset
 
