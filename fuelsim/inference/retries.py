@@ -233,7 +233,7 @@ def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights,
     found = []
     base = activation.StepScan.base(lin.r, lin.jn)
     for kind in circuit:
-        for column, _ in screens.kind_columns(lin, solver, kind, (screens.SECANT_FRACTION,)):
+        for column, *_ in screens.kind_columns(lin, solver, kind, (screens.SECANT_FRACTION,)):
             chi2, coefficient = activation.StepScan.of(lin.r, lin.jn, column, base).pattern(*pattern)
             found.append((chi2, kind, kind.neutral + coefficient))
     best: dict = {}  # per kind, the better of its tangent's and its secant's screen

@@ -37,7 +37,7 @@ from fuelsim.solver.base import Solver
 SECANT_FRACTION = 0.3
 # the cavitation part's kinds starve the pump only past the inlet's NPSH margin (docs/model.md#cavitation),
 # beyond the first secant, and then steeply (the filling's S-curve): secants this far out too
-FAR_SECANT_FRACTIONS = (0.6, 0.8, 0.9, 1.0)
+FAR_SECANT_FRACTIONS = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)
 MAX_ONSET_CANDIDATES = 3000  # incipient onsets per scan (every 10 ms of a 30 s run; a long run's strided)
 # a column whose best abrupt step gains less than this (chi^2) is not scanned for ramps and patterns:
 # they cannot gain the diagnosis's minimum either
@@ -203,9 +203,17 @@ def screen_circuit(
     for kind in kinds:
         fractions = (SECANT_FRACTION, *(FAR_SECANT_FRACTIONS if kind.part == "cavitation" else ()))
         best: dict = {}
-        for column, origin in kind_columns(lin, solver, kind, fractions):
+        columns = kind_columns(lin, solver, kind, fractions)
+        points = [m for _, _, m in columns]
+        for k, (column, origin, _) in enumerate(columns):
             scan = StepScan.of(lin.r, lin.jn, column, base)
             found = _with_nuisances(scan, _scan_column(scan, origin, n, profiles_of(kind)), n, *nuisance)
+            if kind.part == "cavitation":
+                # the filling's S-curve: a column's step says little beyond its neighbours' points,
+                # where the pump starves by far more (or not at all) and the solver may not run
+                lo, hi = points[max(k - 1, 0)], points[min(k + 1, len(points) - 1)]
+                found = {p: (c, {**s, "magnitude": min(max(s["magnitude"], min(lo, hi)), max(lo, hi))})
+                         for p, (c, s) in found.items()}  # fmt: skip
             for profile, value in found.items():
                 if profile not in best or value[0] < best[profile][0]:
                     best[profile] = value
@@ -214,12 +222,12 @@ def screen_circuit(
 
 
 def kind_columns(lin: Linearisation, solver: Solver, kind: FaultKind, fractions: Sequence[float]):
-    """A circuit kind's weighted signal columns per unit magnitude at `lin`, each with its origin: its
-    tangent, and its secant to each of `fractions` of the way to its range's far end (one run each;
-    a secant the solver cannot run is left out)."""
+    """A circuit kind's weighted signal columns per unit magnitude at `lin`, each with its origin and
+    the magnitude it is taken at: its tangent (at no fault), and its secant to each of `fractions` of
+    the way to its range's far end (one run each; a secant the solver cannot run is left out)."""
     problem, names = lin.problem, solver.model.parameter_names
     cells = np.ix_(problem.rows, problem.columns)
-    columns = [(lin.tangents[kind.key], kind.neutral)]
+    columns = [(lin.tangents[kind.key], kind.neutral, kind.neutral)]
     for fraction in fractions:
         m_ref = toward_far_end(kind, fraction)
         moved = lin.p.copy()
@@ -228,7 +236,8 @@ def kind_columns(lin: Linearisation, solver: Solver, kind: FaultKind, fractions:
             moved[i] = kind.law.apply(lin.p[i], m_ref)
         with contextlib.suppress(SolverError):
             faulty = problem.simulate(moved).signals[cells]
-            columns.append((problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral), kind.neutral))
+            column = problem.weighted(faulty - lin.logged[cells]) / (m_ref - kind.neutral)
+            columns.append((column, kind.neutral, m_ref))
     return columns
 
 
