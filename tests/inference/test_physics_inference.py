@@ -134,6 +134,21 @@ def test_diagnose_kinds_names_a_low_boost_that_starves_the_pump():
     assert low["profile"] == "abrupt" and abs(low["onset_s"] - 10.0) <= 0.2, best.label
 
 
+def test_diagnose_kinds_names_an_incipient_clogging_of_the_inlet_strainer_alone():
+    """A strainer clogging over 7 s to where the pump starves: the filling's S-curve makes its effect
+    a bypass flow loss between the screen's secants and its ramp visible only near its end; it was
+    named with a spurious pump wear at that end (the fit started beyond the range's point where the
+    solver runs, and stalled where the bounds cut its Gauss-Newton step)."""
+    parts = ("cavitation",)
+    solver = get_solver(DEFAULT_OPTIONS, physics_model(parts))
+    spec = FaultSpec(get_kind("inlet_filter", "clogging"), 1.28e5, Profile(ProfileKind.incipient, 8.0, duration_s=7.0))
+    m, _ = logged(solver, parts, spec)
+    best = diagnose(m, solver, kinds=True).ranking[0]
+    assert best.label == "inlet_filter.clogging (incipient)", best.label
+    assert abs(best.fitted["onset_s"] - 8.0) <= 0.3 and abs(best.fitted["duration_s"] - 7.0) <= 0.3
+    assert best.fitted["magnitude"] == pytest.approx(1.28e5, rel=0.01)
+
+
 def test_the_api_fits_a_dataset_with_the_model_of_its_parts(tmp_path):
     text = 'runs = 2\nhealthy_runs = 1\nseed = 5\nsensor_noise = "default"\n[physics]\ndrive = true\n'
     text += '[[faults]]\ncomponent = "motor"\nkind = "demagnetisation"\nmagnitude = 0.15\nonset = 10.0\n'
