@@ -359,9 +359,18 @@ def fit_terms(
     begin = [*nuisances.values(), *(start[i][what] for i, what in problem.layout)]
     begin = _start(problem, begin)
 
+    # the cavitation part's kinds (the filling's S-curve): an incipient one's fit is a narrow valley
+    projected = any(t.kind.part == "cavitation" for t in terms)
+
     def run_fit(values, iterations):
         fit = levenberg_marquardt(
-            problem, problem.coordinates, values, priors, iterations, chi2_tolerance=EVIDENCE_CHI2_TOLERANCE
+            problem,
+            problem.coordinates,
+            values,
+            priors,
+            iterations,
+            chi2_tolerance=EVIDENCE_CHI2_TOLERANCE,
+            projected=projected,
         )
         return identification(problem, fit)
 

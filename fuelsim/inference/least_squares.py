@@ -166,12 +166,17 @@ def levenberg_marquardt(
     max_iterations: int = MAX_ITERATIONS,
     cost_tolerance: float = COST_TOLERANCE,
     chi2_tolerance: float = CHI2_TOLERANCE,
+    projected: bool = False,
 ) -> FitResult:
     """Minimise |r|^2 (+ prior rows) over the coordinates from `start` (values), within bounds.
 
     Marquardt's diagonal scaling and Nielsen's damping update; every trial evaluates the Jacobian
     too, since most trials are accepted. SolverError at the start is raised; at a trial it rejects
-    the step."""
+    the step. `projected`: where the bounds cut the Gauss-Newton step to one that would raise the
+    cost, the chi^2 tolerance is held against the step with each cut value held at its bound and the
+    others solved again (in a narrow valley the cut step points uphill far from the optimum, which
+    otherwise ends the fit as converged; off by default: elsewhere the fits it lets go on gain little
+    for their cost, issue 22's diagnosis bench)."""
     priors = list(priors) if priors is not None else [None] * len(coordinates)
     lower, upper = (np.array(b) for b in zip(*(c.bounds for c in coordinates), strict=True))
     theta = np.array([c.to_theta(v) for c, v in zip(coordinates, start, strict=True)])
@@ -197,13 +202,25 @@ def levenberg_marquardt(
         free = ~held
         newton = np.zeros_like(theta)
         newton[free] = np.linalg.lstsq(hessian[np.ix_(free, free)], -gradient[free], rcond=None)[0]
-        unclipped, newton = newton, np.clip(theta + newton, lower, upper) - theta
+        crossing = free & ((theta + newton < lower) | (theta + newton > upper))
+        newton = np.clip(theta + newton, lower, upper) - theta
         if np.max(np.abs(newton), initial=0.0) <= STEP_TOLERANCE:
             converged, message = True, "Gauss-Newton step below tolerance"
             break
         # (a step the bounds cut is no longer along the Gauss-Newton direction: in a narrow valley its
-        # predicted gain is negative far from the optimum; the damped steps below still descend there)
-        if max(_gain(newton, gradient, hessian), _gain(unclipped, gradient, hessian)) <= chi2_tolerance:
+        # predicted gain can be negative far from the optimum; then, with each value it takes to a
+        # bound held there and the others' step solved again, what is left to gain)
+        gain = _gain(newton, gradient, hessian)
+        for k in np.flatnonzero(crossing) if projected and gain < 0.0 else ():
+            rest = free.copy()
+            rest[k] = False
+            held_step = np.zeros_like(theta)
+            held_step[k] = newton[k]
+            rhs = -gradient[rest] - hessian[rest, k] * newton[k]
+            if rest.any():
+                held_step[rest] = np.linalg.lstsq(hessian[np.ix_(rest, rest)], rhs, rcond=None)[0]
+            gain = max(gain, _gain(np.clip(theta + held_step, lower, upper) - theta, gradient, hessian))
+        if gain <= chi2_tolerance:
             converged, message = True, "Gauss-Newton step would lower chi^2 by less than the tolerance"
             break
         if iterations == max_iterations:

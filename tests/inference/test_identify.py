@@ -135,7 +135,7 @@ def test_levenberg_marquardt_on_a_known_problem_rejects_failed_trials_and_report
 
 def test_levenberg_marquardt_goes_on_where_the_bounds_cut_a_gauss_newton_step_in_a_narrow_valley():
     """Two nearly parallel columns and an optimum outside the box: the Gauss-Newton step the bounds cut
-    is no longer along its direction and its predicted gain is below the tolerance (it stopped there,
+    is no longer along its direction and its predicted gain is below 0 (without `projected` it stops there,
     0.15 above the box's optimum: the incipient clogging fits of issue 22 stalled so, chi^2 / n of 129
     where their optimum's was 1), while damped steps still descend."""
     unit = dataclasses.replace(BY_NAME["air_fraction"], lower=0.0, upper=1.0)
@@ -147,7 +147,7 @@ def test_levenberg_marquardt_goes_on_where_the_bounds_cut_a_gauss_newton_step_in
     def residuals(values, jacobian):
         return a @ np.asarray(values) - data, a if jacobian else None
 
-    result = levenberg_marquardt(residuals, coordinates, [0.25, 0.5], chi2_tolerance=0.1)
+    result = levenberg_marquardt(residuals, coordinates, [0.25, 0.5], chi2_tolerance=0.1, projected=True)
     best = np.array([0.11, 1.0])  # the box's optimum (the first value's from the second's bound)
     best[0] = np.clip(np.linalg.lstsq(a[:, :1], data - a[:, 1] * best[1], rcond=None)[0][0], 0.0, 1.0)
     optimum = float(((a @ best - data) ** 2).sum())
