@@ -209,9 +209,9 @@ def screen_circuit(
             scan = StepScan.of(lin.r, lin.jn, column, base)
             found = _with_nuisances(scan, _scan_column(scan, origin, n, profiles_of(kind)), n, *nuisance)
             if kind.part == "cavitation":
-                # the filling's S-curve: a column's step says little beyond its neighbours' points,
-                # where the pump starves by far more (or not at all) and the solver may not run
-                lo, hi = points[max(k - 1, 0)], points[min(k + 1, len(points) - 1)]
+                # the filling's S-curve: a secant's step says little beyond its own point, where the
+                # pump starves by far more and the solver may not run, or below the point before it
+                lo, hi = points[max(k - 1, 0)], points[k] if k else points[min(1, len(points) - 1)]
                 found = {p: (c, {**s, "magnitude": min(max(s["magnitude"], min(lo, hi)), max(lo, hi))})
                          for p, (c, s) in found.items()}  # fmt: skip
             for profile, value in found.items():
