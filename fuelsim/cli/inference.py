@@ -126,8 +126,15 @@ def _ranking_rows(diagnosis) -> list[list[str]]:
 
 
 def _caveats(diagnosis, top: int = 3) -> list[str]:
-    """What the best hypotheses' fits cannot tell, and their values on a bound of their range."""
+    """What the best hypotheses' fits cannot tell, and their values on a bound of their range; first,
+    where the best fit is far above the data's noise, that no hypothesis explains them."""
     out = []
+    if diagnosis.ranking and not diagnosis.explained:
+        rms = diagnosis.ranking[0].residual_rms
+        out.append(
+            f"no hypothesis explains the data: the best fit leaves them at {rms:.3g} times their noise (a fault "
+            "outside the hypotheses, or one the screen let no fit of through); the probabilities rank poor fits"
+        )
     for r in diagnosis.ranking[:top]:
         if r.at_bound:
             out.append(f"{r.label}: at the bound of its range: {', '.join(r.at_bound)}")

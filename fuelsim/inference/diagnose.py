@@ -73,6 +73,8 @@ from fuelsim.inference.readings import MISMATCH, exact_readings
 from fuelsim.model.parameters import BY_NAME
 from fuelsim.solver.base import Solver
 
+# the best fit's residual RMS (in units of the data's noise) above which the data are not explained
+UNEXPLAINED_RMS = 1.1
 DROP_MISMATCH = MISMATCH  # nats against a hypothesis per exact reading it does not explain (and back)
 
 
@@ -135,9 +137,17 @@ class Diagnosis:
     def best(self) -> str:
         return self.ranking[0].fault
 
+    @property
+    def explained(self) -> bool:
+        """Whether the best hypothesis's fit reaches the data's noise (`UNEXPLAINED_RMS`): where it
+        does not, the ranking compares poor fits (a fault outside the hypotheses, or one whose
+        screen let no fit of it through) and its probabilities say which is least bad, no more."""
+        return bool(self.ranking) and self.ranking[0].residual_rms <= UNEXPLAINED_RMS
+
     def to_json(self) -> dict:
         return {
             "run": self.run,
+            "explained": self.explained,
             "ranking": [r.to_json() for r in self.ranking],
             "dropped_signals": list(self.dropped_signals),
             "screened_out": list(self.screened_out),

@@ -228,6 +228,19 @@ def test_values_at_a_bound_and_unidentified_directions_are_printed():
         "prv.leakage (abrupt): magnitude: not determined by the data",
     ]
     assert diagnosis.to_json()["ranking"][0]["at_bound"] == ["pump_eta_vol"]
+    assert diagnosis.explained and diagnosis.to_json()["explained"] is True
+
+
+def test_a_best_fit_far_above_the_noise_is_said_to_explain_nothing():
+    """A 50 % SOV closure whose far screen let no fit of it through was named healthy at p = 1 with a
+    residual RMS of 47: the ranking then compares poor fits, and says so."""
+    from fuelsim.cli.inference import _caveats
+
+    ranked = diagnosis_module.Ranked("healthy", 1.0, -7.3e7, {}, 47.0, True, None)
+    diagnosis = diagnosis_module.Diagnosis(0, (ranked,), ())
+    assert not diagnosis.explained and diagnosis.to_json()["explained"] is False
+    (line,) = _caveats(diagnosis)
+    assert line.startswith("no hypothesis explains the data: the best fit leaves them at 47 times their noise")
 
 
 def test_the_truth_of_a_v2_file_is_its_faults_table(tmp_path):
