@@ -278,7 +278,7 @@ def sensor_siblings(measurement, solver, scored: list[Scored], kinds, weights, c
     if term.kind.key not in SIBLINGS or term.profile is not INTERMITTENT:
         return []  # a step's or a ramp's siblings are told apart by the screen (a steady reading is rarer)
     values = dict(leader.kind_fit.values[term.label])
-    j = REFERENCE.index("output", term.signal)
+    j = measurement.signal_names.index(term.signal)
     after = measurement.time_s >= values["onset_s"]
     level = float(np.mean(measurement.signals[after, j]))  # the reading a gain multiplies
     offset = values["magnitude"] - 1.0 if term.kind.key == "sensor.gain" else values["magnitude"]
