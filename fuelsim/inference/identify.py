@@ -334,7 +334,11 @@ class WeightedRun:
         omega = math.sqrt(prm["speed_loop_ki"] * prm["motor_torque_constant"] / prm["rotor_inertia"])
         zeta = prm["speed_loop_kp"] * prm["motor_torque_constant"] / (2 * prm["rotor_inertia"] * omega)
         window_s = 4 * zeta / (omega * (1 + 4 * zeta**2))
-        window = np.arange(len(sigma)) // max(int(round(window_s / inp.SAMPLE_TIME_S)), 1)
+        # the windows from the motor noise's first sample on (a window across its start would average
+        # its error with the exact command's before it)
+        start = int(np.argmax(sigma > 0)) if np.any(sigma > 0) else 0
+        width = max(int(round(window_s / inp.SAMPLE_TIME_S)), 1)
+        window = np.where(np.arange(len(sigma)) < start, 0, (np.arange(len(sigma)) - start) // width + 1)
         per_block = np.zeros(len(sigma))
         np.add.at(per_block, group, sigma**2)  # a block's error variance, counted once
         first = group == np.arange(len(sigma))

@@ -117,8 +117,11 @@ def test_diagnose_kinds_names_a_motor_kind_with_its_onset(drive_solver, key, mag
     assert best.fitted["magnitude"] == pytest.approx(magnitude, rel=0.1)
 
 
-def test_a_healthy_drive_run_is_healthy_with_the_kinds(drive_solver):
-    m, _ = logged(drive_solver, DRIVE, index=0)
+@pytest.mark.parametrize("index, seed", [(0, 11), (20, 9101), (7, 9002)])
+def test_a_healthy_drive_run_is_healthy_with_the_kinds(drive_solver, index, seed):
+    """Runs 20 of seed 9101 and 7 of seed 9002 were named a pump wear or leak from the rotor's
+    start-up (5.0-5.3 s), while the slow error's windows ran across the motor noise's start."""
+    m, _ = logged(drive_solver, DRIVE, index=index, seed=seed)
     assert diagnose(m, drive_solver, kinds=True).ranking[0].fault == "healthy"
 
 
