@@ -204,7 +204,7 @@ def catalogue_fits(
             keys[hyp.fit_key] = hyp
     near = at_noise(lin.chi2, weights.n_counted)
     steps = 1 if near else FAR_SCREEN_STEPS
-    leader = max(healthy_z, rival)
+    leader = max(healthy_z, rival)  # raised by each fit below, which `hopeless` then reads
 
     def hopeless(guess: screens.CatalogueScreen) -> bool:
         return guess.log_evidence + 0.5 * FAR_SCREEN_SLACK * guess.objective < leader - CATALOGUE_MARGIN

@@ -336,9 +336,9 @@ class WeightedRun:
         window_s = 4 * zeta / (omega * (1 + 4 * zeta**2))
         # the windows from the motor noise's first sample on (a window across its start would average
         # its error with the exact command's before it)
-        start = int(np.argmax(sigma > 0)) if np.any(sigma > 0) else 0
-        width = max(int(round(window_s / inp.SAMPLE_TIME_S)), 1)
-        window = np.where(np.arange(len(sigma)) < start, 0, (np.arange(len(sigma)) - start) // width + 1)
+        start, width = int(np.argmax(sigma > 0)), max(int(round(window_s / inp.SAMPLE_TIME_S)), 1)
+        sample = np.arange(len(sigma))
+        window = np.where(sample < start, 0, (sample - start) // width + 1)
         per_block = np.zeros(len(sigma))
         np.add.at(per_block, group, sigma**2)  # a block's error variance, counted once
         first = group == np.arange(len(sigma))

@@ -58,11 +58,16 @@ RETRY_DUTIES = (0.25, 0.5, 0.75)  # the on-magnitudes tried: the step's magnitud
 RETRY_SMOOTHING = (5, 25, 51)
 
 
+def _singles(scored: list[Scored]) -> list[Scored]:
+    """The fitted single kinds (no catalogue fault with them), the most probable first."""
+    singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
+    return sorted(singles, key=lambda s: -(s.log_z + prior_of(s, True)))
+
+
 def intermittent_retries(measurement, solver, scored: list[Scored], weights, counted) -> list[Scored]:
     """The leading single kind's intermittent fit (module docstring), where the best single kind
     leaves the data above their noise."""
-    singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
-    singles.sort(key=lambda s: -(s.log_z + prior_of(s, True)))
+    singles = _singles(scored)
     if not singles or at_noise(singles[0].fit.fit.chi_squared, singles[0].fit.weights.n_counted):
         return []
     tried, out = set(), []
@@ -218,10 +223,10 @@ def pattern_transfers(measurement, solver, scored: list[Scored], kinds, weights,
     nuisances fitted before its first activation, the best `TRANSFERRED` fitted. A large fault's
     pattern is plain in the data whichever kind is fitted to it; which kind is not, in the healthy
     fit's linear screen."""
-    singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
+    singles = _singles(scored)
     if not singles:
         return []
-    leader = max(singles, key=lambda s: s.log_z + prior_of(s, True))
+    leader = singles[0]
     term = leader.terms[0]
     if term.profile is not INTERMITTENT or at_noise(leader.fit.fit.chi_squared, leader.fit.weights.n_counted):
         return []
@@ -270,10 +275,10 @@ def sensor_siblings(measurement, solver, scored: list[Scored], kinds, weights, c
     as a bias does and their screens tie (only the noise a gain scales, `gain_noise`, tells them
     apart), and a drift's first on-times are too small to see: a bias fits from a later onset. The
     drift starts from the onset, whole periods before the bias's, that its pattern scores best at."""
-    singles = [s for s in scored if len(s.terms) == 1 and s.fit is not None and not s.catalogue]
+    singles = _singles(scored)
     if not singles:
         return []
-    leader = max(singles, key=lambda s: s.log_z + prior_of(s, True))
+    leader = singles[0]
     term = leader.terms[0]
     if term.kind.key not in SIBLINGS or term.profile is not INTERMITTENT:
         return []  # a step's or a ramp's siblings are told apart by the screen (a steady reading is rarer)
